@@ -1,0 +1,146 @@
+//! The node's counters and their `/sf_rssm/diagnostics` form.
+use std::collections::{BTreeMap, VecDeque};
+
+use msgs::builtin_interfaces::Time;
+use msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+use msgs::std_msgs::Header;
+use serde::Serialize;
+
+use crate::observation::Reject;
+
+/// Latencies kept for the percentiles: the most recent ones, so the figure follows the current load.
+const LATENCY_WINDOW: usize = 10_000;
+
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct EpisodeSummary {
+    pub episode: u64,
+    pub steps: u64,
+    pub episode_return: f64,
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+#[derive(Debug, Default)]
+pub struct NodeStats {
+    pub steps: u64,
+    pub commands: u64,
+    pub publish_errors: u64,
+    pub stop_commands: u64,
+    pub rejected: BTreeMap<Reject, u64>,
+    pub partial_steps_dropped: u64,
+    pub late_parts: u64,
+    pub clock_resets: u64,
+    pub episodes: Vec<EpisodeSummary>,
+    latencies_ms: VecDeque<f64>,
+}
+
+/// Latency percentiles over the window, in milliseconds.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct LatencySummary {
+    pub samples: usize,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+}
+
+/// The q-quantile (0..=1) of sorted values by the nearest-rank rule; 0 for no values.
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = (q * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+impl NodeStats {
+    pub fn reject(&mut self, reason: Reject) {
+        *self.rejected.entry(reason).or_default() += 1;
+    }
+
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.values().sum()
+    }
+
+    pub fn record_latency(&mut self, ms: f64) {
+        if self.latencies_ms.len() == LATENCY_WINDOW {
+            self.latencies_ms.pop_front();
+        }
+        self.latencies_ms.push_back(ms);
+    }
+
+    pub fn latency(&self) -> LatencySummary {
+        let mut sorted: Vec<f64> = self.latencies_ms.iter().copied().collect();
+        sorted.sort_by(f64::total_cmp);
+        LatencySummary {
+            samples: sorted.len(),
+            p50_ms: percentile(&sorted, 0.5),
+            p99_ms: percentile(&sorted, 0.99),
+            max_ms: sorted.last().copied().unwrap_or(0.0),
+        }
+    }
+
+    /// The diagnostics message; WARN while the watchdog is stale or inputs are being rejected.
+    pub fn to_message(&self, stamp: Time, policy: &str, watchdog: &str, rejected_recently: bool) -> DiagnosticArray {
+        let latency = self.latency();
+        let mut values: Vec<(String, String)> = vec![
+            ("policy".into(), policy.into()),
+            ("checkpoint".into(), "none".into()),
+            ("watchdog".into(), watchdog.into()),
+            ("steps".into(), self.steps.to_string()),
+            ("commands".into(), self.commands.to_string()),
+            ("stop_commands".into(), self.stop_commands.to_string()),
+            ("episodes".into(), self.episodes.len().to_string()),
+            ("latency_p50_ms".into(), format!("{:.3}", latency.p50_ms)),
+            ("latency_p99_ms".into(), format!("{:.3}", latency.p99_ms)),
+            ("rejected_total".into(), self.rejected_total().to_string()),
+            ("partial_steps_dropped".into(), self.partial_steps_dropped.to_string()),
+            ("late_parts".into(), self.late_parts.to_string()),
+            ("publish_errors".into(), self.publish_errors.to_string()),
+        ];
+        for reason in Reject::ALL {
+            values.push((reason.as_key().into(), self.rejected.get(&reason).copied().unwrap_or(0).to_string()));
+        }
+        let (level, message) = match (watchdog, rejected_recently) {
+            ("stale", _) => (DiagnosticStatus::LEVEL_WARN, "inputs stale: commanding stop"),
+            (_, true) => (DiagnosticStatus::LEVEL_WARN, "rejecting malformed inputs"),
+            ("waiting", _) => (DiagnosticStatus::LEVEL_OK, "waiting for the first step"),
+            _ => (DiagnosticStatus::LEVEL_OK, "driving"),
+        };
+        DiagnosticArray {
+            header: Header { stamp, frame_id: String::new() },
+            status: vec![DiagnosticStatus {
+                level,
+                name: "sf_rssm".into(),
+                message: message.into(),
+                hardware_id: "sf_rssm_node".into(),
+                values: values.into_iter().map(|(key, value)| KeyValue { key, value }).collect(),
+            }],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_rank_percentiles() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(percentile(&v, 0.5), 50.0);
+        assert_eq!(percentile(&v, 0.99), 99.0);
+        assert_eq!(percentile(&v, 1.0), 100.0);
+        assert_eq!(percentile(&[], 0.5), 0.0);
+    }
+
+    #[test]
+    fn message_carries_every_reject_counter_and_warns() {
+        let mut stats = NodeStats::default();
+        stats.reject(Reject::ImageWrongSize);
+        stats.reject(Reject::ImageWrongSize);
+        let msg = stats.to_message(Time::default(), "scripted", "ok", true);
+        let status = &msg.status[0];
+        assert_eq!(status.get("rejected_image_wrong_size"), Some("2"));
+        assert_eq!(status.get("rejected_odometry_non_finite"), Some("0"));
+        assert_eq!(status.level, DiagnosticStatus::LEVEL_WARN);
+    }
+}

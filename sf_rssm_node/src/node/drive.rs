@@ -1,0 +1,359 @@
+//! `sf-rssm drive`: the lockstep control loop.
+//!
+//! One thread, one mio poll over the input subscriptions. Each wake drains every input, validates it
+//! (`observation`), feeds the assembler, and answers each completed step at once: the policy acts, and
+//! `/ego/cmd_vel` and `/sf_rssm/action` go out stamped like the observation. Diagnostics go out once a second
+//! of wall time; the watchdog commands a stop when complete steps stop arriving.
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{Context as _, Result};
+use msgs::builtin_interfaces::Time;
+use msgs::diagnostic_msgs::DiagnosticArray;
+use msgs::geometry_msgs::{Twist, TwistStamped, Vector3};
+use msgs::nav_msgs::Odometry;
+use msgs::rosgraph_msgs::Clock;
+use msgs::sensor_msgs::{Image, Joy};
+use msgs::std_msgs::Header;
+use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
+use ros2_client::{MessageInfo, Publisher, Subscription};
+use serde::Serialize;
+
+use super::assembler::{Assembled, Part, StepAssembler};
+use super::diagnostics::{EpisodeSummary, LatencySummary, NodeStats};
+use super::ros;
+use super::topics::{Topics, CONTRACT_QOS, LISTEN_ANY_QOS};
+use super::watchdog::{Watchdog, WatchdogState};
+use crate::observation::{validate_image, validate_odometry, validate_status, Reject};
+use crate::policy::{make_policy, Policy, PolicyKind};
+use crate::vehicle::{Action, DriveCommand, VehicleLimits};
+
+const CLOCK: Token = Token(0);
+const CAMERA: Token = Token(1);
+const ODOMETRY: Token = Token(2);
+const STATUS: Token = Token(3);
+/// Upper bound of messages taken from one subscription per wake, so one flooded topic cannot starve the rest.
+const MAX_TAKES_PER_WAKE: usize = 256;
+/// Used when the bridge's status carries no `dt`.
+const DEFAULT_DT: f64 = 0.2;
+/// A /clock jump back by more than this means the simulator restarted.
+const CLOCK_RESET_NS: i64 = 1_000_000_000;
+
+#[derive(Debug, Clone)]
+pub struct DriveOptions {
+    pub role: String,
+    pub policy: PolicyKind,
+    pub seed: u64,
+    pub image_width: u32,
+    pub image_height: u32,
+    /// Stop after this many steps; 0 runs until interrupted.
+    pub max_steps: u64,
+    pub stale_after: Duration,
+    pub summary: Option<PathBuf>,
+    pub progress_every: Duration,
+}
+
+#[derive(Debug, Serialize)]
+pub struct DriveSummary {
+    pub policy: String,
+    pub steps: u64,
+    pub commands: u64,
+    pub stop_commands: u64,
+    pub watchdog_trips: u64,
+    pub rejected: BTreeMap<&'static str, u64>,
+    pub partial_steps_dropped: u64,
+    pub late_parts: u64,
+    pub publish_errors: u64,
+    pub latency: LatencySummary,
+    pub episodes: Vec<EpisodeSummary>,
+    pub wall_s: f64,
+}
+
+struct Inputs {
+    clock: Subscription<Clock>,
+    camera: Subscription<Image>,
+    odometry: Subscription<Odometry>,
+    status: Subscription<DiagnosticArray>,
+}
+
+struct Outputs {
+    cmd_vel: Publisher<TwistStamped>,
+    action: Publisher<Joy>,
+    diagnostics: Publisher<DiagnosticArray>,
+}
+
+/// Everything the loop mutates, apart from DDS handles.
+struct Driver {
+    options: DriveOptions,
+    policy: Box<dyn Policy>,
+    limits: VehicleLimits,
+    assembler: StepAssembler,
+    watchdog: Watchdog,
+    stats: NodeStats,
+    clock: Time,
+    frame_id: String,
+}
+
+pub fn drive(options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
+    let topics = Topics::for_role(&options.role);
+    let mut node = ros::create_node("sf_rssm")?;
+    let mut inputs = Inputs {
+        clock: ros::subscribe(&mut node, &topics.clock, &LISTEN_ANY_QOS)?,
+        camera: ros::subscribe(&mut node, &topics.camera, &CONTRACT_QOS)?,
+        odometry: ros::subscribe(&mut node, &topics.odometry, &CONTRACT_QOS)?,
+        status: ros::subscribe(&mut node, &topics.sim_status, &CONTRACT_QOS)?,
+    };
+    let outputs = Outputs {
+        cmd_vel: ros::advertise(&mut node, &topics.cmd_vel, &CONTRACT_QOS)?,
+        action: ros::advertise(&mut node, &topics.action, &CONTRACT_QOS)?,
+        diagnostics: ros::advertise(&mut node, &topics.diagnostics, &CONTRACT_QOS)?,
+    };
+    let mut poll = Poll::new().context("creating the poll")?;
+    poll.registry().register(&mut inputs.clock, CLOCK, Interest::READABLE)?;
+    poll.registry().register(&mut inputs.camera, CAMERA, Interest::READABLE)?;
+    poll.registry().register(&mut inputs.odometry, ODOMETRY, Interest::READABLE)?;
+    poll.registry().register(&mut inputs.status, STATUS, Interest::READABLE)?;
+
+    let mut driver = Driver {
+        policy: make_policy(options.policy, options.seed),
+        limits: VehicleLimits::default(),
+        assembler: StepAssembler::default(),
+        watchdog: Watchdog::new(options.stale_after),
+        stats: NodeStats::default(),
+        clock: Time::default(),
+        frame_id: options.role.clone(),
+        options,
+    };
+    eprintln!(
+        "[sf-rssm] driving with policy {} on ROS_DOMAIN_ID {}: {} -> {}",
+        driver.policy.name(),
+        ros::domain_id()?,
+        topics.camera,
+        topics.cmd_vel
+    );
+    driver.run(&mut poll, &inputs, &outputs, stop)
+}
+
+impl Driver {
+    fn run(&mut self, poll: &mut Poll, inputs: &Inputs, outputs: &Outputs, stop: &AtomicBool) -> Result<DriveSummary> {
+        let started = Instant::now();
+        let mut events = Events::with_capacity(16);
+        let mut next_diagnostics = Instant::now();
+        let mut next_progress = Instant::now() + self.options.progress_every;
+        let mut rejected_at_last_diagnostics = 0;
+        while !stop.load(Ordering::Relaxed) && !self.done() {
+            let now = Instant::now();
+            let timeout = next_diagnostics.saturating_duration_since(now).min(Duration::from_millis(50));
+            if let Err(e) = poll.poll(&mut events, Some(timeout)) {
+                if e.kind() != std::io::ErrorKind::Interrupted {
+                    return Err(e).context("polling the subscriptions");
+                }
+            }
+            self.drain_inputs(inputs, outputs);
+            let now = Instant::now();
+            if self.watchdog.check(now) {
+                eprintln!(
+                    "[sf-rssm] watchdog: no complete step for {:.1} s, commanding stop",
+                    self.options.stale_after.as_secs_f64()
+                );
+                self.publish_stop(outputs);
+            }
+            if now >= next_diagnostics {
+                if self.watchdog.state() == WatchdogState::Stale {
+                    self.publish_stop(outputs);
+                }
+                let rejected = self.stats.rejected_total();
+                let msg = self.stats.to_message(
+                    self.clock,
+                    self.policy.name(),
+                    self.watchdog.state().as_str(),
+                    rejected > rejected_at_last_diagnostics,
+                );
+                rejected_at_last_diagnostics = rejected;
+                self.publish(&outputs.diagnostics, msg);
+                next_diagnostics = now + Duration::from_secs(1);
+            }
+            if now >= next_progress {
+                self.print_progress();
+                next_progress = now + self.options.progress_every;
+            }
+        }
+        let summary = self.summary(started.elapsed());
+        if let Some(path) = &self.options.summary {
+            std::fs::write(path, serde_json::to_string_pretty(&summary)?)
+                .with_context(|| format!("writing the summary to {}", path.display()))?;
+        }
+        Ok(summary)
+    }
+
+    fn done(&self) -> bool {
+        self.options.max_steps > 0 && self.stats.steps >= self.options.max_steps
+    }
+
+    fn drain_inputs(&mut self, inputs: &Inputs, outputs: &Outputs) {
+        for (clock, _) in take_all(&inputs.clock, &mut self.stats) {
+            if clock.clock.nanos() + CLOCK_RESET_NS < self.clock.nanos() {
+                eprintln!("[sf-rssm] /clock went back from {:?} to {:?}: simulator restarted", self.clock, clock.clock);
+                self.assembler.clear();
+                self.stats.clock_resets += 1;
+            }
+            self.clock = clock.clock;
+        }
+        let (w, h) = (self.options.image_width, self.options.image_height);
+        let mut parts = Vec::new();
+        for (image, received) in take_all(&inputs.camera, &mut self.stats) {
+            let stamp = image.header.stamp;
+            parts.push((stamp, validate_image(image, w, h).map(Part::Camera), received));
+        }
+        for (odom, received) in take_all(&inputs.odometry, &mut self.stats) {
+            parts.push((odom.header.stamp, validate_odometry(&odom).map(Part::Odometry), received));
+        }
+        for (status, received) in take_all(&inputs.status, &mut self.stats) {
+            parts.push((status.header.stamp, validate_status(&status).map(Part::Status), received));
+        }
+        for (stamp, part, received) in parts {
+            match part {
+                Err(reason) => self.reject(reason, stamp),
+                Ok(part) => {
+                    if let Some(assembled) = self.assembler.add(stamp, part, received) {
+                        self.answer(assembled, outputs);
+                    }
+                }
+            }
+        }
+        self.stats.partial_steps_dropped = self.assembler.partial_steps_dropped;
+        self.stats.late_parts = self.assembler.late_parts;
+    }
+
+    fn reject(&mut self, reason: Reject, stamp: Time) {
+        self.stats.reject(reason);
+        let count = self.stats.rejected[&reason];
+        if count.is_power_of_two() {
+            eprintln!("[sf-rssm] rejected input stamped {}.{:09}: {} (seen {count} times)", stamp.sec, stamp.nanosec,
+                reason.as_key());
+        }
+    }
+
+    /// Acts on one complete step and publishes its command.
+    fn answer(&mut self, assembled: Assembled, outputs: &Outputs) {
+        let step = &assembled.step;
+        let status = &step.status;
+        let new_episode = self.stats.episodes.last().is_none_or(|e| e.episode != status.episode);
+        if new_episode {
+            self.policy.reset();
+            self.stats.episodes.push(EpisodeSummary { episode: status.episode, ..Default::default() });
+        }
+        let action = self.policy.act(step);
+        let command = self.limits.command(action, step.odometry.speed, status.dt.unwrap_or(DEFAULT_DT));
+        self.publish_command(outputs, step.stamp, command, Some(action));
+        let latency = SystemTime::now().duration_since(assembled.last_part_received).unwrap_or_default();
+        self.stats.record_latency(latency.as_secs_f64() * 1e3);
+        self.stats.steps += 1;
+        self.watchdog.step_arrived(Instant::now());
+        if let Some(episode) = self.stats.episodes.last_mut() {
+            episode.steps = status.step;
+            episode.episode_return += status.reward;
+            episode.terminated = status.terminated;
+            episode.truncated = status.truncated;
+            if status.terminated || status.truncated {
+                eprintln!(
+                    "[sf-rssm] episode {} ended after {} steps ({}), return {:.2}",
+                    episode.episode,
+                    episode.steps,
+                    if status.terminated { "terminated" } else { "time limit" },
+                    episode.episode_return
+                );
+            }
+        }
+    }
+
+    fn publish_command(&mut self, outputs: &Outputs, stamp: Time, command: DriveCommand, action: Option<Action>) {
+        let header = Header { stamp, frame_id: self.frame_id.clone() };
+        let twist = Twist {
+            linear: Vector3 { x: command.speed, ..Default::default() },
+            angular: Vector3 { z: command.yaw_rate, ..Default::default() },
+        };
+        if self.publish(&outputs.cmd_vel, TwistStamped { header: header.clone(), twist }) {
+            self.stats.commands += 1;
+        }
+        if let Some(action) = action {
+            self.publish(&outputs.action, Joy { header, axes: action.axes().to_vec(), buttons: vec![] });
+        }
+    }
+
+    fn publish_stop(&mut self, outputs: &Outputs) {
+        self.publish_command(outputs, self.clock, DriveCommand::STOP, None);
+        self.stats.stop_commands += 1;
+    }
+
+    /// Publishes, counting a failure instead of giving up: a stalled subscriber must not stop the node.
+    fn publish<M: serde::Serialize>(&mut self, publisher: &Publisher<M>, msg: M) -> bool {
+        match publisher.publish(msg) {
+            Ok(()) => true,
+            Err(e) => {
+                self.stats.publish_errors += 1;
+                if self.stats.publish_errors.is_power_of_two() {
+                    eprintln!("[sf-rssm] publish failed ({} so far): {e}", self.stats.publish_errors);
+                }
+                false
+            }
+        }
+    }
+
+    fn print_progress(&self) {
+        let latency = self.stats.latency();
+        eprintln!(
+            "[sf-rssm] {} steps, {} episodes, latency p50 {:.2} ms p99 {:.2} ms, rejected {}, watchdog {}",
+            self.stats.steps,
+            self.stats.episodes.len(),
+            latency.p50_ms,
+            latency.p99_ms,
+            self.stats.rejected_total(),
+            self.watchdog.state().as_str()
+        );
+    }
+
+    fn summary(&self, wall: Duration) -> DriveSummary {
+        DriveSummary {
+            policy: self.policy.name().to_string(),
+            steps: self.stats.steps,
+            commands: self.stats.commands,
+            stop_commands: self.stats.stop_commands,
+            watchdog_trips: self.watchdog.trips,
+            rejected: Reject::ALL.iter().map(|r| (r.as_key(), self.stats.rejected.get(r).copied().unwrap_or(0))).collect(),
+            partial_steps_dropped: self.stats.partial_steps_dropped,
+            late_parts: self.stats.late_parts,
+            publish_errors: self.stats.publish_errors,
+            latency: self.stats.latency(),
+            episodes: self.stats.episodes.clone(),
+            wall_s: wall.as_secs_f64(),
+        }
+    }
+}
+
+/// Takes what has arrived, with its receive time; undecodable samples are counted and skipped.
+fn take_all<M: serde::de::DeserializeOwned + 'static>(sub: &Subscription<M>, stats: &mut NodeStats) -> Vec<(M, SystemTime)> {
+    let mut out = Vec::new();
+    for _ in 0..MAX_TAKES_PER_WAKE {
+        match sub.take() {
+            Ok(Some((msg, info))) => out.push((msg, received_at(&info))),
+            Ok(None) => break,
+            Err(e) => {
+                stats.reject(Reject::Undecodable);
+                if stats.rejected[&Reject::Undecodable].is_power_of_two() {
+                    eprintln!("[sf-rssm] undecodable sample: {e}");
+                }
+            }
+        }
+    }
+    out
+}
+
+fn received_at(info: &MessageInfo) -> SystemTime {
+    info.received_timestamp()
+        .and_then(|t| u64::try_from(t.to_nanos()).ok())
+        .map(|ns| SystemTime::UNIX_EPOCH + Duration::from_nanos(ns))
+        .unwrap_or_else(SystemTime::now)
+}

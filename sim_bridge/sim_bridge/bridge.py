@@ -1,0 +1,225 @@
+"""The rclpy bridge node: publishes each tick of the simulator and applies the drive command, in lockstep or not.
+
+Lockstep (the default, like CARLA's synchronous mode): publish /clock, then status, odometry and camera, all
+stamped with the tick's sim time; wait for the /ego/cmd_vel stamped with that time; apply it; next tick. A command
+that does not arrive within the timeout is replaced by a safe brake, counted and warned about.
+"""
+import json
+import signal
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import rclpy
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image
+from diagnostic_msgs.msg import DiagnosticArray
+
+from . import messages
+from .vehicle import command_to_controls
+
+# Reliable, so a lockstep step is never lost on loopback; volatile, so a late node never sees stale ticks.
+CONTRACT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+# After discovery reports a match on our side, give the peer's side as long to match us.
+MATCH_SETTLE_S = 0.5
+
+
+@dataclass
+class EpisodeRecord:
+    episode: int
+    seed: int
+    length: int = 0
+    episode_return: float = 0.0
+    terminated: bool = False
+    truncated: bool = False
+
+
+@dataclass
+class RunStats:
+    ticks: int = 0
+    timeouts: int = 0
+    stale_commands: int = 0
+    sim_s: float = 0.0
+    render_s: float = 0.0
+    publish_s: float = 0.0
+    wait_s: float = 0.0
+    wall_s: float = 0.0
+    episodes: list = field(default_factory=list)
+
+
+class Bridge(Node):
+    def __init__(self, config, backend):
+        super().__init__("sim_bridge")
+        self.config, self.backend = config, backend
+        role = config.role
+        self.camera_frame, self.child_frame = f"{role}/camera", role
+        self.pub_clock = self.create_publisher(Clock, "/clock", CONTRACT_QOS)
+        self.pub_status = self.create_publisher(DiagnosticArray, "/sim/status", CONTRACT_QOS)
+        self.pub_odom = self.create_publisher(Odometry, f"/{role}/odom", CONTRACT_QOS)
+        self.pub_camera = self.create_publisher(Image, f"/{role}/camera/image_raw", CONTRACT_QOS)
+        self.sub_cmd = self.create_subscription(TwistStamped, f"/{role}/cmd_vel", self._on_command, CONTRACT_QOS)
+        self.executor_ = SingleThreadedExecutor()
+        self.executor_.add_node(self)
+        # Every command ever received, counted by stamp: the lockstep check of the e2e test reads this.
+        self.commands_by_stamp = Counter()
+        self.latest_command = None
+        self.latest_command_wall = 0.0
+        self.stats = RunStats()
+        self.stop_requested = False
+
+    def _on_command(self, msg):
+        key = messages.stamp_key(msg.header.stamp)
+        self.commands_by_stamp[key] += 1
+        self.latest_command = (key, msg.twist.linear.x, msg.twist.angular.z)
+        self.latest_command_wall = time.monotonic()
+
+    def wait_for_node(self):
+        """Blocks until a driver subscribes to the camera and publishes commands; False on timeout."""
+        deadline = time.monotonic() + self.config.wait_for_node_s
+        while time.monotonic() < deadline and not self.stop_requested:
+            if self.pub_camera.get_subscription_count() > 0 and self.sub_cmd.get_publisher_count() > 0:
+                self._spin_for(MATCH_SETTLE_S)
+                return True
+            self.executor_.spin_once(timeout_sec=0.05)
+        return False
+
+    def _spin_for(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor_.spin_once(timeout_sec=max(0.0, end - time.monotonic()))
+
+    def _publish_tick(self, tick, state, frame, episode, step):
+        stamp = messages.stamp_of(tick, self.backend.dt)
+        self.pub_clock.publish(messages.clock_msg(stamp))
+        self.pub_status.publish(messages.status_msg(state, stamp, episode, step, self.backend.name, "default",
+                                                    self.backend.dt))
+        self.pub_odom.publish(messages.odometry_msg(state, stamp, self.child_frame))
+        self.pub_camera.publish(messages.image_msg(frame, stamp, self.camera_frame))
+        return messages.stamp_key(stamp)
+
+    def _await_command(self, key):
+        """The (speed, yaw rate) commanded for this stamp, or None after the timeout."""
+        deadline = time.monotonic() + self.config.command_timeout_s
+        while not self.stop_requested:
+            if self.latest_command is not None and self.latest_command[0] == key:
+                return self.latest_command[1:]
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            self.executor_.spin_once(timeout_sec=remaining)
+        return None
+
+    def _free_running_command(self, tick_start):
+        period = 1.0 / (self.config.policy_hz * self.config.realtime_factor)
+        self._spin_for(max(0.0, tick_start + period - time.monotonic()))
+        fresh = time.monotonic() - self.latest_command_wall < self.config.command_timeout_s
+        return self.latest_command[1:] if (self.latest_command is not None and fresh) else None
+
+    def run(self):
+        cfg, backend, stats = self.config, self.backend, self.stats
+        episode, step = 0, 0
+        record = EpisodeRecord(episode=0, seed=cfg.seed)
+        state = backend.reset(cfg.seed)
+        frame = backend.camera()
+        started = time.monotonic()
+        while not self.stop_requested:
+            if cfg.max_steps and stats.ticks >= cfg.max_steps:
+                break
+            tick_start = time.monotonic()
+            key = self._publish_tick(stats.ticks, state, frame, episode, step)
+            t_published = time.monotonic()
+            stats.publish_s += t_published - tick_start
+            command = self._await_command(key) if cfg.lockstep else self._free_running_command(tick_start)
+            stats.wait_s += time.monotonic() - t_published
+            stats.ticks += 1
+            if command is None and not self.stop_requested:
+                stats.timeouts += 1
+                self.get_logger().warning(
+                    f"no command for tick {stats.ticks - 1} within {cfg.command_timeout_s} s: braking "
+                    f"({stats.timeouts} timeouts so far)", throttle_duration_sec=5.0)
+            if state.terminated or state.truncated:
+                record.terminated, record.truncated = state.terminated, state.truncated
+                stats.episodes.append(record)
+                self.get_logger().info(
+                    f"episode {episode} ended after {record.length} steps "
+                    f"({'terminated' if state.terminated else 'time limit'}), return {record.episode_return:.2f}")
+                if cfg.max_episodes and len(stats.episodes) >= cfg.max_episodes:
+                    break
+                episode, step = episode + 1, 0
+                record = EpisodeRecord(episode=episode, seed=cfg.seed + episode)
+                t0 = time.monotonic()
+                state = backend.reset(record.seed)
+                stats.sim_s += time.monotonic() - t0
+            else:
+                speed_cmd, yaw_rate_cmd = command if command is not None else (0.0, 0.0)
+                if command is None:
+                    speed_cmd = -float("inf")  # command_to_controls turns non-finite input into the safe brake
+                accel, steer = command_to_controls(speed_cmd, yaw_rate_cmd, state.speed, backend.dt)
+                t0 = time.monotonic()
+                state = backend.step(accel, steer)
+                stats.sim_s += time.monotonic() - t0
+                step += 1
+                record.length = step
+                record.episode_return += state.reward
+            t0 = time.monotonic()
+            frame = backend.camera()
+            stats.render_s += time.monotonic() - t0
+        stats.wall_s = time.monotonic() - started
+        # Late duplicates of the last command would still show up in the count.
+        self._spin_for(0.2)
+        return stats
+
+    def summary(self):
+        stats, dt = self.stats, self.backend.dt
+        expected = [messages.stamp_key(messages.stamp_of(t, dt)) for t in range(stats.ticks)]
+        expected_set = set(expected)
+        return {
+            "ticks": stats.ticks,
+            "steps_per_s": stats.ticks / stats.wall_s if stats.wall_s else 0.0,
+            "timeouts": stats.timeouts,
+            "commands_missing": sum(1 for k in expected if self.commands_by_stamp[k] == 0),
+            "commands_duplicate": sum(1 for k in expected if self.commands_by_stamp[k] > 1),
+            "commands_unknown_stamp": sum(n for k, n in self.commands_by_stamp.items() if k not in expected_set),
+            "time_split_s": {"sim": stats.sim_s, "render": stats.render_s, "publish": stats.publish_s,
+                             "wait_command": stats.wait_s, "wall": stats.wall_s},
+            "episodes": [vars(e) for e in stats.episodes],
+            "config": {name: getattr(self.config, name) for name in self.config.field_names()},
+        }
+
+
+def run_bridge(config, backend):
+    """Runs the bridge until max steps, max episodes or a signal; returns the summary dict."""
+    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    bridge = Bridge(config, backend)
+
+    def request_stop(signum, _frame):
+        bridge.stop_requested = True
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    try:
+        log = bridge.get_logger()
+        if config.lockstep:
+            log.info(f"waiting up to {config.wait_for_node_s:.0f} s for a node on /{config.role}/cmd_vel")
+            if not bridge.wait_for_node():
+                raise TimeoutError(
+                    f"no node subscribed to /{config.role}/camera/image_raw and publishing /{config.role}/cmd_vel "
+                    f"within {config.wait_for_node_s:.0f} s: is `sf-rssm drive` running with the same ROS_DOMAIN_ID?")
+        log.info(f"running {config.scenario} ({'lockstep' if config.lockstep else 'free-running'}), seed {config.seed}")
+        bridge.run()
+        summary = bridge.summary()
+        if config.summary:
+            with open(config.summary, "w") as f:
+                json.dump(summary, f, indent=1)
+        log.info(f"{summary['ticks']} ticks, {len(summary['episodes'])} episodes, {summary['timeouts']} timeouts, "
+                 f"{summary['steps_per_s']:.1f} steps/s")
+        return summary
+    finally:
+        bridge.destroy_node()
+        rclpy.try_shutdown()
