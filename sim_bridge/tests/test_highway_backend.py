@@ -1,0 +1,102 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_bridge import messages
+from sim_bridge.backends import make_backend
+from sim_bridge.config import BridgeConfig, ConfigError
+
+BRIDGE_BIN = Path(sys.executable).parent / "sim-bridge"
+
+
+@pytest.fixture(scope="module")
+def backend():
+    b = make_backend(BridgeConfig(episode_steps=12).validate())
+    yield b
+    b.close()
+
+
+def test_camera_is_rgb8_of_the_configured_size_and_not_black(backend):
+    backend.reset(0)
+    frame = backend.camera()
+    assert frame.shape == (64, 64, 3) and frame.dtype == np.uint8
+    assert frame.mean() > 20, "highway-env renders black frames when drawing is disabled"
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 3, "road, markings and cars give several colours"
+
+
+def test_same_seed_same_frames(backend):
+    backend.reset(5)
+    first = [backend.camera()] + [(backend.step(0.0, 0.0), backend.camera())[1] for _ in range(3)]
+    backend.reset(5)
+    second = [backend.camera()] + [(backend.step(0.0, 0.0), backend.camera())[1] for _ in range(3)]
+    assert all(np.array_equal(a, b) for a, b in zip(first, second))
+
+
+def test_steering_left_moves_left_in_rep103(backend):
+    start = backend.reset(1)
+    state = start
+    for _ in range(3):
+        state = backend.step(0.0, 0.05)
+    assert state.y > start.y and state.yaw > 0 and state.yaw_rate > 0
+    assert state.progress > 0 and state.lane_offset != 0
+
+
+def test_time_limit_truncates_at_exactly_episode_steps(backend):
+    backend.reset(2)
+    flags = [backend.step(0.0, 0.0) for _ in range(12)]
+    assert not any(s.truncated or s.terminated for s in flags[:-1])
+    assert flags[-1].truncated and not flags[-1].terminated
+
+
+def test_status_message_carries_every_contract_key(backend):
+    state = backend.reset(0)
+    msg = messages.status_msg(state, messages.stamp_of(3, 0.2), 4, 3, backend.name, "default", 0.2)
+    values = {kv.key: kv.value for kv in msg.status[0].values}
+    for key in ("episode", "step", "reward", "terminated", "truncated", "collision_impulse", "lane_offset",
+                "heading_error", "progress", "backend", "condition"):
+        assert key in values
+    assert values["episode"] == "4" and values["terminated"] == "false"
+    assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 600_000_000
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("scenario", "monaco-v0", "unknown scenario 'monaco-v0'"),
+    ("image_width", 4, "image width 4 is impossible"),
+    ("image_height", 100000, "image height 100000 is impossible"),
+    ("policy_hz", 0.0, "policy_hz must be positive"),
+    ("backend", "carla", "unknown backend 'carla'"),
+])
+def test_bad_configuration_is_a_clear_error(field, value, message):
+    with pytest.raises(ConfigError, match=message):
+        BridgeConfig(**{field: value}).validate()
+
+
+def test_cli_reports_bad_configuration_in_one_line_and_exit_2():
+    proc = subprocess.run([str(BRIDGE_BIN), "--image-size", "64by64"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "sim-bridge: error: --image-size '64by64' must look like 64x64"
+    proc = subprocess.run([str(BRIDGE_BIN), "--scenario", "nope"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "available: highway-v0, highway-fast-v0, merge-v0" in proc.stderr
+
+
+def test_lockstep_without_a_node_fails_clearly(tmp_path):
+    env = dict(os.environ, ROS_DOMAIN_ID="199")
+    proc = subprocess.run([str(BRIDGE_BIN), "--wait-for-node", "1"], capture_output=True, text=True, timeout=60,
+                          env=env)
+    assert proc.returncode == 3
+    assert "is `sf-rssm drive` running with the same ROS_DOMAIN_ID?" in proc.stderr
+
+
+def test_highway_v0_runs_too():
+    b = make_backend(BridgeConfig(scenario="highway-v0", image_width=96, image_height=48).validate())
+    try:
+        b.reset(0)
+        assert b.action_repeat == 3
+        assert b.camera().shape == (48, 96, 3)
+        assert b.step(1.0, 0.0).speed > 0
+    finally:
+        b.close()
