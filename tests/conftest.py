@@ -13,6 +13,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 NODE_BIN = ROOT / "target" / "release" / "sf-rssm"
 BRIDGE_BIN = Path(sys.executable).parent / "sim-bridge"
+# One machine: loopback only, as a single-host sim setup should run (and about four times cheaper per publish).
+# Set here so the in-process rclpy peers and every child process agree.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 # Each test gets its own DDS domain, so tests that run side by side never drive each other's car.
 _domains = itertools.count(int(os.environ.get("SF_RSSM_TEST_DOMAIN_BASE", "100")) + os.getpid() % 50)
 

@@ -95,10 +95,13 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<()> {
             };
             let s = drive(options, stop)?;
             let ended: Vec<_> = s.episodes.iter().filter(|e| e.terminated || e.truncated).collect();
-            let mean_length = ended.iter().map(|e| e.steps as f64).sum::<f64>() / ended.len().max(1) as f64;
             let crashes = ended.iter().filter(|e| e.terminated).count();
+            let mean_length = match ended.len() {
+                0 => "-".to_string(),
+                n => format!("{:.1}", ended.iter().map(|e| e.steps as f64).sum::<f64>() / n as f64),
+            };
             println!(
-                "sf-rssm drive: {} steps, {} commands, {} episodes ended ({crashes} terminated, mean length {mean_length:.1}), \
+                "sf-rssm drive: {} steps, {} commands, {} episodes ended ({crashes} terminated, mean length {mean_length}), \
                  control latency p50 {:.3} ms p99 {:.3} ms, {} inputs rejected, {} partial steps dropped",
                 s.steps,
                 s.commands,

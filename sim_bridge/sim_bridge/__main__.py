@@ -1,48 +1,70 @@
 """`python -m sim_bridge`: runs a simulator backend behind the sf-rssm ROS 2 contract."""
 import argparse
 import sys
+from pathlib import Path
+
+import yaml
 
 from .config import BridgeConfig, ConfigError
 
 
 def parse_args(argv):
-    defaults = BridgeConfig()
-    p = argparse.ArgumentParser(prog="sim-bridge", description=__doc__,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--backend", default=defaults.backend, help="simulator: highway")
-    p.add_argument("--scenario", default=defaults.scenario, help="highway-v0, highway-fast-v0 or merge-v0")
-    p.add_argument("--seed", type=int, default=defaults.seed, help="seed of episode 0; episode i uses seed + i")
-    p.add_argument("--episode-steps", type=int, default=defaults.episode_steps, help="time limit in ticks")
-    p.add_argument("--density", type=float, default=defaults.density, help="traffic density")
-    p.add_argument("--vehicles", type=int, default=defaults.vehicles, help="number of other vehicles")
-    p.add_argument("--policy-hz", type=float, default=defaults.policy_hz, help="ticks per sim second")
-    p.add_argument("--image-size", default=f"{defaults.image_width}x{defaults.image_height}",
-                   help="camera WIDTHxHEIGHT in pixels")
-    p.add_argument("--pixels-per-metre", type=float, default=defaults.pixels_per_metre, help="camera zoom")
-    p.add_argument("--role", default=defaults.role, help="topic namespace of the ego")
+    d = BridgeConfig()
+    p = argparse.ArgumentParser(prog="sim-bridge", description=__doc__, argument_default=argparse.SUPPRESS,
+                                epilog="Values come from the built-in defaults, then --config, then the flags.")
+    p.add_argument("--config", help="YAML file of bridge settings (configs/bridge/*.yaml)")
+    p.add_argument("--backend", help=f"simulator: highway (default {d.backend})")
+    p.add_argument("--scenario", help=f"highway-v0, highway-fast-v0 or merge-v0 (default {d.scenario})")
+    p.add_argument("--seed", type=int, help=f"seed of episode 0; episode i uses seed + i (default {d.seed})")
+    p.add_argument("--episode-steps", type=int, help=f"time limit in ticks (default {d.episode_steps})")
+    p.add_argument("--density", type=float, help=f"traffic density (default {d.density})")
+    p.add_argument("--vehicles", type=int, help=f"number of other vehicles (default {d.vehicles})")
+    p.add_argument("--policy-hz", type=float, help=f"ticks per sim second (default {d.policy_hz})")
+    p.add_argument("--image-size", help=f"camera WIDTHxHEIGHT (default {d.image_width}x{d.image_height})")
+    p.add_argument("--pixels-per-metre", type=float, help=f"camera zoom (default {d.pixels_per_metre})")
+    p.add_argument("--role", help=f"topic namespace of the ego (default {d.role})")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
-                      help="advance only when the command for the current tick arrives")
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true",
+                      help="advance only when the command for the current tick arrives (the default)")
     mode.add_argument("--free-running", dest="lockstep", action="store_false",
                       help="tick at policy-hz x realtime-factor in wall time with the latest command")
-    p.add_argument("--command-timeout", type=float, default=defaults.command_timeout_s, dest="command_timeout_s",
-                   help="seconds to wait for a command before braking")
-    p.add_argument("--realtime-factor", type=float, default=defaults.realtime_factor)
-    p.add_argument("--max-steps", type=int, default=defaults.max_steps, help="stop after this many ticks (0: never)")
-    p.add_argument("--max-episodes", type=int, default=defaults.max_episodes, help="stop after this many episodes")
-    p.add_argument("--wait-for-node", type=float, default=defaults.wait_for_node_s, dest="wait_for_node_s",
-                   help="lockstep: seconds to wait for the node to appear")
-    p.add_argument("--summary", default="", help="write a JSON summary of the run here")
+    p.add_argument("--command-timeout", type=float, dest="command_timeout_s",
+                   help=f"seconds to wait for a command before braking (default {d.command_timeout_s})")
+    p.add_argument("--realtime-factor", type=float, help=f"free-running speed-up (default {d.realtime_factor})")
+    p.add_argument("--max-steps", type=int, help="stop after this many ticks (default 0: never)")
+    p.add_argument("--max-episodes", type=int, help="stop after this many episodes (default 0: never)")
+    p.add_argument("--wait-for-node", type=float, dest="wait_for_node_s",
+                   help=f"lockstep: seconds to wait for the node to appear (default {d.wait_for_node_s:.0f})")
+    p.add_argument("--summary", help="write a JSON summary of the run here")
+    p.add_argument("--controls-log", help="write the applied 'accel steer' of every tick here")
     return p.parse_args(argv)
 
 
-def config_from_args(args):
+def load_yaml(path):
     try:
-        width, height = (int(v) for v in args.image_size.lower().split("x"))
-    except ValueError:
-        raise ConfigError(f"--image-size {args.image_size!r} must look like 64x64") from None
-    values = {k: v for k, v in vars(args).items() if k in BridgeConfig.field_names()}
-    return BridgeConfig(image_width=width, image_height=height, **values).validate()
+        values = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise ConfigError(f"cannot read config {path}: {e}") from None
+    if not isinstance(values, dict):
+        raise ConfigError(f"config {path} must be a mapping of setting: value")
+    unknown = sorted(set(values) - set(BridgeConfig.field_names()))
+    if unknown:
+        raise ConfigError(f"config {path}: unknown settings {', '.join(unknown)}; known: "
+                          f"{', '.join(BridgeConfig.field_names())}")
+    return values
+
+
+def config_from_args(args):
+    given = vars(args)
+    values = load_yaml(given.pop("config")) if "config" in given else {}
+    if "image_size" in given:
+        text = given.pop("image_size")
+        try:
+            values["image_width"], values["image_height"] = (int(v) for v in text.lower().split("x"))
+        except ValueError:
+            raise ConfigError(f"--image-size {text!r} must look like 64x64") from None
+    values.update(given)
+    return BridgeConfig(**values).validate()
 
 
 def main(argv=None):

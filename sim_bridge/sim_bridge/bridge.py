@@ -51,6 +51,8 @@ class RunStats:
     wait_s: float = 0.0
     wall_s: float = 0.0
     episodes: list = field(default_factory=list)
+    # The (accel, steer) applied at each non-final tick, kept only for --controls-log (replay without ROS).
+    controls: list = field(default_factory=list)
 
 
 class Bridge(Node):
@@ -161,6 +163,8 @@ class Bridge(Node):
                 if command is None:
                     speed_cmd = -float("inf")  # command_to_controls turns non-finite input into the safe brake
                 accel, steer = command_to_controls(speed_cmd, yaw_rate_cmd, state.speed, backend.dt)
+                if cfg.controls_log:
+                    stats.controls.append((accel, steer))
                 t0 = time.monotonic()
                 state = backend.step(accel, steer)
                 stats.sim_s += time.monotonic() - t0
@@ -217,6 +221,9 @@ def run_bridge(config, backend):
         if config.summary:
             with open(config.summary, "w") as f:
                 json.dump(summary, f, indent=1)
+        if config.controls_log:
+            with open(config.controls_log, "w") as f:
+                f.writelines(f"{accel!r} {steer!r}\n" for accel, steer in bridge.stats.controls)
         log.info(f"{summary['ticks']} ticks, {len(summary['episodes'])} episodes, {summary['timeouts']} timeouts, "
                  f"{summary['steps_per_s']:.1f} steps/s")
         return summary

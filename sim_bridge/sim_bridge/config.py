@@ -34,6 +34,8 @@ class BridgeConfig:
     max_episodes: int = 0
     wait_for_node_s: float = 30.0
     summary: str = ""
+    # Write the applied "accel steer" of every tick here (benchmarks replay it without ROS).
+    controls_log: str = ""
     extra: dict = field(default_factory=dict)
 
     def validate(self):

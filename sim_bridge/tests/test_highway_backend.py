@@ -100,3 +100,14 @@ def test_highway_v0_runs_too():
         assert b.step(1.0, 0.0).speed > 0
     finally:
         b.close()
+
+
+def test_yaml_config_is_layered_under_the_flags(tmp_path):
+    from sim_bridge.__main__ import config_from_args, parse_args
+    root = Path(__file__).resolve().parents[2]
+    cfg = config_from_args(parse_args(["--config", str(root / "configs/bridge/highway.yaml"), "--seed", "9"]))
+    assert (cfg.scenario, cfg.vehicles, cfg.seed) == ("highway-v0", 50, 9)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("scenario: highway-v0\nlanes: 7\n")
+    with pytest.raises(ConfigError, match="unknown settings lanes"):
+        config_from_args(parse_args(["--config", str(bad)]))

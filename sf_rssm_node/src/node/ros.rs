@@ -1,5 +1,8 @@
 //! Context, node and typed topic creation on ros2-client, honouring `ROS_DOMAIN_ID`.
+use std::net::{IpAddr, Ipv4Addr};
+
 use anyhow::{anyhow, bail, Context as _, Result};
+use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use msgs::RosMessage;
 use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
     Subscription};
@@ -16,10 +19,27 @@ pub fn domain_id() -> Result<u16> {
     }
 }
 
+/// True when the user limited ROS 2 to this host, the way rclcpp and rclpy read it: Kilted's
+/// `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` or the older `ROS_LOCALHOST_ONLY=1`.
+pub fn localhost_only() -> bool {
+    let range = std::env::var("ROS_AUTOMATIC_DISCOVERY_RANGE").unwrap_or_default();
+    let legacy = std::env::var("ROS_LOCALHOST_ONLY").unwrap_or_default();
+    range.trim().eq_ignore_ascii_case("localhost") || legacy.trim() == "1"
+}
+
 pub fn create_node(name: &str) -> Result<Node> {
     let domain = domain_id()?;
-    let context = Context::with_options(ContextOptions::new().domain_id(domain))
-        .map_err(|e| anyhow!("cannot start DDS on domain {domain}: {e}"))?;
+    let context = if localhost_only() {
+        // Advertising only the loopback locator also saves Fast DDS peers one send per sample per interface.
+        let participant = DomainParticipantBuilder::new(domain)
+            .with_only_networks([IpAddr::from(Ipv4Addr::LOCALHOST)])
+            .build()
+            .map_err(|e| anyhow!("cannot start DDS on domain {domain} (localhost only): {e}"))?;
+        Context::from_domain_participant(participant)
+    } else {
+        Context::with_options(ContextOptions::new().domain_id(domain))
+    }
+    .map_err(|e| anyhow!("cannot start DDS on domain {domain}: {e}"))?;
     context
         .new_node(NodeName::new("/", name).context("node name")?, NodeOptions::new().enable_rosout(false))
         .map_err(|e| anyhow!("cannot create node {name}: {e:?}"))

@@ -1,0 +1,37 @@
+"""Writes one benchmark's section of BENCHMARKS.md, between markers, so reruns replace their own results."""
+import platform
+import re
+import subprocess
+from datetime import datetime, timezone
+from pathlib import Path
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
+HEADER = "# Benchmarks\n\nEach section is written by the command it names; rerun it to refresh the numbers.\n"
+
+
+def machine():
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip()
+    return f"{cpu}, {cores} cores, {platform.system()} {platform.machine()}"
+
+
+def write_section(name, command, body, figures):
+    """Replaces section `name`; `figures` become `figure NAME = VALUE` lines a script can read."""
+    stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [f"<!-- {name}:start -->", f"## {name}", "", f"Command: `{command}`  ", f"Machine: {machine()}; {stamp}.", "",
+             body.rstrip(), ""]
+    lines += [f"figure {k} = {v}" for k, v in figures.items()]
+    lines += [f"<!-- {name}:end -->"]
+    section = "\n".join(lines)
+    text = BENCHMARKS.read_text() if BENCHMARKS.exists() else HEADER
+    pattern = re.compile(rf"<!-- {re.escape(name)}:start -->.*?<!-- {re.escape(name)}:end -->", re.S)
+    text = pattern.sub(lambda _: section, text) if pattern.search(text) else text.rstrip() + "\n\n" + section + "\n"
+    BENCHMARKS.write_text(text)
+    print(section)
