@@ -34,11 +34,11 @@ pub struct EchoOptions {
 /// Echoes until `count` messages, a timeout or `stop`; returns the number printed.
 pub fn echo(options: &EchoOptions, stop: &AtomicBool, out: &mut dyn Write) -> Result<u64> {
     let topics = Topics::for_role(&options.role);
-    let Some((_, type_name)) = topics.all().into_iter().find(|(name, _)| *name == options.topic) else {
-        let known: Vec<String> = topics.all().iter().map(|(n, t)| format!("{n} ({t})")).collect();
+    let Some(spec) = topics.find(&options.topic) else {
+        let known: Vec<String> = topics.all().iter().map(|t| format!("{} ({})", t.name, t.type_name)).collect();
         bail!("{} is not a contract topic; known topics: {}", options.topic, known.join(", "));
     };
-    match type_name {
+    match spec.type_name {
         Clock::TYPE_NAME => echo_typed::<Clock>(options, stop, out),
         Image::TYPE_NAME => echo_typed::<Image>(options, stop, out),
         Odometry::TYPE_NAME => echo_typed::<Odometry>(options, stop, out),
