@@ -4,6 +4,7 @@
 //! decision makers that turn one assembled step into an action; `vehicle` the mapping from the normalised
 //! action to the contract's drive command.
 
+pub mod data;
 pub mod node;
 pub mod observation;
 pub mod policy;

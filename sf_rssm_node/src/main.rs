@@ -7,7 +7,8 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
-use sf_rssm_node::node::drive::{drive, DriveOptions};
+use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
+use sf_rssm_node::node::drive::{drive, DriveOptions, RecordSettings};
 use sf_rssm_node::node::echo::{echo, EchoOptions};
 use sf_rssm_node::policy::PolicyKind;
 
@@ -45,7 +46,22 @@ enum Command {
         /// Write a JSON summary of the run here on exit.
         #[arg(long)]
         summary: Option<PathBuf>,
+        /// Record every subscribed and published topic to rosbag2-compatible MCAP files in this folder.
+        #[arg(long, value_name = "DIR")]
+        record: Option<PathBuf>,
+        /// Start a new bag file past this size (0: never).
+        #[arg(long, default_value_t = 1024)]
+        split_size_mb: u64,
+        /// Start a new bag file after this many minutes (0: never).
+        #[arg(long, default_value_t = 0.0)]
+        split_minutes: f64,
+        /// Seconds between chunk flushes: at most this much is lost if the node is killed.
+        #[arg(long, default_value_t = 1.0)]
+        flush_interval: f64,
     },
+    /// Inspect, validate, repair and export recorded bags.
+    #[command(subcommand)]
+    Bag(BagCommand),
     /// Print each message of a contract topic, like `ros2 topic echo`.
     Echo {
         topic: String,
@@ -60,6 +76,38 @@ enum Command {
         /// Fail when nothing arrives for this many seconds.
         #[arg(long)]
         timeout: Option<f64>,
+    },
+}
+
+#[derive(Subcommand)]
+enum BagCommand {
+    /// Topics, types, counts, duration, episodes and steps of each bag.
+    Info {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[arg(long, default_value = "ego")]
+        role: String,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Validate each bag against MCAP and the contract; exit 1 on any problem, one line each.
+    Check {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[arg(long, default_value = "ego")]
+        role: String,
+    },
+    /// Rewrite a bag that was cut off mid-write into a whole one holding every complete chunk.
+    Recover { input: PathBuf, output: PathBuf },
+    /// Export the aligned steps of bags (files or folders) as NumPy .npy arrays.
+    Export {
+        #[arg(required = true)]
+        bags: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "ego")]
+        role: String,
     },
 }
 
@@ -80,8 +128,34 @@ fn seconds(value: f64, flag: &str) -> Result<Duration> {
 
 fn run(cli: Cli, stop: &AtomicBool) -> Result<()> {
     match cli.command {
-        Command::Drive { policy, role, seed, image_size, max_steps, stale_after, progress_every, summary } => {
+        Command::Drive {
+            policy,
+            role,
+            seed,
+            image_size,
+            max_steps,
+            stale_after,
+            progress_every,
+            summary,
+            record,
+            split_size_mb,
+            split_minutes,
+            flush_interval,
+        } => {
             let (image_width, image_height) = parse_size(&image_size)?;
+            let record = match record {
+                None => None,
+                Some(dir) => Some(RecordSettings {
+                    dir,
+                    split_bytes: split_size_mb.saturating_mul(1 << 20),
+                    split_duration: if split_minutes == 0.0 {
+                        Duration::ZERO
+                    } else {
+                        seconds(split_minutes * 60.0, "--split-minutes")?
+                    },
+                    flush_interval: seconds(flush_interval, "--flush-interval")?,
+                }),
+            };
             let options = DriveOptions {
                 role,
                 policy,
@@ -92,6 +166,7 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<()> {
                 stale_after: seconds(stale_after, "--stale-after")?,
                 summary,
                 progress_every: seconds(progress_every, "--progress-every")?,
+                record,
             };
             let s = drive(options, stop)?;
             let ended: Vec<_> = s.episodes.iter().filter(|e| e.terminated || e.truncated).collect();
@@ -112,10 +187,74 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<()> {
                 s.partial_steps_dropped
             );
         }
+        Command::Bag(command) => return bag_command(command),
         Command::Echo { topic, role, count, array_limit, timeout } => {
             let timeout = timeout.map(|t| seconds(t, "--timeout")).transpose()?;
             let options = EchoOptions { topic, role, count, array_limit, timeout };
             echo(&options, stop, &mut std::io::stdout().lock())?;
+        }
+    }
+    Ok(())
+}
+
+fn bag_command(command: BagCommand) -> Result<()> {
+    match command {
+        BagCommand::Info { files, role, json } => {
+            let mut failed = 0;
+            for file in &files {
+                match inspect::info(file, &role) {
+                    Ok(info) if json => println!("{}", serde_json::to_string_pretty(&info)?),
+                    Ok(info) => print!("{}", inspect::format_info(&info)),
+                    Err(e) => {
+                        eprintln!("sf-rssm: error: {e}");
+                        failed += 1;
+                    }
+                }
+            }
+            if failed > 0 {
+                bail!("{failed} of {} bags could not be read", files.len());
+            }
+        }
+        BagCommand::Check { files, role } => {
+            let mut problems = 0;
+            for file in &files {
+                let found = inspect::check(file, &role);
+                if found.is_empty() {
+                    println!("ok {}", file.display());
+                }
+                for line in &found {
+                    eprintln!("{line}");
+                }
+                problems += found.len();
+            }
+            if problems > 0 {
+                bail!("{problems} problems in {} bags", files.len());
+            }
+        }
+        BagCommand::Recover { input, output } => {
+            let report = recover::recover(&input, &output)?;
+            let how = match (&report.stopped, report.input_complete) {
+                (_, true) => "the input was complete".to_string(),
+                (Some(why), false) => format!("the input was cut off ({why}); its last partial chunk is lost"),
+                (None, false) => "the input was cut off at a record boundary; nothing was lost".to_string(),
+            };
+            println!(
+                "recovered {} messages on {} channels into {}: {how}",
+                report.messages,
+                report.channels,
+                output.display()
+            );
+        }
+        BagCommand::Export { bags, out, role } => {
+            let dataset = Dataset::load(&bags, &role, None)?;
+            sf_rssm_node::data::npy::export(&dataset, &out)?;
+            println!(
+                "exported {} steps in {} episodes ({} dropped with missing parts) to {}",
+                dataset.len(),
+                dataset.stats.episodes,
+                dataset.stats.align.dropped_steps,
+                out.display()
+            );
         }
     }
     Ok(())

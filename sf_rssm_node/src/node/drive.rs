@@ -11,18 +11,20 @@ use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context as _, Result};
 use msgs::builtin_interfaces::Time;
-use msgs::diagnostic_msgs::DiagnosticArray;
+use msgs::diagnostic_msgs::{DiagnosticArray, KeyValue};
 use msgs::geometry_msgs::{Twist, TwistStamped, Vector3};
 use msgs::nav_msgs::Odometry;
 use msgs::rosgraph_msgs::Clock;
 use msgs::sensor_msgs::{Image, Joy};
 use msgs::std_msgs::Header;
+use msgs::RosMessage;
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
 use ros2_client::{MessageInfo, Publisher, Subscription};
 use serde::Serialize;
 
 use super::assembler::{Assembled, Part, StepAssembler};
 use super::diagnostics::{EpisodeSummary, LatencySummary, NodeStats};
+use super::recorder::{Recorder, RecorderOptions};
 use super::ros;
 use super::topics::{Topics, CONTRACT_QOS, LISTEN_ANY_QOS};
 use super::watchdog::{Watchdog, WatchdogState};
@@ -53,6 +55,16 @@ pub struct DriveOptions {
     pub stale_after: Duration,
     pub summary: Option<PathBuf>,
     pub progress_every: Duration,
+    /// Record every topic to MCAP files in this folder.
+    pub record: Option<RecordSettings>,
+}
+
+#[derive(Debug, Clone)]
+pub struct RecordSettings {
+    pub dir: PathBuf,
+    pub split_bytes: u64,
+    pub split_duration: Duration,
+    pub flush_interval: Duration,
 }
 
 #[derive(Debug, Serialize)]
@@ -69,6 +81,10 @@ pub struct DriveSummary {
     pub latency: LatencySummary,
     pub episodes: Vec<EpisodeSummary>,
     pub wall_s: f64,
+    pub recorded_messages: u64,
+    pub record_dropped: u64,
+    pub record_errors: u64,
+    pub bags: Vec<PathBuf>,
 }
 
 struct Inputs {
@@ -94,6 +110,8 @@ struct Driver {
     stats: NodeStats,
     clock: Time,
     frame_id: String,
+    topics: Topics,
+    recorder: Option<Recorder>,
 }
 
 pub fn drive(options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
@@ -116,8 +134,33 @@ pub fn drive(options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
     poll.registry().register(&mut inputs.odometry, ODOMETRY, Interest::READABLE)?;
     poll.registry().register(&mut inputs.status, STATUS, Interest::READABLE)?;
 
+    let policy = make_policy(options.policy, options.seed);
+    let recorder = match &options.record {
+        None => None,
+        Some(settings) => {
+            let metadata = BTreeMap::from([
+                ("sf_rssm_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+                ("policy".to_string(), policy.name().to_string()),
+                ("checkpoint".to_string(), "none".to_string()),
+                ("role".to_string(), options.role.clone()),
+                ("ros_domain_id".to_string(), ros::domain_id()?.to_string()),
+            ]);
+            let recorder = Recorder::start(RecorderOptions {
+                dir: settings.dir.clone(),
+                topics: topics.all(),
+                split_bytes: settings.split_bytes,
+                split_duration: settings.split_duration,
+                flush_interval: settings.flush_interval,
+                metadata,
+            })?;
+            eprintln!("[sf-rssm] recording every topic to {}", settings.dir.display());
+            Some(recorder)
+        }
+    };
     let mut driver = Driver {
-        policy: make_policy(options.policy, options.seed),
+        policy,
+        topics: topics.clone(),
+        recorder,
         limits: VehicleLimits::default(),
         assembler: StepAssembler::default(),
         watchdog: Watchdog::new(options.stale_after),
@@ -172,7 +215,16 @@ impl Driver {
                     rejected > rejected_at_last_diagnostics,
                 );
                 rejected_at_last_diagnostics = rejected;
-                self.publish(&outputs.diagnostics, msg);
+                let mut msg = msg;
+                if let Some(recorder) = &self.recorder {
+                    let values = &mut msg.status[0].values;
+                    for (key, counter) in [("record_written", &recorder.stats.written), ("record_dropped", &recorder.stats.dropped),
+                        ("record_errors", &recorder.stats.errors), ("record_files", &recorder.stats.files)] {
+                        values.push(KeyValue { key: key.into(), value: counter.load(Ordering::Relaxed).to_string() });
+                    }
+                }
+                let topic = self.topics.diagnostics.clone();
+                self.emit(&outputs.diagnostics, &topic, self.clock, msg);
                 next_diagnostics = now + Duration::from_secs(1);
             }
             if now >= next_progress {
@@ -180,7 +232,14 @@ impl Driver {
                 next_progress = now + self.options.progress_every;
             }
         }
-        let summary = self.summary(started.elapsed());
+        let mut summary = self.summary(started.elapsed());
+        if let Some(recorder) = self.recorder.take() {
+            let stats = recorder.stats.clone();
+            summary.bags = recorder.finish()?;
+            summary.recorded_messages = stats.written.load(Ordering::Relaxed);
+            summary.record_dropped = stats.dropped.load(Ordering::Relaxed);
+            summary.record_errors = stats.errors.load(Ordering::Relaxed);
+        }
         if let Some(path) = &self.options.summary {
             std::fs::write(path, serde_json::to_string_pretty(&summary)?)
                 .with_context(|| format!("writing the summary to {}", path.display()))?;
@@ -193,7 +252,8 @@ impl Driver {
     }
 
     fn drain_inputs(&mut self, inputs: &Inputs, outputs: &Outputs) {
-        for (clock, _) in take_all(&inputs.clock, &mut self.stats) {
+        for (clock, received) in take_all(&inputs.clock, &mut self.stats) {
+            self.record(&self.topics.clock, received, clock.clock, &clock);
             if clock.clock.nanos() + CLOCK_RESET_NS < self.clock.nanos() {
                 eprintln!("[sf-rssm] /clock went back from {:?} to {:?}: simulator restarted", self.clock, clock.clock);
                 self.assembler.clear();
@@ -205,12 +265,15 @@ impl Driver {
         let mut parts = Vec::new();
         for (image, received) in take_all(&inputs.camera, &mut self.stats) {
             let stamp = image.header.stamp;
+            self.record(&self.topics.camera, received, stamp, &image);
             parts.push((stamp, validate_image(image, w, h).map(Part::Camera), received));
         }
         for (odom, received) in take_all(&inputs.odometry, &mut self.stats) {
+            self.record(&self.topics.odometry, received, odom.header.stamp, &odom);
             parts.push((odom.header.stamp, validate_odometry(&odom).map(Part::Odometry), received));
         }
         for (status, received) in take_all(&inputs.status, &mut self.stats) {
+            self.record(&self.topics.sim_status, received, status.header.stamp, &status);
             parts.push((status.header.stamp, validate_status(&status).map(Part::Status), received));
         }
         for (stamp, part, received) in parts {
@@ -275,11 +338,13 @@ impl Driver {
             linear: Vector3 { x: command.speed, ..Default::default() },
             angular: Vector3 { z: command.yaw_rate, ..Default::default() },
         };
-        if self.publish(&outputs.cmd_vel, TwistStamped { header: header.clone(), twist }) {
+        let topic = self.topics.cmd_vel.clone();
+        if self.emit(&outputs.cmd_vel, &topic, stamp, TwistStamped { header: header.clone(), twist }) {
             self.stats.commands += 1;
         }
         if let Some(action) = action {
-            self.publish(&outputs.action, Joy { header, axes: action.axes().to_vec(), buttons: vec![] });
+            let topic = self.topics.action.clone();
+            self.emit(&outputs.action, &topic, stamp, Joy { header, axes: action.axes().to_vec(), buttons: vec![] });
         }
     }
 
@@ -288,8 +353,16 @@ impl Driver {
         self.stats.stop_commands += 1;
     }
 
-    /// Publishes, counting a failure instead of giving up: a stalled subscriber must not stop the node.
-    fn publish<M: serde::Serialize>(&mut self, publisher: &Publisher<M>, msg: M) -> bool {
+    /// Hands a received message to the recorder, if recording.
+    fn record<M: RosMessage + Clone + Send + 'static>(&self, topic: &str, received: SystemTime, stamp: Time, msg: &M) {
+        if let Some(recorder) = &self.recorder {
+            recorder.record(topic, received, stamp.nanos(), msg.clone());
+        }
+    }
+
+    /// Records and publishes, counting a failure instead of giving up: a stalled subscriber must not stop the node.
+    fn emit<M: RosMessage + Clone + Send + 'static>(&mut self, publisher: &Publisher<M>, topic: &str, stamp: Time, msg: M) -> bool {
+        self.record(topic, SystemTime::now(), stamp, &msg);
         match publisher.publish(msg) {
             Ok(()) => true,
             Err(e) => {
@@ -329,6 +402,10 @@ impl Driver {
             latency: self.stats.latency(),
             episodes: self.stats.episodes.clone(),
             wall_s: wall.as_secs_f64(),
+            recorded_messages: 0,
+            record_dropped: 0,
+            record_errors: 0,
+            bags: Vec::new(),
         }
     }
 }

@@ -3,6 +3,7 @@ pub mod assembler;
 pub mod diagnostics;
 pub mod drive;
 pub mod echo;
+pub mod recorder;
 pub mod ros;
 pub mod topics;
 pub mod watchdog;

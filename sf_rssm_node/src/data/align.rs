@@ -1,0 +1,214 @@
+//! Aligning a bag's messages into training steps (sans-io).
+//!
+//! A step is the camera, odometry and `/sim/status` the bridge stamped t, and the `/sf_rssm/action` the node
+//! stamped t in answer: DreamerV3's layout, where step t holds o_t, the action a_t chosen at o_t, and the
+//! reward r_t received on arriving at o_t. A stamp missing any part is dropped and counted, never filled in.
+//! Parts may arrive out of order within a window of [`WINDOW`] stamps; steps come out in stamp order.
+use std::collections::BTreeMap;
+
+use crate::observation::{validate_odometry, validate_status, CameraFrame, EgoOdometry, Reject, SimStatus};
+use msgs::diagnostic_msgs::DiagnosticArray;
+use msgs::nav_msgs::Odometry;
+use msgs::sensor_msgs::{Image, Joy};
+
+/// Open stamps kept while waiting for their parts.
+pub const WINDOW: usize = 32;
+
+/// One complete, validated step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AlignedStep {
+    pub stamp_ns: i64,
+    pub camera: CameraFrame,
+    pub odometry: EgoOdometry,
+    pub status: SimStatus,
+    pub action: [f32; 2],
+}
+
+#[derive(Debug, Default, Clone)]
+struct Partial {
+    camera: Option<CameraFrame>,
+    odometry: Option<EgoOdometry>,
+    status: Option<SimStatus>,
+    action: Option<[f32; 2]>,
+}
+
+impl Partial {
+    fn complete(self, stamp_ns: i64) -> Result<AlignedStep, Partial> {
+        match self {
+            Partial { camera: Some(camera), odometry: Some(odometry), status: Some(status), action: Some(action) } => {
+                Ok(AlignedStep { stamp_ns, camera, odometry, status, action })
+            }
+            partial => Err(partial),
+        }
+    }
+
+    fn is_complete(&self) -> bool {
+        self.camera.is_some() && self.odometry.is_some() && self.status.is_some() && self.action.is_some()
+    }
+}
+
+/// Counts of what did not become a step.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct AlignStats {
+    pub steps: u64,
+    /// Stamps that had some parts but not all.
+    pub dropped_steps: u64,
+    /// Parts that failed validation (wrong image size, NaN, malformed status, bad action).
+    pub rejected_parts: u64,
+    /// Parts for a stamp already emitted or dropped.
+    pub late_parts: u64,
+}
+
+pub struct Aligner {
+    width: u32,
+    height: u32,
+    pending: BTreeMap<i64, Partial>,
+    /// Stamps up to this one are settled.
+    settled: Option<i64>,
+    pub stats: AlignStats,
+}
+
+impl Aligner {
+    /// An aligner that accepts camera frames of `width` x `height`; `None` takes the size of the first frame.
+    pub fn new(size: Option<(u32, u32)>) -> Self {
+        let (width, height) = size.unwrap_or((0, 0));
+        Aligner { width, height, pending: BTreeMap::new(), settled: None, stats: AlignStats::default() }
+    }
+
+    pub fn image_size(&self) -> Option<(u32, u32)> {
+        (self.width > 0).then_some((self.width, self.height))
+    }
+
+    pub fn camera(&mut self, image: Image, out: &mut Vec<AlignedStep>) {
+        if self.width == 0 && image.encoding == "rgb8" {
+            (self.width, self.height) = (image.width, image.height);
+        }
+        let stamp = image.header.stamp.nanos();
+        let part = crate::observation::validate_image(image, self.width, self.height);
+        self.add(stamp, part.map(|c| move |p: &mut Partial| p.camera = Some(c)), out);
+    }
+
+    pub fn odometry(&mut self, odometry: &Odometry, out: &mut Vec<AlignedStep>) {
+        let part = validate_odometry(odometry).map(|o| move |p: &mut Partial| p.odometry = Some(o));
+        self.add(odometry.header.stamp.nanos(), part, out);
+    }
+
+    pub fn status(&mut self, status: &DiagnosticArray, out: &mut Vec<AlignedStep>) {
+        let part = validate_status(status).map(|s| move |p: &mut Partial| p.status = Some(s));
+        self.add(status.header.stamp.nanos(), part, out);
+    }
+
+    pub fn action(&mut self, joy: &Joy, out: &mut Vec<AlignedStep>) {
+        let part = match joy.axes.as_slice() {
+            [steer, throttle] if steer.is_finite() && throttle.is_finite() => Ok([*steer, *throttle]),
+            _ => Err(Reject::StatusMalformed),
+        };
+        self.add(joy.header.stamp.nanos(), part.map(|a| move |p: &mut Partial| p.action = Some(a)), out);
+    }
+
+    fn add(&mut self, stamp: i64, part: Result<impl FnOnce(&mut Partial), Reject>, out: &mut Vec<AlignedStep>) {
+        let Ok(fill) = part else {
+            self.stats.rejected_parts += 1;
+            return;
+        };
+        if self.settled.is_some_and(|s| stamp <= s) {
+            self.stats.late_parts += 1;
+            return;
+        }
+        fill(self.pending.entry(stamp).or_default());
+        self.emit_ready(out);
+    }
+
+    /// Emits complete steps from the oldest end, and settles the oldest stamps beyond the window.
+    fn emit_ready(&mut self, out: &mut Vec<AlignedStep>) {
+        while let Some(entry) = self.pending.first_entry() {
+            if !(entry.get().is_complete() || self.pending.len() > WINDOW) {
+                break;
+            }
+            let (stamp, partial) = self.pending.pop_first().expect("non-empty");
+            self.settle(stamp, partial, out);
+        }
+    }
+
+    fn settle(&mut self, stamp: i64, partial: Partial, out: &mut Vec<AlignedStep>) {
+        self.settled = Some(stamp);
+        match partial.complete(stamp) {
+            Ok(step) => {
+                self.stats.steps += 1;
+                out.push(step);
+            }
+            Err(_) => self.stats.dropped_steps += 1,
+        }
+    }
+
+    /// Settles everything still open (end of input).
+    pub fn finish(&mut self, out: &mut Vec<AlignedStep>) {
+        while let Some((stamp, partial)) = self.pending.pop_first() {
+            self.settle(stamp, partial, out);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::observation::tests::{status_array, GOOD_STATUS};
+    use msgs::builtin_interfaces::Time;
+    use msgs::std_msgs::Header;
+
+    fn header(ns: i64) -> Header {
+        Header { stamp: Time::from_nanos(ns), frame_id: String::new() }
+    }
+
+    fn feed(a: &mut Aligner, ns: i64, parts: &str, out: &mut Vec<AlignedStep>) {
+        for p in parts.chars() {
+            match p {
+                'c' => a.camera(
+                    Image { header: header(ns), width: 2, height: 1, encoding: "rgb8".into(), step: 6, data: vec![ns as u8; 6], ..Default::default() },
+                    out,
+                ),
+                'o' => a.odometry(&Odometry { header: header(ns), ..Default::default() }, out),
+                's' => a.status(&DiagnosticArray { header: header(ns), ..status_array(GOOD_STATUS) }, out),
+                'a' => a.action(&Joy { header: header(ns), axes: vec![0.5, -0.5], buttons: vec![] }, out),
+                _ => unreachable!(),
+            }
+        }
+    }
+
+    #[test]
+    fn steps_come_out_in_stamp_order_and_incomplete_ones_are_counted() {
+        let mut a = Aligner::new(None);
+        let mut out = Vec::new();
+        feed(&mut a, 1, "soca", &mut out);
+        feed(&mut a, 2, "soc", &mut out); // the node never answered stamp 2
+        feed(&mut a, 3, "sca", &mut out);
+        feed(&mut a, 3, "o", &mut out);
+        assert_eq!(out.iter().map(|s| s.stamp_ns).collect::<Vec<_>>(), vec![1]);
+        a.finish(&mut out);
+        assert_eq!(out.iter().map(|s| s.stamp_ns).collect::<Vec<_>>(), vec![1, 3]);
+        assert_eq!(a.stats, AlignStats { steps: 2, dropped_steps: 1, rejected_parts: 0, late_parts: 0 });
+        assert_eq!(out[1].camera.rgb, vec![3; 6], "the camera of stamp 3, not of another stamp");
+        assert_eq!(out[0].action, [0.5, -0.5]);
+    }
+
+    #[test]
+    fn parts_out_of_order_within_the_window_still_align() {
+        let mut a = Aligner::new(None);
+        let mut out = Vec::new();
+        feed(&mut a, 10, "s", &mut out);
+        feed(&mut a, 20, "soca", &mut out);
+        feed(&mut a, 10, "oca", &mut out);
+        a.finish(&mut out);
+        assert_eq!(out.iter().map(|s| s.stamp_ns).collect::<Vec<_>>(), vec![10, 20]);
+    }
+
+    #[test]
+    fn a_frame_of_another_size_is_rejected_not_aligned() {
+        let mut a = Aligner::new(Some((4, 4)));
+        let mut out = Vec::new();
+        feed(&mut a, 1, "soca", &mut out);
+        a.finish(&mut out);
+        assert!(out.is_empty());
+        assert_eq!((a.stats.rejected_parts, a.stats.dropped_steps), (1, 1));
+    }
+}

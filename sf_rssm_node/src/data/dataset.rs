@@ -1,0 +1,247 @@
+//! Bags -> episodes of aligned steps in memory -> uniformly sampled training sequences.
+//!
+//! All steps of all episodes sit back to back in flat arrays, images as uint8 (`[n, h, w, 3]`), so memory stays
+//! near the raw pixel bytes. Episodes start where the status's episode number changes, its step counter does
+//! not advance, or a new bag file begins; `is_first` marks each start. `is_last` is set on a step whose status
+//! says terminated or truncated; `is_terminal` only on terminated (a time limit is not terminal).
+use std::path::PathBuf;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use msgs::contract::Topics;
+use rand::Rng;
+
+use super::align::{AlignStats, AlignedStep, Aligner};
+use super::bag::{bag_files, decode_any, Bag, BagError, Decoded};
+
+/// The status fields kept per step beside the training tensors.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct StepInfo {
+    pub stamp_ns: i64,
+    pub episode: u64,
+    pub step: u64,
+    pub speed: f32,
+    pub lane_offset: f32,
+    pub heading_error: f32,
+    pub progress: f32,
+    pub collision_impulse: f32,
+}
+
+#[derive(Debug, Default, Clone, Copy, serde::Serialize)]
+pub struct LoadStats {
+    pub files: usize,
+    pub messages: u64,
+    pub undecodable: u64,
+    pub episodes: usize,
+    /// Episodes whose first step in the bags is not the bridge's step 0 (the recording began mid-episode).
+    pub partial_episodes: usize,
+    #[serde(flatten)]
+    pub align: AlignStats,
+}
+
+#[derive(Debug, Default)]
+pub struct Dataset {
+    pub height: u32,
+    pub width: u32,
+    /// `[n, height, width, 3]` uint8.
+    pub images: Vec<u8>,
+    pub actions: Vec<[f32; 2]>,
+    pub rewards: Vec<f32>,
+    pub is_first: Vec<bool>,
+    pub is_last: Vec<bool>,
+    pub is_terminal: Vec<bool>,
+    pub info: Vec<StepInfo>,
+    pub stats: LoadStats,
+    /// Set at a file boundary: the next step starts a new episode.
+    boundary: bool,
+}
+
+/// A batch of sequences, `[batch, length, ...]` row-major.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    pub batch: usize,
+    pub length: usize,
+    pub images: Vec<u8>,
+    pub actions: Vec<[f32; 2]>,
+    pub rewards: Vec<f32>,
+    pub is_first: Vec<bool>,
+    pub is_last: Vec<bool>,
+    pub is_terminal: Vec<bool>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error(transparent)]
+    Bag(#[from] BagError),
+    #[error("no .mcap files in {0}")]
+    NoFiles(String),
+    #[error("{have} steps in the bags, fewer than one sequence of {length}")]
+    TooShort { have: usize, length: usize },
+}
+
+impl Dataset {
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    pub fn frame_bytes(&self) -> usize {
+        self.height as usize * self.width as usize * 3
+    }
+
+    pub fn image(&self, i: usize) -> &[u8] {
+        let n = self.frame_bytes();
+        &self.images[i * n..(i + 1) * n]
+    }
+
+    /// Loads every bag in `paths` (files or directories), in file-name order.
+    pub fn load(paths: &[PathBuf], role: &str, image_size: Option<(u32, u32)>) -> Result<Dataset, DatasetError> {
+        let files = bag_files(paths)?;
+        if files.is_empty() {
+            let shown: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+            return Err(DatasetError::NoFiles(shown.join(", ")));
+        }
+        let topics = Topics::for_role(role);
+        let total: u64 = files.iter().map(|f| std::fs::metadata(f).map(|m| m.len()).unwrap_or(0)).sum();
+        let progress = ProgressBar::new(total).with_style(
+            ProgressStyle::with_template("loading bags {bar:30} {bytes}/{total_bytes} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        if total < 64 << 20 {
+            progress.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        let mut dataset = Dataset::default();
+        let mut size = image_size;
+        for file in &files {
+            let bag = Bag::open(file)?;
+            let mut aligner = Aligner::new(size);
+            let mut steps = Vec::new();
+            let mut since_update = 0u64;
+            for message in bag.messages()? {
+                let message = message?;
+                dataset.stats.messages += 1;
+                let topic = message.topic();
+                let wanted = topic == topics.camera
+                    || topic == topics.odometry
+                    || topic == topics.sim_status
+                    || topic == topics.action;
+                if !wanted {
+                    continue;
+                }
+                match decode_any(message.type_name(), &message.data) {
+                    Ok(Decoded::Image(image)) if topic == topics.camera => aligner.camera(image, &mut steps),
+                    Ok(Decoded::Odometry(odom)) if topic == topics.odometry => aligner.odometry(&odom, &mut steps),
+                    Ok(Decoded::Diagnostics(status)) if topic == topics.sim_status => aligner.status(&status, &mut steps),
+                    Ok(Decoded::Joy(joy)) if topic == topics.action => aligner.action(&joy, &mut steps),
+                    _ => dataset.stats.undecodable += 1,
+                }
+                since_update += message.data.len() as u64;
+                if since_update > 4 << 20 {
+                    progress.inc(since_update);
+                    since_update = 0;
+                    progress.set_message(format!("{} steps", dataset.len() + steps.len()));
+                }
+                if steps.len() >= 256 {
+                    dataset.append(&mut steps);
+                }
+            }
+            aligner.finish(&mut steps);
+            dataset.append(&mut steps);
+            dataset.boundary = true;
+            size = size.or(aligner.image_size());
+            let a = aligner.stats;
+            let s = &mut dataset.stats.align;
+            s.steps += a.steps;
+            s.dropped_steps += a.dropped_steps;
+            s.rejected_parts += a.rejected_parts;
+            s.late_parts += a.late_parts;
+            dataset.stats.files += 1;
+            progress.inc(since_update);
+        }
+        progress.finish_and_clear();
+        Ok(dataset)
+    }
+
+    /// Appends aligned steps, starting a new episode where the status says so.
+    pub fn append(&mut self, steps: &mut Vec<AlignedStep>) {
+        for step in steps.drain(..) {
+            if self.width == 0 {
+                (self.width, self.height) = (step.camera.width, step.camera.height);
+            }
+            let status = &step.status;
+            let new_episode = match self.info.last() {
+                None => true,
+                Some(prev) => {
+                    self.boundary || prev.episode != status.episode || status.step <= prev.step || self.is_last[self.len() - 1]
+                }
+            };
+            self.boundary = false;
+            if new_episode {
+                self.stats.episodes += 1;
+                if status.step != 0 {
+                    self.stats.partial_episodes += 1;
+                }
+            }
+            self.images.extend_from_slice(&step.camera.rgb);
+            self.actions.push(step.action);
+            self.rewards.push(status.reward as f32);
+            self.is_first.push(new_episode);
+            self.is_last.push(status.terminated || status.truncated);
+            self.is_terminal.push(status.terminated);
+            self.info.push(StepInfo {
+                stamp_ns: step.stamp_ns,
+                episode: status.episode,
+                step: status.step,
+                speed: step.odometry.speed as f32,
+                lane_offset: status.lane_offset as f32,
+                heading_error: status.heading_error as f32,
+                progress: status.progress as f32,
+                collision_impulse: status.collision_impulse as f32,
+            });
+        }
+    }
+
+    /// Index of the first step of each episode.
+    pub fn episode_starts(&self) -> Vec<usize> {
+        self.is_first.iter().enumerate().filter(|(_, first)| **first).map(|(i, _)| i).collect()
+    }
+
+    /// `batch` windows of `length` steps with uniformly random starts over all steps. A window may cross an
+    /// episode boundary (`is_first` marks it there, as in DreamerV3); its first step is always `is_first`, since
+    /// the model starts every window from its initial state.
+    pub fn sample(&self, batch: usize, length: usize, rng: &mut impl Rng) -> Result<Batch, DatasetError> {
+        if self.len() < length || length == 0 {
+            return Err(DatasetError::TooShort { have: self.len(), length });
+        }
+        let starts: Vec<usize> = (0..batch).map(|_| rng.random_range(0..=self.len() - length)).collect();
+        Ok(self.windows(&starts, length))
+    }
+
+    /// The windows starting at `starts`.
+    pub fn windows(&self, starts: &[usize], length: usize) -> Batch {
+        let n = self.frame_bytes();
+        let mut b = Batch {
+            batch: starts.len(),
+            length,
+            images: Vec::with_capacity(starts.len() * length * n),
+            actions: Vec::with_capacity(starts.len() * length),
+            rewards: Vec::with_capacity(starts.len() * length),
+            is_first: Vec::with_capacity(starts.len() * length),
+            is_last: Vec::with_capacity(starts.len() * length),
+            is_terminal: Vec::with_capacity(starts.len() * length),
+        };
+        for &start in starts {
+            let range = start..start + length;
+            b.images.extend_from_slice(&self.images[start * n..(start + length) * n]);
+            b.actions.extend_from_slice(&self.actions[range.clone()]);
+            b.rewards.extend_from_slice(&self.rewards[range.clone()]);
+            b.is_first.push(true);
+            b.is_first.extend_from_slice(&self.is_first[start + 1..start + length]);
+            b.is_last.extend_from_slice(&self.is_last[range.clone()]);
+            b.is_terminal.extend_from_slice(&self.is_terminal[range]);
+        }
+        b
+    }
+}

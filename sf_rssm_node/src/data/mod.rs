@@ -1,0 +1,11 @@
+//! Bags: rosbag2-compatible MCAP writing and reading, the bag tools, and bags -> aligned training steps.
+//!
+//! File reading lives in `bag` and `writer`; `align` and `dataset` turn decoded messages into episodes and
+//! sequences without touching files.
+pub mod align;
+pub mod bag;
+pub mod dataset;
+pub mod inspect;
+pub mod npy;
+pub mod recover;
+pub mod writer;

@@ -1,0 +1,227 @@
+//! Recording every subscribed and published topic to rosbag2-compatible MCAP, off the control path.
+//!
+//! The control loop hands each message to a bounded queue with `try_send` and never waits: when the queue is
+//! full the message is counted as dropped. A writer thread encodes, writes, closes a chunk at least every
+//! `flush_interval` (so a killed node loses at most about that much), and splits files by size or duration.
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{Context as _, Result};
+use msgs::contract::TopicSpec;
+use msgs::{CdrError, RosMessage};
+
+use crate::data::writer::BagWriter;
+
+/// Messages the queue holds before it drops (at 4 inputs + 2 outputs per step: about 170 steps).
+const QUEUE_CAPACITY: usize = 1024;
+
+#[derive(Debug, Clone)]
+pub struct RecorderOptions {
+    pub dir: PathBuf,
+    pub topics: Vec<TopicSpec>,
+    /// Start a new file past this many bytes; 0 never splits by size.
+    pub split_bytes: u64,
+    /// Start a new file after this long; zero never splits by time.
+    pub split_duration: Duration,
+    pub flush_interval: Duration,
+    /// Written into every file's `sf_rssm` metadata record.
+    pub metadata: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Default)]
+pub struct RecorderStats {
+    pub written: AtomicU64,
+    pub dropped: AtomicU64,
+    pub errors: AtomicU64,
+    pub files: AtomicU64,
+}
+
+/// A message on its way to the writer; encoding happens on the writer's thread.
+trait Encode: Send {
+    fn encode(&self) -> Result<Vec<u8>, CdrError>;
+}
+
+impl<M: RosMessage + Send> Encode for M {
+    fn encode(&self) -> Result<Vec<u8>, CdrError> {
+        msgs::encode(self)
+    }
+}
+
+struct Entry {
+    topic: String,
+    log_time: u64,
+    publish_time: u64,
+    message: Box<dyn Encode>,
+}
+
+pub struct Recorder {
+    sender: Option<SyncSender<Entry>>,
+    thread: Option<JoinHandle<Result<Vec<PathBuf>>>>,
+    pub stats: Arc<RecorderStats>,
+}
+
+pub fn unix_nanos(t: SystemTime) -> u64 {
+    t.duration_since(SystemTime::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
+}
+
+impl Recorder {
+    pub fn start(options: RecorderOptions) -> Result<Recorder> {
+        std::fs::create_dir_all(&options.dir).with_context(|| format!("creating {}", options.dir.display()))?;
+        let stats = Arc::new(RecorderStats::default());
+        let (sender, receiver) = mpsc::sync_channel::<Entry>(QUEUE_CAPACITY);
+        let mut writer = FileSeries::new(options, stats.clone());
+        writer.open_next()?;
+        let thread = std::thread::Builder::new()
+            .name("sf-rssm-recorder".into())
+            .spawn(move || writer.run(receiver))
+            .context("starting the recorder thread")?;
+        Ok(Recorder { sender: Some(sender), thread: Some(thread), stats })
+    }
+
+    /// Queues one message; never blocks.
+    pub fn record<M: RosMessage + Send + 'static>(&self, topic: &str, received: SystemTime, publish_time_ns: i64, message: M) {
+        let Some(sender) = &self.sender else { return };
+        let entry = Entry {
+            topic: topic.to_string(),
+            log_time: unix_nanos(received),
+            publish_time: publish_time_ns.max(0) as u64,
+            message: Box::new(message),
+        };
+        match sender.try_send(entry) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Drains the queue, closes the current file, and returns the files written.
+    pub fn finish(mut self) -> Result<Vec<PathBuf>> {
+        self.sender.take();
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(result)) => result,
+            Some(Err(_)) => anyhow::bail!("the recorder thread panicked"),
+            None => Ok(Vec::new()),
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.sender.take();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The writer thread's side: the current file and when to flush or split it.
+struct FileSeries {
+    options: RecorderOptions,
+    stats: Arc<RecorderStats>,
+    current: Option<BagWriter>,
+    opened_at: Instant,
+    last_flush: Instant,
+    dirty: bool,
+    finished: Vec<PathBuf>,
+    index: u32,
+}
+
+impl FileSeries {
+    fn new(options: RecorderOptions, stats: Arc<RecorderStats>) -> Self {
+        FileSeries {
+            options,
+            stats,
+            current: None,
+            opened_at: Instant::now(),
+            last_flush: Instant::now(),
+            dirty: false,
+            finished: Vec::new(),
+            index: 0,
+        }
+    }
+
+    fn open_next(&mut self) -> Result<()> {
+        self.close_current()?;
+        let started = chrono::Utc::now();
+        let name = format!("sf_rssm_{}_{:03}.mcap", started.format("%Y%m%dT%H%M%SZ"), self.index);
+        let path = self.options.dir.join(name);
+        let mut metadata = self.options.metadata.clone();
+        metadata.insert("file_index".into(), self.index.to_string());
+        metadata.insert("file_started".into(), started.to_rfc3339());
+        self.current = Some(BagWriter::create(&path, &self.options.topics, &metadata)?);
+        self.stats.files.fetch_add(1, Ordering::Relaxed);
+        self.index += 1;
+        self.opened_at = Instant::now();
+        Ok(())
+    }
+
+    fn close_current(&mut self) -> Result<()> {
+        if let Some(writer) = self.current.take() {
+            self.finished.push(writer.finish()?);
+        }
+        Ok(())
+    }
+
+    fn run(mut self, receiver: mpsc::Receiver<Entry>) -> Result<Vec<PathBuf>> {
+        let tick = self.options.flush_interval / 2;
+        loop {
+            match receiver.recv_timeout(tick) {
+                Ok(entry) => self.write(entry),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+            if self.dirty && self.last_flush.elapsed() >= self.options.flush_interval {
+                self.flush();
+            }
+        }
+        self.close_current()?;
+        Ok(self.finished)
+    }
+
+    fn write(&mut self, entry: Entry) {
+        let Some(writer) = self.current.as_mut() else { return };
+        let result = entry
+            .message
+            .encode()
+            .map_err(anyhow::Error::from)
+            .and_then(|payload| writer.write(&entry.topic, entry.log_time, entry.publish_time, &payload));
+        match result {
+            Ok(()) => {
+                self.stats.written.fetch_add(1, Ordering::Relaxed);
+                self.dirty = true;
+            }
+            Err(e) => self.error(e),
+        }
+    }
+
+    fn flush(&mut self) {
+        let Some(writer) = self.current.as_mut() else { return };
+        let flushed = writer.flush();
+        let bytes = writer.bytes_written();
+        if let Err(e) = flushed {
+            self.error(e);
+        }
+        self.dirty = false;
+        self.last_flush = Instant::now();
+        let too_big = self.options.split_bytes > 0 && bytes >= self.options.split_bytes;
+        let too_old = !self.options.split_duration.is_zero() && self.opened_at.elapsed() >= self.options.split_duration;
+        if too_big || too_old {
+            if let Err(e) = self.open_next() {
+                self.error(e);
+            }
+        }
+    }
+
+    fn error(&self, e: anyhow::Error) {
+        let n = self.stats.errors.fetch_add(1, Ordering::Relaxed) + 1;
+        if n.is_power_of_two() {
+            eprintln!("[sf-rssm recorder] {e:#} ({n} errors so far)");
+        }
+    }
+}
