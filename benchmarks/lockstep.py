@@ -9,10 +9,7 @@ ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, as a single-machine sim setup should. R
 shared machine hits both alike; the ratio uses the medians.
 """
 import argparse
-import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -24,6 +21,7 @@ from report import write_section  # noqa: E402
 
 from sim_bridge.backends import make_backend  # noqa: E402
 from sim_bridge.config import BridgeConfig  # noqa: E402
+from sim_bridge.launch import local_env, run_lockstep  # noqa: E402
 
 SCENARIO = dict(scenario="highway-fast-v0", seed=0, episode_steps=150)
 
@@ -47,20 +45,13 @@ def alone(steps, controls):
 
 
 def lockstep(steps, domain):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     with tempfile.TemporaryDirectory() as tmp:
-        node = subprocess.Popen([ROOT / "target/release/sf-rssm", "drive", "--policy", "scripted", "--summary",
-                                 f"{tmp}/node.json"], env=env, stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
-        args = [Path(sys.executable).parent / "sim-bridge", "--scenario", SCENARIO["scenario"], "--seed",
-                str(SCENARIO["seed"]), "--episode-steps", str(SCENARIO["episode_steps"]), "--max-steps", str(steps),
-                "--summary", f"{tmp}/bridge.json", "--controls-log", f"{tmp}/controls.txt"]
-        subprocess.run(args, env=env, check=True, stderr=subprocess.DEVNULL)
-        node.send_signal(2)
-        node.wait(timeout=30)
-        bridge, node_summary = (json.loads(Path(f"{tmp}/{n}.json").read_text()) for n in ("bridge", "node"))
+        args = ["--scenario", SCENARIO["scenario"], "--seed", str(SCENARIO["seed"]), "--episode-steps",
+                str(SCENARIO["episode_steps"]), "--max-steps", str(steps), "--controls-log", f"{tmp}/controls.txt"]
+        run = run_lockstep(local_env(domain), tmp, "scripted", args)
         controls = [tuple(map(float, line.split())) for line in Path(f"{tmp}/controls.txt").read_text().splitlines()]
-    assert bridge["commands_missing"] == 0 and bridge["timeouts"] == 0, bridge
-    return bridge, node_summary, controls
+    assert run.bridge["commands_missing"] == 0 and run.bridge["timeouts"] == 0, run.bridge
+    return run.bridge, run.node, controls
 
 
 def main():

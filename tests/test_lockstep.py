@@ -8,7 +8,8 @@ BRIDGE_ARGS = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps"
 
 
 def test_every_tick_gets_exactly_one_command_with_its_stamp_across_episodes(domain_env, tmp_path):
-    bridge, node = run_lockstep(domain_env, tmp_path, "scripted", BRIDGE_ARGS)
+    run = run_lockstep(domain_env, tmp_path, "scripted", BRIDGE_ARGS)
+    bridge, node = run.bridge, run.node
     assert bridge["ticks"] == STEPS
     assert bridge["timeouts"] == 0
     assert bridge["commands_missing"] == 0, "a tick went unanswered"
@@ -24,8 +25,8 @@ def test_every_tick_gets_exactly_one_command_with_its_stamp_across_episodes(doma
 
 
 def test_scripted_lane_keeping_outlives_random_on_the_same_seeds(domain_env, tmp_path):
-    scripted, _ = run_lockstep(domain_env, tmp_path, "scripted", BRIDGE_ARGS)
-    random, _ = run_lockstep(domain_env, tmp_path, "random", BRIDGE_ARGS, node_args=["--seed", "3"])
+    scripted = run_lockstep(domain_env, tmp_path, "scripted", BRIDGE_ARGS).bridge
+    random = run_lockstep(domain_env, tmp_path, "random", BRIDGE_ARGS, node_args=["--seed", "3"]).bridge
     lengths = {name: {e["seed"]: e["length"] for e in run["episodes"]} for name, run in
                (("scripted", scripted), ("random", random))}
     shared = sorted(set(lengths["scripted"]) & set(lengths["random"]))

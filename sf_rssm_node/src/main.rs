@@ -126,7 +126,7 @@ fn seconds(value: f64, flag: &str) -> Result<Duration> {
     Ok(Duration::from_secs_f64(value))
 }
 
-fn run(cli: Cli, stop: &AtomicBool) -> Result<()> {
+fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
     match cli.command {
         Command::Drive {
             policy,
@@ -194,10 +194,12 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<()> {
             echo(&options, stop, &mut std::io::stdout().lock())?;
         }
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
-fn bag_command(command: BagCommand) -> Result<()> {
+/// Runs a bag tool. Problems with the bags themselves are reported one line each and give exit code 1;
+/// errors of the tool (a folder it cannot write) come back as `Err`.
+fn bag_command(command: BagCommand) -> Result<ExitCode> {
     match command {
         BagCommand::Info { files, role, json } => {
             let mut failed = 0;
@@ -212,7 +214,7 @@ fn bag_command(command: BagCommand) -> Result<()> {
                 }
             }
             if failed > 0 {
-                bail!("{failed} of {} bags could not be read", files.len());
+                return Ok(ExitCode::FAILURE);
             }
         }
         BagCommand::Check { files, role } => {
@@ -228,7 +230,7 @@ fn bag_command(command: BagCommand) -> Result<()> {
                 problems += found.len();
             }
             if problems > 0 {
-                bail!("{problems} problems in {} bags", files.len());
+                return Ok(ExitCode::FAILURE);
             }
         }
         BagCommand::Recover { input, output } => {
@@ -257,7 +259,7 @@ fn bag_command(command: BagCommand) -> Result<()> {
             );
         }
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 fn main() -> ExitCode {
@@ -268,7 +270,7 @@ fn main() -> ExitCode {
         eprintln!("sf-rssm: cannot install the Ctrl-C handler: {e}");
     }
     match run(cli, &stop) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("sf-rssm: error: {e:#}");
             ExitCode::FAILURE

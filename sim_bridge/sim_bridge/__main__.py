@@ -37,6 +37,7 @@ def parse_args(argv):
                    help=f"lockstep: seconds to wait for the node to appear (default {d.wait_for_node_s:.0f})")
     p.add_argument("--summary", help="write a JSON summary of the run here")
     p.add_argument("--controls-log", help="write the applied 'accel steer' of every tick here")
+    p.add_argument("--dump-steps", help="save every published tick (image, reward, flags, controls) to this .npz")
     return p.parse_args(argv)
 
 

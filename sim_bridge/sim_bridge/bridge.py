@@ -10,6 +10,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+import numpy as np
 import rclpy
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -55,6 +56,24 @@ class RunStats:
     controls: list = field(default_factory=list)
 
 
+class StepDump:
+    """Every published tick as the bridge saw it, saved as arrays: the ground truth for bag round trips."""
+
+    def __init__(self):
+        self.rows = []
+
+    def tick(self, stamp_key, frame, state, episode, step):
+        self.rows.append(dict(stamp=stamp_key, image=frame.copy(), reward=state.reward, terminated=state.terminated,
+                              truncated=state.truncated, episode=episode, step=step, accel=np.nan, steer=np.nan))
+
+    def applied(self, accel, steer):
+        self.rows[-1].update(accel=accel, steer=steer)
+
+    def save(self, path):
+        arrays = {key: np.array([row[key] for row in self.rows]) for key in self.rows[0]} if self.rows else {}
+        np.savez(path, **arrays)
+
+
 class Bridge(Node):
     def __init__(self, config, backend):
         super().__init__("sim_bridge")
@@ -74,6 +93,7 @@ class Bridge(Node):
         self.latest_command_wall = 0.0
         self.stats = RunStats()
         self.stop_requested = False
+        self.dump = StepDump() if config.dump_steps else None
 
     def _on_command(self, msg):
         key = messages.stamp_key(msg.header.stamp)
@@ -135,6 +155,8 @@ class Bridge(Node):
                 break
             tick_start = time.monotonic()
             key = self._publish_tick(stats.ticks, state, frame, episode, step)
+            if self.dump:
+                self.dump.tick(key, frame, state, episode, step)
             t_published = time.monotonic()
             stats.publish_s += t_published - tick_start
             command = self._await_command(key) if cfg.lockstep else self._free_running_command(tick_start)
@@ -165,6 +187,8 @@ class Bridge(Node):
                 accel, steer = command_to_controls(speed_cmd, yaw_rate_cmd, state.speed, backend.dt)
                 if cfg.controls_log:
                     stats.controls.append((accel, steer))
+                if self.dump:
+                    self.dump.applied(accel, steer)
                 t0 = time.monotonic()
                 state = backend.step(accel, steer)
                 stats.sim_s += time.monotonic() - t0
@@ -221,6 +245,8 @@ def run_bridge(config, backend):
         if config.summary:
             with open(config.summary, "w") as f:
                 json.dump(summary, f, indent=1)
+        if bridge.dump:
+            bridge.dump.save(config.dump_steps)
         if config.controls_log:
             with open(config.controls_log, "w") as f:
                 f.writelines(f"{accel!r} {steer!r}\n" for accel, steer in bridge.stats.controls)

@@ -36,6 +36,8 @@ class BridgeConfig:
     summary: str = ""
     # Write the applied "accel steer" of every tick here (benchmarks replay it without ROS).
     controls_log: str = ""
+    # Save every published tick (image, reward, flags, applied controls) to this .npz (tests compare bags with it).
+    dump_steps: str = ""
     extra: dict = field(default_factory=dict)
 
     def validate(self):

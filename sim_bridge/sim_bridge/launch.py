@@ -1,0 +1,88 @@
+"""Starting the bridge and the node together, like a ROS launch file: for scripts, benchmarks and tests.
+
+Each process logs to a file; the node is stopped with SIGINT (a user's Ctrl-C) once the bridge has finished,
+so both write their JSON summaries.
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+NODE_BIN = ROOT / "target" / "release" / "sf-rssm"
+BRIDGE_BIN = Path(sys.executable).parent / "sim-bridge"
+
+
+class Proc:
+    """A child process whose output goes to a log file."""
+
+    def __init__(self, args, env, log_path):
+        self.log_path = Path(log_path)
+        self.log = open(log_path, "w")
+        self.popen = subprocess.Popen([str(a) for a in args], env=env, stdout=self.log, stderr=subprocess.STDOUT)
+
+    def wait(self, timeout):
+        return self.popen.wait(timeout=timeout)
+
+    def stop(self, timeout=10):
+        """SIGINT, then SIGKILL after `timeout` seconds; returns the exit code."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+        self.log.close()
+        return self.popen.returncode
+
+    def output(self):
+        if not self.log.closed:
+            self.log.flush()
+        return self.log_path.read_text()
+
+
+def start_node(env, out_dir, *args, name="node"):
+    if not NODE_BIN.exists():
+        raise FileNotFoundError(f"{NODE_BIN} missing: run scripts/setup.sh")
+    proc = Proc([NODE_BIN, "drive", "--summary", Path(out_dir) / f"{name}.json", *args], env,
+                Path(out_dir) / f"{name}.log")
+    proc.summary_path = Path(out_dir) / f"{name}.json"
+    return proc
+
+
+def start_bridge(env, out_dir, *args, name="bridge"):
+    proc = Proc([BRIDGE_BIN, "--summary", Path(out_dir) / f"{name}.json", *args], env, Path(out_dir) / f"{name}.log")
+    proc.summary_path = Path(out_dir) / f"{name}.json"
+    return proc
+
+
+@dataclass
+class LockstepRun:
+    bridge: dict
+    node: dict
+
+
+def run_lockstep(env, out_dir, policy, bridge_args, node_args=(), timeout=240, name=None):
+    """Runs node and bridge until the bridge ends; raises with both logs if either fails."""
+    name = name or policy
+    node = start_node(env, out_dir, "--policy", policy, *node_args, name=f"{name}_node")
+    bridge = start_bridge(env, out_dir, *bridge_args, name=f"{name}_bridge")
+    try:
+        rc = bridge.wait(timeout)
+        if rc != 0:
+            raise RuntimeError(f"bridge exited {rc}:\n{bridge.output()[-3000:]}\nnode:\n{node.output()[-3000:]}")
+    finally:
+        bridge.stop()
+        node_rc = node.stop()
+    if node_rc != 0:
+        raise RuntimeError(f"node exited {node_rc}:\n{node.output()[-3000:]}")
+    return LockstepRun(bridge=json.loads(bridge.summary_path.read_text()), node=json.loads(node.summary_path.read_text()))
+
+
+def local_env(domain_id):
+    """This process's environment on its own ROS domain, DDS kept on loopback."""
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
