@@ -55,6 +55,34 @@ pub struct Dataset {
     boundary: bool,
 }
 
+/// Camera messages in the summaries of the complete files among `files` (cut-off files count zero).
+fn camera_messages(files: &[PathBuf], camera_topic: &str) -> usize {
+    files
+        .iter()
+        .filter_map(|f| Bag::open(f).ok()?.summary().ok())
+        .map(|summary| {
+            let stats = summary.stats.unwrap_or_default();
+            summary
+                .channels
+                .values()
+                .filter(|c| c.topic == camera_topic)
+                .map(|c| stats.channel_message_counts.get(&c.id).copied().unwrap_or(0) as usize)
+                .sum::<usize>()
+        })
+        .sum()
+}
+
+/// The pixel bytes of the first camera frame of a bag, 0 if it has none.
+fn first_frame_bytes(bag: &Bag, camera_topic: &str) -> usize {
+    let Ok(messages) = bag.messages() else { return 0 };
+    messages
+        .filter_map(Result::ok)
+        .find(|m| m.topic() == camera_topic)
+        .and_then(|m| msgs::decode::<msgs::sensor_msgs::Image>(&m.data).ok())
+        .map(|image| image.width as usize * image.height as usize * 3)
+        .unwrap_or(0)
+}
+
 /// A batch of sequences, `[batch, length, ...]` row-major.
 #[derive(Debug, Clone)]
 pub struct Batch {
@@ -114,8 +142,17 @@ impl Dataset {
         }
         let mut dataset = Dataset::default();
         let mut size = image_size;
+        let mut reserved = false;
         for file in &files {
             let bag = Bag::open(file)?;
+            if !reserved {
+                // Reserve the images once from the summaries' camera counts: growing by doubling would
+                // briefly hold up to three times the pixels.
+                let frames = camera_messages(&files, &topics.camera);
+                let frame_bytes = size.map(|(w, h)| w as usize * h as usize * 3).unwrap_or_else(|| first_frame_bytes(&bag, &topics.camera));
+                dataset.images.reserve_exact(frames * frame_bytes);
+                reserved = true;
+            }
             let mut aligner = Aligner::new(size);
             let mut steps = Vec::new();
             let mut since_update = 0u64;
