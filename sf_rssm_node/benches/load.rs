@@ -32,7 +32,7 @@ fn main() {
         dataset.len(),
         seconds,
         dataset.len() as f64 / seconds,
-        dataset.images.len(),
+        dataset.steps.images.len(),
         peak,
         before,
         dataset.stats.messages

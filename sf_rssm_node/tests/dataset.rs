@@ -103,12 +103,12 @@ fn episodes_flags_and_drops_come_back_in_order() {
     assert_eq!(d.episode_starts(), vec![0, 5]);
     let stamps: Vec<i64> = d.info.iter().map(|i| i.stamp_ns / DT_NS).collect();
     assert_eq!(stamps, vec![0, 1, 2, 3, 4, 5, 6, 8, 9]);
-    assert_eq!(d.is_terminal, vec![false, false, false, false, true, false, false, false, false]);
-    assert_eq!(d.is_last, vec![false, false, false, false, true, false, false, false, true]);
+    assert_eq!(d.steps.is_terminal, vec![false, false, false, false, true, false, false, false, false]);
+    assert_eq!(d.steps.is_last, vec![false, false, false, false, true, false, false, false, true]);
     assert_eq!(d.image(7), &[8u8; (W * H * 3) as usize][..], "frame of tick 8, not a neighbour's");
-    assert_eq!(d.actions[7], [0.08, -0.5]);
-    assert_eq!(d.rewards[7], 4.0);
-    assert_eq!(d.images.len(), 9 * (W * H * 3) as usize, "images stay uint8, one copy");
+    assert_eq!(d.steps.actions[7], [0.08, -0.5]);
+    assert_eq!(d.steps.rewards[7], 4.0);
+    assert_eq!(d.steps.images.len(), 9 * (W * H * 3) as usize, "images stay uint8, one copy");
 }
 
 #[test]
@@ -129,14 +129,14 @@ fn sampled_windows_have_the_right_shape_and_reset_at_boundaries() {
     write_bag(&dir.path().join("a.mcap"), &two_episodes());
     let d = load(dir.path());
     let b = d.windows(&[3, 0], 4);
-    assert_eq!(b.images.len(), 2 * 4 * (W * H * 3) as usize);
+    assert_eq!(b.steps.images.len(), 2 * 4 * (W * H * 3) as usize);
     // The window from index 3 crosses into episode 1 at index 5, its third element.
-    assert_eq!(&b.is_first[..4], &[true, false, true, false]);
-    assert_eq!(&b.is_first[4..], &[true, false, false, false]);
-    assert_eq!(b.images[0], 3);
+    assert_eq!(&b.steps.is_first[..4], &[true, false, true, false]);
+    assert_eq!(&b.steps.is_first[4..], &[true, false, false, false]);
+    assert_eq!(b.steps.images[0], 3);
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     let sampled = d.sample(16, 9, &mut rng).unwrap();
-    assert_eq!(sampled.rewards.len(), 16 * 9);
+    assert_eq!(sampled.steps.rewards.len(), 16 * 9);
     assert!(matches!(d.sample(1, 10, &mut rng), Err(DatasetError::TooShort { have: 9, length: 10 })));
 }
 
@@ -149,7 +149,7 @@ fn uniform_starts_cover_every_valid_window() {
     let mut seen = [0usize; 9];
     for _ in 0..600 {
         let b = d.sample(1, 4, &mut rng).unwrap();
-        let first_tick = b.images[0] as i64;
+        let first_tick = b.steps.images[0] as i64;
         seen[d.info.iter().position(|i| i.stamp_ns / DT_NS == first_tick).unwrap()] += 1;
     }
     // Starts 0..=5 are valid (9 steps, windows of 4): each about 100 times, none beyond.

@@ -38,17 +38,45 @@ pub struct LoadStats {
     pub align: AlignStats,
 }
 
-#[derive(Debug, Default)]
-pub struct Dataset {
-    pub height: u32,
-    pub width: u32,
-    /// `[n, height, width, 3]` uint8.
+/// Steps in flat arrays, one entry per step; images are `[n, height, width, 3]` uint8.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Steps {
     pub images: Vec<u8>,
     pub actions: Vec<[f32; 2]>,
     pub rewards: Vec<f32>,
     pub is_first: Vec<bool>,
     pub is_last: Vec<bool>,
     pub is_terminal: Vec<bool>,
+}
+
+impl Steps {
+    fn with_capacity(steps: usize, frame_bytes: usize) -> Self {
+        Steps {
+            images: Vec::with_capacity(steps * frame_bytes),
+            actions: Vec::with_capacity(steps),
+            rewards: Vec::with_capacity(steps),
+            is_first: Vec::with_capacity(steps),
+            is_last: Vec::with_capacity(steps),
+            is_terminal: Vec::with_capacity(steps),
+        }
+    }
+
+    /// Appends `other[range]`.
+    fn extend_from(&mut self, other: &Steps, range: std::ops::Range<usize>, frame_bytes: usize) {
+        self.images.extend_from_slice(&other.images[range.start * frame_bytes..range.end * frame_bytes]);
+        self.actions.extend_from_slice(&other.actions[range.clone()]);
+        self.rewards.extend_from_slice(&other.rewards[range.clone()]);
+        self.is_first.extend_from_slice(&other.is_first[range.clone()]);
+        self.is_last.extend_from_slice(&other.is_last[range.clone()]);
+        self.is_terminal.extend_from_slice(&other.is_terminal[range]);
+    }
+}
+
+#[derive(Debug, Default)]
+pub struct Dataset {
+    pub height: u32,
+    pub width: u32,
+    pub steps: Steps,
     pub info: Vec<StepInfo>,
     pub stats: LoadStats,
     /// Set at a file boundary: the next step starts a new episode.
@@ -88,12 +116,7 @@ fn first_frame_bytes(bag: &Bag, camera_topic: &str) -> usize {
 pub struct Batch {
     pub batch: usize,
     pub length: usize,
-    pub images: Vec<u8>,
-    pub actions: Vec<[f32; 2]>,
-    pub rewards: Vec<f32>,
-    pub is_first: Vec<bool>,
-    pub is_last: Vec<bool>,
-    pub is_terminal: Vec<bool>,
+    pub steps: Steps,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -108,11 +131,11 @@ pub enum DatasetError {
 
 impl Dataset {
     pub fn len(&self) -> usize {
-        self.rewards.len()
+        self.steps.rewards.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.rewards.is_empty()
+        self.steps.rewards.is_empty()
     }
 
     pub fn frame_bytes(&self) -> usize {
@@ -121,7 +144,7 @@ impl Dataset {
 
     pub fn image(&self, i: usize) -> &[u8] {
         let n = self.frame_bytes();
-        &self.images[i * n..(i + 1) * n]
+        &self.steps.images[i * n..(i + 1) * n]
     }
 
     /// Loads every bag in `paths` (files or directories), in file-name order.
@@ -150,7 +173,7 @@ impl Dataset {
                 // briefly hold up to three times the pixels.
                 let frames = camera_messages(&files, &topics.camera);
                 let frame_bytes = size.map(|(w, h)| w as usize * h as usize * 3).unwrap_or_else(|| first_frame_bytes(&bag, &topics.camera));
-                dataset.images.reserve_exact(frames * frame_bytes);
+                dataset.steps.images.reserve_exact(frames * frame_bytes);
                 reserved = true;
             }
             let mut aligner = Aligner::new(size);
@@ -211,7 +234,8 @@ impl Dataset {
             let new_episode = match self.info.last() {
                 None => true,
                 Some(prev) => {
-                    self.boundary || prev.episode != status.episode || status.step <= prev.step || self.is_last[self.len() - 1]
+                    let ended = self.steps.is_last[self.len() - 1];
+                    self.boundary || ended || prev.episode != status.episode || status.step <= prev.step
                 }
             };
             self.boundary = false;
@@ -221,12 +245,13 @@ impl Dataset {
                     self.stats.partial_episodes += 1;
                 }
             }
-            self.images.extend_from_slice(&step.camera.rgb);
-            self.actions.push(step.action);
-            self.rewards.push(status.reward as f32);
-            self.is_first.push(new_episode);
-            self.is_last.push(status.terminated || status.truncated);
-            self.is_terminal.push(status.terminated);
+            let steps = &mut self.steps;
+            steps.images.extend_from_slice(&step.camera.rgb);
+            steps.actions.push(step.action);
+            steps.rewards.push(status.reward as f32);
+            steps.is_first.push(new_episode);
+            steps.is_last.push(status.terminated || status.truncated);
+            steps.is_terminal.push(status.terminated);
             self.info.push(StepInfo {
                 stamp_ns: step.stamp_ns,
                 episode: status.episode,
@@ -242,7 +267,7 @@ impl Dataset {
 
     /// Index of the first step of each episode.
     pub fn episode_starts(&self) -> Vec<usize> {
-        self.is_first.iter().enumerate().filter(|(_, first)| **first).map(|(i, _)| i).collect()
+        self.steps.is_first.iter().enumerate().filter(|(_, first)| **first).map(|(i, _)| i).collect()
     }
 
     /// `batch` windows of `length` steps with uniformly random starts over all steps. A window may cross an
@@ -258,27 +283,13 @@ impl Dataset {
 
     /// The windows starting at `starts`.
     pub fn windows(&self, starts: &[usize], length: usize) -> Batch {
-        let n = self.frame_bytes();
-        let mut b = Batch {
-            batch: starts.len(),
-            length,
-            images: Vec::with_capacity(starts.len() * length * n),
-            actions: Vec::with_capacity(starts.len() * length),
-            rewards: Vec::with_capacity(starts.len() * length),
-            is_first: Vec::with_capacity(starts.len() * length),
-            is_last: Vec::with_capacity(starts.len() * length),
-            is_terminal: Vec::with_capacity(starts.len() * length),
-        };
+        let frame_bytes = self.frame_bytes();
+        let mut steps = Steps::with_capacity(starts.len() * length, frame_bytes);
         for &start in starts {
-            let range = start..start + length;
-            b.images.extend_from_slice(&self.images[start * n..(start + length) * n]);
-            b.actions.extend_from_slice(&self.actions[range.clone()]);
-            b.rewards.extend_from_slice(&self.rewards[range.clone()]);
-            b.is_first.push(true);
-            b.is_first.extend_from_slice(&self.is_first[start + 1..start + length]);
-            b.is_last.extend_from_slice(&self.is_last[range.clone()]);
-            b.is_terminal.extend_from_slice(&self.is_terminal[range]);
+            let first = steps.is_first.len();
+            steps.extend_from(&self.steps, start..start + length, frame_bytes);
+            steps.is_first[first] = true;
         }
-        b
+        Batch { batch: starts.len(), length, steps }
     }
 }

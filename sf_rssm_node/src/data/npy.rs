@@ -67,12 +67,12 @@ pub fn export(dataset: &super::dataset::Dataset, dir: &Path) -> Result<()> {
     let (h, w) = (dataset.height as usize, dataset.width as usize);
     let f32s = |v: &mut dyn Iterator<Item = f32>| v.flat_map(f32::to_le_bytes).collect::<Vec<u8>>();
     let bools = |v: &[bool]| v.iter().map(|&b| b as u8).collect::<Vec<u8>>();
-    write(&dir.join("images.npy"), Dtype::U8, &[n, h, w, 3], &dataset.images)?;
-    write(&dir.join("actions.npy"), Dtype::F32, &[n, 2], &f32s(&mut dataset.actions.iter().flatten().copied()))?;
-    write(&dir.join("rewards.npy"), Dtype::F32, &[n], &f32s(&mut dataset.rewards.iter().copied()))?;
-    write(&dir.join("is_first.npy"), Dtype::Bool, &[n], &bools(&dataset.is_first))?;
-    write(&dir.join("is_last.npy"), Dtype::Bool, &[n], &bools(&dataset.is_last))?;
-    write(&dir.join("is_terminal.npy"), Dtype::Bool, &[n], &bools(&dataset.is_terminal))?;
+    write(&dir.join("images.npy"), Dtype::U8, &[n, h, w, 3], &dataset.steps.images)?;
+    write(&dir.join("actions.npy"), Dtype::F32, &[n, 2], &f32s(&mut dataset.steps.actions.iter().flatten().copied()))?;
+    write(&dir.join("rewards.npy"), Dtype::F32, &[n], &f32s(&mut dataset.steps.rewards.iter().copied()))?;
+    write(&dir.join("is_first.npy"), Dtype::Bool, &[n], &bools(&dataset.steps.is_first))?;
+    write(&dir.join("is_last.npy"), Dtype::Bool, &[n], &bools(&dataset.steps.is_last))?;
+    write(&dir.join("is_terminal.npy"), Dtype::Bool, &[n], &bools(&dataset.steps.is_terminal))?;
     let stamps: Vec<u8> = dataset.info.iter().flat_map(|i| i.stamp_ns.to_le_bytes()).collect();
     write(&dir.join("stamps.npy"), Dtype::I64, &[n], &stamps)?;
     let episodes: Vec<u8> = dataset.info.iter().flat_map(|i| i.episode.to_le_bytes()).collect();
