@@ -113,7 +113,8 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     env = next_domain_env()
     bags = tmp_path / "bags"
     node = start_node(env, tmp_path, "--policy", "scripted", "--record", bags)
-    bridge = start_bridge(env, tmp_path, "--max-steps", "100000", "--command-timeout", "0.2")
+    bridge = start_bridge(env, tmp_path, "--max-steps", "100000", "--command-timeout", "0.2", "--dump-steps",
+                          tmp_path / "published.npz")
     try:
         time.sleep(6.0)
         killed_at_ns = time.time_ns()
@@ -135,15 +136,17 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     assert "recovered" in proc.stdout
     counts = counts_with_rosbags([recovered])
     assert counts == counts_with_mcap_ros2([recovered])
-    stamps, last_log_ns = [], 0
+    stamps = []
     with open(recovered, "rb") as f:
-        for _, channel, message, ros_msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
-            last_log_ns = max(last_log_ns, message.log_time)
+        for _, channel, _, ros_msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
             if channel.topic == "/ego/camera/image_raw":
                 stamps.append(ros_msg.header.stamp.sec * 10**9 + ros_msg.header.stamp.nanosec)
-    assert len(stamps) > 200, "six seconds of lockstep driving"
-    assert killed_at_ns - last_log_ns <= 1.2e9, f"lost {(killed_at_ns - last_log_ns) / 1e9:.2f} s"
+    published = np.load(tmp_path / "published.npz")
+    before_last_second = published["stamp"][published["wall_ns"] < killed_at_ns - 1e9]
+    assert len(before_last_second) > 50, "seconds of lockstep driving before the kill"
     assert stamps == [round(i * 0.2e9) for i in range(len(stamps))], "no hole before the cut"
+    missing = sorted(set(before_last_second.tolist()) - set(stamps))
+    assert not missing, f"{len(missing)} steps published more than a second before the kill are lost"
     check = subprocess.run([NODE_BIN, "bag", "check", recovered], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0, check.stderr
 

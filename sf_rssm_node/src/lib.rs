@@ -5,6 +5,7 @@
 //! action to the contract's drive command.
 
 pub mod data;
+pub mod model;
 pub mod node;
 pub mod observation;
 pub mod policy;

@@ -63,8 +63,9 @@ class StepDump:
         self.rows = []
 
     def tick(self, stamp_key, frame, state, episode, step):
-        self.rows.append(dict(stamp=stamp_key, image=frame.copy(), reward=state.reward, terminated=state.terminated,
-                              truncated=state.truncated, episode=episode, step=step, accel=np.nan, steer=np.nan))
+        self.rows.append(dict(stamp=stamp_key, wall_ns=time.time_ns(), image=frame.copy(), reward=state.reward,
+                              terminated=state.terminated, truncated=state.truncated, episode=episode, step=step,
+                              accel=np.nan, steer=np.nan))
 
     def applied(self, accel, steer):
         self.rows[-1].update(accel=accel, steer=steer)

@@ -1,0 +1,2 @@
+//! The SF-RSSM world model in pure tch: no files, no ROS.
+pub mod dists;
