@@ -12,6 +12,7 @@
 """
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -32,8 +33,10 @@ TOPICS = ("/ego/camera/image_raw", "/ego/odom", "/sim/status", "/sf_rssm/action"
 
 
 def cargo_bench(name, *args):
+    # The same build environment as scripts/setup.sh, so cargo reuses its build of tch.
+    env = dict(os.environ, PATH=f"{ROOT / '.venv' / 'bin'}:{os.environ['PATH']}", LIBTORCH_USE_PYTORCH="1")
     out = subprocess.run(["cargo", "bench", "--quiet", "--bench", name, "--", *map(str, args)], cwd=ROOT,
-                         capture_output=True, text=True, check=True)
+                         capture_output=True, text=True, check=True, env=env)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

@@ -4,9 +4,11 @@
 //! decision makers that turn one assembled step into an action; `vehicle` the mapping from the normalised
 //! action to the contract's drive command.
 
+pub mod config;
 pub mod data;
 pub mod model;
 pub mod node;
 pub mod observation;
 pub mod policy;
+pub mod train;
 pub mod vehicle;

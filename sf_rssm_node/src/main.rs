@@ -11,6 +11,7 @@ use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
 use sf_rssm_node::node::drive::{drive, DriveOptions, RecordSettings};
 use sf_rssm_node::node::echo::{echo, EchoOptions};
 use sf_rssm_node::policy::PolicyKind;
+use sf_rssm_node::train::trainer::{train, TrainOptions};
 
 #[derive(Parser)]
 #[command(name = "sf-rssm", version, about = "ROS 2 driving node of the SF-RSSM world-model agent")]
@@ -58,6 +59,30 @@ enum Command {
         /// Seconds between chunk flushes: at most this much is lost if the node is killed.
         #[arg(long, default_value_t = 1.0)]
         flush_interval: f64,
+    },
+    /// Train the world model offline from bags.
+    Train {
+        /// Bag files or folders.
+        #[arg(long, required = true, num_args = 1..)]
+        bags: Vec<PathBuf>,
+        /// Presets (debug, cpu, small, full, no_slow, no_residual, no_cross, no_curiosity, single_scale,
+        /// fast_fast) or YAML files, applied in order over configs/model/defaults.yaml.
+        #[arg(long, value_delimiter = ',')]
+        configs: Vec<String>,
+        /// Dotted overrides applied last, e.g. --set train.steps=2000 --set model.slow_k=8.
+        #[arg(long = "set")]
+        overrides: Vec<String>,
+        /// The run folder to create.
+        #[arg(long, required_unless_present = "resume")]
+        out: Option<PathBuf>,
+        /// Continue the run in this folder from its last checkpoint.
+        #[arg(long, conflicts_with = "out")]
+        resume: Option<PathBuf>,
+        /// cpu, cuda or cuda:N.
+        #[arg(long, default_value = "cpu")]
+        device: String,
+        #[arg(long, default_value = "ego")]
+        role: String,
     },
     /// Inspect, validate, repair and export recorded bags.
     #[command(subcommand)]
@@ -117,6 +142,23 @@ fn parse_size(text: &str) -> Result<(u32, u32)> {
         Some((w, h)) if (1..=4096).contains(&w) && (1..=4096).contains(&h) => Ok((w, h)),
         _ => bail!("--image-size {text:?} must look like 64x64"),
     }
+}
+
+fn parse_device(text: &str) -> Result<tch::Device> {
+    let device = match text {
+        "cpu" => tch::Device::Cpu,
+        "cuda" => tch::Device::Cuda(0),
+        other => match other.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
+            Some(n) => tch::Device::Cuda(n),
+            None => bail!("--device {text:?}: use cpu, cuda or cuda:N"),
+        },
+    };
+    if let tch::Device::Cuda(n) = device {
+        if !tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize {
+            bail!("--device {text}: no such CUDA device (this machine has {})", tch::Cuda::device_count());
+        }
+    }
+    Ok(device)
 }
 
 fn seconds(value: f64, flag: &str) -> Result<Duration> {
@@ -188,6 +230,27 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             );
         }
         Command::Bag(command) => return bag_command(command),
+        Command::Train { bags, configs, overrides, out, resume, device, role } => {
+            let options = TrainOptions {
+                bags,
+                configs,
+                overrides,
+                resume: resume.is_some(),
+                out: resume.or(out).expect("clap requires --out or --resume"),
+                device: parse_device(&device)?,
+                role,
+                quiet: false,
+            };
+            let summary = train(&options, stop)?;
+            println!(
+                "sf-rssm train: step {} in {}, loss {:.3} -> {:.3}, {:.2} updates/s",
+                summary.steps,
+                options.out.display(),
+                summary.first_loss,
+                summary.last_loss,
+                summary.updates_per_s
+            );
+        }
         Command::Echo { topic, role, count, array_limit, timeout } => {
             let timeout = timeout.map(|t| seconds(t, "--timeout")).transpose()?;
             let options = EchoOptions { topic, role, count, array_limit, timeout };

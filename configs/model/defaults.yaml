@@ -1,0 +1,48 @@
+# Every setting of the world model and its training, with DreamerV3 (2023) values where it has them.
+# Presets (the other files here) override parts of this; `--set a.b=value` overrides after them.
+model:
+  image_size: 64
+  action_dim: 2
+  deter: 512
+  hidden: 512
+  stoch: 32
+  classes: 32
+  depth: 32
+  head_layers: 2
+  unimix: 0.01
+  reward_bins: 255
+  # Fast branch transition: residual (SF-RSSM), no_residual (ablation), gru (DreamerV3).
+  transition: residual
+  # The slow branch and how often it ticks (steps, counted from the episode start).
+  slow: true
+  slow_k: 4
+  slow_transition: gru
+loss:
+  # Weights inside each KL pair (DreamerV3 2023: dyn 0.5, rep 0.1; 2024 uses dyn 1.0).
+  dyn: 0.5
+  rep: 0.1
+  free_bits: 1.0
+  # Eq. 14: L_fast + L_slow + L_cross replace DreamerV3's KL term.
+  fast: 1.0
+  slow: 1.0
+  cross: 0.1
+  image: 1.0
+  reward: 1.0
+  cont: 1.0
+  # Reconstruction from the slow branch's features at its ticks (what gives the slow state content).
+  slow_image: 1.0
+curiosity:
+  # Eq. 15-16, used by behaviour learning: r_i = scale exp(-decay t) ||h_slow - h_fast|| (r_e_max / r_i_max).
+  enabled: true
+  scale: 0.1
+  decay: 1.0e-6
+train:
+  batch: 16
+  length: 64
+  lr: 1.0e-4
+  eps: 1.0e-8
+  clip: 1000.0
+  steps: 10000
+  log_every: 10
+  checkpoint_every: 1000
+  seed: 0

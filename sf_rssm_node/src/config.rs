@@ -1,0 +1,224 @@
+//! One typed configuration, built in layers: `configs/model/defaults.yaml`, then each named preset or YAML
+//! file in order, then dotted overrides (`train.batch=8`). Unknown keys are errors. The resolved config is
+//! saved beside every checkpoint, and the node reads model sizes from there, never from ROS parameters.
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Context as _, Result};
+use serde::{Deserialize, Serialize};
+use serde_yaml::Value;
+
+use crate::model::rssm::Transition;
+
+/// The presets shipped in `configs/model/`, embedded so the binary needs no files beside it.
+pub const PRESETS: &[(&str, &str)] = &[
+    ("defaults", include_str!("../../configs/model/defaults.yaml")),
+    ("debug", include_str!("../../configs/model/debug.yaml")),
+    ("cpu", include_str!("../../configs/model/cpu.yaml")),
+    ("small", include_str!("../../configs/model/small.yaml")),
+    ("full", include_str!("../../configs/model/full.yaml")),
+    ("no_slow", include_str!("../../configs/model/no_slow.yaml")),
+    ("no_residual", include_str!("../../configs/model/no_residual.yaml")),
+    ("no_cross", include_str!("../../configs/model/no_cross.yaml")),
+    ("no_curiosity", include_str!("../../configs/model/no_curiosity.yaml")),
+    ("single_scale", include_str!("../../configs/model/single_scale.yaml")),
+    ("fast_fast", include_str!("../../configs/model/fast_fast.yaml")),
+];
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub model: ModelConfig,
+    pub loss: LossConfig,
+    pub curiosity: CuriosityConfig,
+    pub train: TrainConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    pub image_size: i64,
+    pub action_dim: i64,
+    pub deter: i64,
+    pub hidden: i64,
+    pub stoch: i64,
+    pub classes: i64,
+    pub depth: i64,
+    pub head_layers: usize,
+    pub unimix: f64,
+    pub reward_bins: i64,
+    pub transition: Transition,
+    pub slow: bool,
+    pub slow_k: i64,
+    pub slow_transition: Transition,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossConfig {
+    #[serde(rename = "dyn")]
+    pub dynamics: f64,
+    pub rep: f64,
+    pub free_bits: f64,
+    pub fast: f64,
+    pub slow: f64,
+    pub cross: f64,
+    pub image: f64,
+    pub reward: f64,
+    pub cont: f64,
+    pub slow_image: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CuriosityConfig {
+    pub enabled: bool,
+    pub scale: f64,
+    pub decay: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub batch: usize,
+    pub length: usize,
+    pub lr: f64,
+    pub eps: f64,
+    pub clip: f64,
+    pub steps: u64,
+    pub log_every: u64,
+    pub checkpoint_every: u64,
+    pub seed: u64,
+}
+
+fn preset(name: &str) -> Option<&'static str> {
+    PRESETS.iter().find(|(n, _)| *n == name).map(|(_, text)| *text)
+}
+
+/// Deep-merges `over` into `base`: mappings merge key by key, anything else replaces.
+fn merge(base: &mut Value, over: Value) {
+    match (base, over) {
+        (Value::Mapping(b), Value::Mapping(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(existing) => merge(existing, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
+impl Config {
+    /// Builds the config from presets or YAML paths (in order) and `key.path=value` overrides.
+    pub fn resolve(layers: &[String], overrides: &[String]) -> Result<Config> {
+        let mut value: Value = serde_yaml::from_str(preset("defaults").expect("defaults preset"))?;
+        for layer in layers {
+            let text = match preset(layer) {
+                Some(text) => text.to_string(),
+                None if Path::new(layer).is_file() => {
+                    std::fs::read_to_string(layer).with_context(|| format!("reading config {layer}"))?
+                }
+                None => {
+                    let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+                    bail!("unknown config {layer:?}: neither a preset ({}) nor a YAML file", names.join(", "));
+                }
+            };
+            let layer_value: Value = serde_yaml::from_str(&text).with_context(|| format!("parsing config {layer}"))?;
+            merge(&mut value, layer_value);
+        }
+        Self::finish(value, overrides)
+    }
+
+    /// This config with `key.path=value` overrides applied (a resumed run's `--set`).
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<Config> {
+        Self::finish(serde_yaml::to_value(self)?, overrides)
+    }
+
+    fn finish(mut value: Value, overrides: &[String]) -> Result<Config> {
+        for item in overrides {
+            let (path, raw) = item.split_once('=').ok_or_else(|| anyhow!("override {item:?} must look like train.batch=8"))?;
+            let parsed: Value = serde_yaml::from_str(raw).with_context(|| format!("override {item:?}: bad value"))?;
+            let mut nested = parsed;
+            for key in path.rsplit('.') {
+                let mut m = serde_yaml::Mapping::new();
+                m.insert(Value::String(key.to_string()), nested);
+                nested = Value::Mapping(m);
+            }
+            merge(&mut value, nested);
+        }
+        let config: Config = serde_yaml::from_value(value).map_err(|e| anyhow!("invalid config: {e}"))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let m = &self.model;
+        if m.image_size % 16 != 0 || m.image_size < 16 {
+            bail!("model.image_size {} must be a multiple of 16 (four stride-2 stages)", m.image_size);
+        }
+        for (name, v) in [("deter", m.deter), ("hidden", m.hidden), ("stoch", m.stoch), ("classes", m.classes), ("depth", m.depth), ("slow_k", m.slow_k)] {
+            if v < 1 {
+                bail!("model.{name} must be at least 1, got {v}");
+            }
+        }
+        if m.reward_bins < 3 {
+            bail!("model.reward_bins must be at least 3");
+        }
+        if self.train.batch == 0 || self.train.length < 2 {
+            bail!("train.batch must be at least 1 and train.length at least 2");
+        }
+        Ok(())
+    }
+
+    pub fn to_yaml(&self) -> Result<String> {
+        Ok(serde_yaml::to_string(self)?)
+    }
+
+    pub fn from_yaml_file(path: &Path) -> Result<Config> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let config: Config = serde_yaml::from_str(&text).map_err(|e| anyhow!("{}: invalid config: {e}", path.display()))?;
+        config.validate()?;
+        Ok(config)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_layer_in_order_and_overrides_come_last() {
+        let c = Config::resolve(&["debug".into(), "no_cross".into()], &["train.batch=2".into(), "model.slow_k=8".into()]).unwrap();
+        assert_eq!((c.model.deter, c.loss.cross, c.train.batch, c.model.slow_k), (32, 0.0, 2, 8));
+        assert_eq!(c.loss.dynamics, 0.5, "untouched defaults stay");
+    }
+
+    #[test]
+    fn every_preset_resolves() {
+        for (name, _) in PRESETS {
+            Config::resolve(&[name.to_string()], &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        let single = Config::resolve(&["single_scale".into()], &[]).unwrap();
+        assert!(!single.model.slow && single.model.transition == Transition::Gru && !single.curiosity.enabled);
+        assert_eq!(Config::resolve(&["fast_fast".into()], &[]).unwrap().model.slow_k, 1);
+    }
+
+    #[test]
+    fn unknown_keys_and_presets_are_errors() {
+        let err = Config::resolve(&[], &["model.deeper=3".into()]).unwrap_err().to_string();
+        assert!(err.contains("unknown field `deeper`"), "{err}");
+        let err = Config::resolve(&["huge".into()], &[]).unwrap_err().to_string();
+        assert!(err.contains("unknown config \"huge\""), "{err}");
+        assert!(Config::resolve(&[], &["train.batch".into()]).is_err());
+    }
+
+    #[test]
+    fn resolved_config_round_trips_through_yaml() {
+        let c = Config::resolve(&["cpu".into()], &[]).unwrap();
+        let back: Config = serde_yaml::from_str(&c.to_yaml().unwrap()).unwrap();
+        assert_eq!(back, c);
+    }
+}

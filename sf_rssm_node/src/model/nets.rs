@@ -1,0 +1,141 @@
+//! Layers of DreamerV3 "small" (2023): linear + LayerNorm + SiLU blocks, the 64x64 conv encoder and decoder.
+use tch::nn::{self, Module};
+use tch::Tensor;
+
+fn ln_config() -> nn::LayerNormConfig {
+    nn::LayerNormConfig { eps: 1e-3, ..Default::default() }
+}
+
+fn no_bias() -> nn::LinearConfig {
+    nn::LinearConfig { bias: false, ..Default::default() }
+}
+
+/// `SiLU(LN(W x))`, the Linear without bias since the norm follows.
+#[derive(Debug)]
+pub struct NormLinear {
+    linear: nn::Linear,
+    norm: nn::LayerNorm,
+}
+
+impl NormLinear {
+    pub fn new(p: nn::Path, inputs: i64, outputs: i64) -> Self {
+        NormLinear { linear: nn::linear(&p / "linear", inputs, outputs, no_bias()), norm: nn::layer_norm(&p / "norm", vec![outputs], ln_config()) }
+    }
+
+    /// `LN(W x)` without the activation (the GRU gates).
+    pub fn normed(&self, x: &Tensor) -> Tensor {
+        x.apply(&self.linear).apply(&self.norm)
+    }
+}
+
+impl Module for NormLinear {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.normed(x).silu()
+    }
+}
+
+/// `layers` NormLinear blocks of width `units`, then a plain Linear to `outputs` (zero-initialised on request,
+/// as DreamerV3 does for the reward and critic heads).
+#[derive(Debug)]
+pub struct Mlp {
+    blocks: Vec<NormLinear>,
+    out: nn::Linear,
+}
+
+impl Mlp {
+    pub fn new(p: nn::Path, inputs: i64, units: i64, layers: usize, outputs: i64, zero_out: bool) -> Self {
+        let blocks = (0..layers).map(|i| NormLinear::new(&p / format!("layer{i}"), if i == 0 { inputs } else { units }, units)).collect();
+        let last = if layers == 0 { inputs } else { units };
+        let config = if zero_out {
+            nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true }
+        } else {
+            nn::LinearConfig::default()
+        };
+        Mlp { blocks, out: nn::linear(&p / "out", last, outputs, config) }
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.blocks.iter().fold(x.shallow_clone(), |h, b| h.apply(b)).apply(&self.out)
+    }
+}
+
+/// LayerNorm over the channel axis of `[n, c, h, w]`.
+#[derive(Debug)]
+struct ChannelNorm(nn::LayerNorm);
+
+impl Module for ChannelNorm {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        x.permute([0, 2, 3, 1]).apply(&self.0).permute([0, 3, 1, 2])
+    }
+}
+
+/// Four stride-2 k4 convolutions, channels depth x [1, 2, 4, 8], each with channel LayerNorm and SiLU:
+/// 64x64x3 -> 4x4x8depth, flattened. Input pixels are uint8; they are centred here (`/255 - 0.5`).
+#[derive(Debug)]
+pub struct ConvEncoder {
+    convs: Vec<(nn::Conv2D, ChannelNorm)>,
+    pub output_size: i64,
+}
+
+impl ConvEncoder {
+    pub fn new(p: nn::Path, depth: i64, image_size: i64) -> Self {
+        let mut convs = Vec::new();
+        let mut channels = 3;
+        for (i, mult) in [1, 2, 4, 8].into_iter().enumerate() {
+            let out = depth * mult;
+            let config = nn::ConvConfig { stride: 2, padding: 1, bias: false, ..Default::default() };
+            let conv = nn::conv2d(&p / format!("conv{i}"), channels, out, 4, config);
+            convs.push((conv, ChannelNorm(nn::layer_norm(&p / format!("norm{i}"), vec![out], ln_config()))));
+            channels = out;
+        }
+        let side = image_size / 16;
+        ConvEncoder { convs, output_size: channels * side * side }
+    }
+
+    /// `images` `[n, h, w, 3]` uint8 -> `[n, output_size]`.
+    pub fn encode(&self, images: &Tensor) -> Tensor {
+        let x = images.to_kind(tch::Kind::Float).permute([0, 3, 1, 2]) / 255.0 - 0.5; // [n, 3, h, w]
+        let x = self.convs.iter().fold(x, |x, (conv, norm)| x.apply(conv).apply(norm).silu());
+        x.flatten(1, -1)
+    }
+}
+
+/// `Linear(feat -> 4x4x8depth)`, three stride-2 k4 transposed convolutions with LayerNorm and SiLU, a last one
+/// to 3 channels, plus 0.5: the predicted image in [0, 1] units (compared with pixels / 255).
+#[derive(Debug)]
+pub struct ConvDecoder {
+    input: nn::Linear,
+    deconvs: Vec<(nn::ConvTranspose2D, Option<ChannelNorm>)>,
+    depth: i64,
+    side: i64,
+}
+
+impl ConvDecoder {
+    pub fn new(p: nn::Path, features: i64, depth: i64, image_size: i64) -> Self {
+        let side = image_size / 16;
+        let input = nn::linear(&p / "input", features, side * side * 8 * depth, Default::default());
+        let mut deconvs = Vec::new();
+        let channels = [8 * depth, 4 * depth, 2 * depth, depth, 3];
+        for i in 0..4 {
+            let last = i == 3;
+            let config = nn::ConvTransposeConfig { stride: 2, padding: 1, bias: last, ..Default::default() };
+            let deconv = nn::conv_transpose2d(&p / format!("deconv{i}"), channels[i], channels[i + 1], 4, config);
+            let norm = (!last).then(|| ChannelNorm(nn::layer_norm(&p / format!("norm{i}"), vec![channels[i + 1]], ln_config())));
+            deconvs.push((deconv, norm));
+        }
+        ConvDecoder { input, deconvs, depth, side }
+    }
+
+    /// `feat` `[n, features]` -> `[n, h, w, 3]` in [0, 1] units.
+    pub fn decode(&self, feat: &Tensor) -> Tensor {
+        let n = feat.size()[0];
+        let x = feat.apply(&self.input).view([n, 8 * self.depth, self.side, self.side]);
+        let x = self.deconvs.iter().fold(x, |x, (deconv, norm)| match norm {
+            Some(norm) => x.apply(deconv).apply(norm).silu(),
+            None => x.apply(deconv),
+        });
+        x.permute([0, 2, 3, 1]) + 0.5
+    }
+}

@@ -1,0 +1,207 @@
+//! The world model: encoder, dual-branch RSSM, decoder, reward and continue heads, and its loss (Eq. 14).
+//!
+//! Decisions (README "World model"): the heads read the fast branch's features `[h_fast, z_fast]` only, since
+//! control uses only the fast branch. The slow branch gets content from its own reconstruction of the image at
+//! its ticks (the same decoder, `loss.slow_image`), and its KL pair (`loss.slow`) at ticks. The cross-timescale
+//! loss (Eq. 13) is taken at every step against the held slow state, with the stop-gradient on the slow side
+//! (the slow branch gives soft targets): `mean_d (h_fast - sg h_slow)^2 + KL(z_fast || sg z_slow)`; both
+//! branches have the same sizes, so no projection is needed.
+use tch::nn;
+use tch::{Kind, Tensor};
+
+use super::dists::{bins, categorical_kl, free_bits, twohot_mean, twohot_nll};
+use super::nets::{ConvDecoder, ConvEncoder, Mlp};
+use super::rssm::{Branch, BranchSizes, SfRssm, State};
+use crate::config::{LossConfig, ModelConfig};
+
+pub struct WorldModel {
+    pub config: ModelConfig,
+    pub encoder: ConvEncoder,
+    pub rssm: SfRssm,
+    pub decoder: ConvDecoder,
+    pub reward: Mlp,
+    pub cont: Mlp,
+    bins: Tensor,
+}
+
+/// A training batch as tensors, `[b, t, ...]`.
+pub struct SequenceBatch {
+    /// uint8 `[b, t, h, w, 3]`.
+    pub images: Tensor,
+    /// The action taken at each step `[b, t, action_dim]`.
+    pub actions: Tensor,
+    pub rewards: Tensor,
+    pub is_first: Tensor,
+    pub is_terminal: Tensor,
+}
+
+/// Per-step states and distributions of an observed sequence, stacked on axis 1.
+pub struct Observed {
+    pub fast_h: Tensor,
+    pub fast_z: Tensor,
+    pub fast_prior: Tensor,
+    pub fast_posterior: Tensor,
+    pub slow: Option<SlowObserved>,
+    pub last: State,
+}
+
+pub struct SlowObserved {
+    pub h: Tensor,
+    pub z: Tensor,
+    /// The slow prior and posterior computed at each step (meaningful where `tick`).
+    pub prior: Tensor,
+    pub posterior: Tensor,
+    /// The posterior held since the last tick: the cross-timescale target.
+    pub held_posterior: Tensor,
+    pub tick: Tensor,
+}
+
+/// The loss and its terms (scalars, detached) for metrics.
+pub struct Losses {
+    pub total: Tensor,
+    pub terms: Vec<(&'static str, Tensor)>,
+}
+
+impl WorldModel {
+    pub fn new(p: &nn::Path, config: &ModelConfig) -> Self {
+        let encoder = ConvEncoder::new(p / "encoder", config.depth, config.image_size);
+        let sizes = |action_inputs| BranchSizes {
+            deter: config.deter,
+            hidden: config.hidden,
+            stoch: config.stoch,
+            classes: config.classes,
+            action_inputs,
+            embed: encoder.output_size,
+        };
+        let fast = Branch::new(p / "fast", sizes(config.action_dim), config.transition, config.unimix);
+        let slow = config
+            .slow
+            .then(|| Branch::new(p / "slow", sizes(config.slow_k * config.action_dim), config.slow_transition, config.unimix));
+        let features = config.deter + config.stoch * config.classes;
+        WorldModel {
+            config: config.clone(),
+            decoder: ConvDecoder::new(p / "decoder", features, config.depth, config.image_size),
+            reward: Mlp::new(p / "reward", features, config.hidden, config.head_layers, config.reward_bins, true),
+            cont: Mlp::new(p / "cont", features, config.hidden, config.head_layers, 1, false),
+            rssm: SfRssm { fast, slow, k: config.slow_k, action_dim: config.action_dim },
+            encoder,
+            bins: bins(config.reward_bins, -20.0, 20.0),
+        }
+    }
+
+    /// Runs the posterior over a sequence from `start` (or the initial state); step t pairs o_t with a_{t-1}.
+    pub fn observe(&self, images: &Tensor, actions: &Tensor, is_first: &Tensor, start: Option<State>, sample: bool) -> Observed {
+        let (b, t) = (images.size()[0], images.size()[1]);
+        let embed = self.encoder.encode(&images.flatten(0, 1)).view([b, t, -1]); // [b, t, e]
+        let mut state = start.unwrap_or_else(|| self.rssm.initial(b));
+        let mut collect: Vec<Vec<Tensor>> = (0..10).map(|_| Vec::new()).collect();
+        let zero_action = actions.select(1, 0).zeros_like();
+        for i in 0..t {
+            let prev_action = if i == 0 { zero_action.shallow_clone() } else { actions.select(1, i - 1) };
+            let (next, stats) = self.rssm.observe_step(&state, &prev_action, &embed.select(1, i), &is_first.select(1, i), sample);
+            collect[0].push(next.fast.h.shallow_clone());
+            collect[1].push(next.fast.z.shallow_clone());
+            collect[2].push(stats.fast_prior);
+            collect[3].push(stats.fast_posterior);
+            if let (Some(slow), Some(prior), Some(posterior), Some(tick), Some(held)) =
+                (&next.slow, stats.slow_prior, stats.slow_posterior, stats.tick, &next.slow_posterior)
+            {
+                collect[4].push(slow.h.shallow_clone());
+                collect[5].push(slow.z.shallow_clone());
+                collect[6].push(prior);
+                collect[7].push(posterior);
+                collect[8].push(held.shallow_clone());
+                collect[9].push(tick);
+            }
+            state = next;
+        }
+        let stack = |v: &Vec<Tensor>| Tensor::stack(v, 1);
+        let slow = (!collect[4].is_empty()).then(|| SlowObserved {
+            h: stack(&collect[4]),
+            z: stack(&collect[5]),
+            prior: stack(&collect[6]),
+            posterior: stack(&collect[7]),
+            held_posterior: stack(&collect[8]),
+            tick: stack(&collect[9]),
+        });
+        Observed {
+            fast_h: stack(&collect[0]),
+            fast_z: stack(&collect[1]),
+            fast_prior: stack(&collect[2]),
+            fast_posterior: stack(&collect[3]),
+            slow,
+            last: state,
+        }
+    }
+
+    /// Predicted image in [0, 1] units from features `[n, feat]`.
+    pub fn decode(&self, features: &Tensor) -> Tensor {
+        self.decoder.decode(features)
+    }
+
+    pub fn reward_mean(&self, features: &Tensor) -> Tensor {
+        twohot_mean(&features.apply(&self.reward), &self.bins)
+    }
+
+    /// Eq. 14: image, reward and continue losses, plus L_fast + L_slow + L_cross in place of DreamerV3's KL.
+    pub fn loss(&self, batch: &SequenceBatch, weights: &LossConfig) -> Losses {
+        let obs = self.observe(&batch.images, &batch.actions, &batch.is_first, None, true);
+        let target = batch.images.to_kind(Kind::Float) / 255.0; // [b, t, h, w, 3]
+        let fast_features = Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1).flatten(0, 1); // [b t, feat]
+        let image_error = |features: &Tensor| -> Tensor {
+            let predicted = self.decode(features).view_as(&target);
+            (predicted - &target).square().sum_dim_intlist([2, 3, 4].as_slice(), false, Kind::Float) // [b, t]
+        };
+        let image = image_error(&fast_features).mean(Kind::Float);
+        let reward = twohot_nll(&fast_features.apply(&self.reward), &batch.rewards.flatten(0, 1), &self.bins).mean(Kind::Float);
+        let cont_target = batch.is_terminal.logical_not().to_kind(Kind::Float).flatten(0, 1);
+        let cont_logits = fast_features.apply(&self.cont).squeeze_dim(-1);
+        let cont = cont_logits.binary_cross_entropy_with_logits::<Tensor>(&cont_target, None, None, tch::Reduction::Mean);
+        let (dyn_fast, rep_fast) = kl_pair(&obs.fast_posterior, &obs.fast_prior, weights.free_bits);
+        let (dyn_fast, rep_fast) = (dyn_fast.mean(Kind::Float), rep_fast.mean(Kind::Float));
+        let fast_kl = weights.dynamics * &dyn_fast + weights.rep * &rep_fast;
+        let mut total = weights.image * &image + weights.reward * &reward + weights.cont * &cont + weights.fast * &fast_kl;
+        let mut terms = vec![("image", image), ("reward", reward), ("cont", cont), ("dyn_fast", dyn_fast), ("rep_fast", rep_fast)];
+        terms.push(("h_fast_norm", obs.fast_h.norm_scalaropt_dim(2, [-1].as_slice(), false).mean(Kind::Float)));
+        if let Some(slow) = &obs.slow {
+            let ticks = slow.tick.to_kind(Kind::Float); // [b, t]
+            let tick_count = ticks.sum(Kind::Float).clamp_min(1.0);
+            let (dyn_slow, rep_slow) = kl_pair(&slow.posterior, &slow.prior, weights.free_bits);
+            let dyn_slow = (dyn_slow * &ticks).sum(Kind::Float) / &tick_count;
+            let rep_slow = (rep_slow * &ticks).sum(Kind::Float) / &tick_count;
+            let slow_features = Tensor::cat(&[&slow.h, &slow.z], -1).flatten(0, 1);
+            let slow_image = (image_error(&slow_features) * &ticks).sum(Kind::Float) / &tick_count;
+            let cross = cross_timescale(&obs.fast_h, &slow.h, &obs.fast_posterior, &slow.held_posterior);
+            total = total
+                + weights.slow * (weights.dynamics * &dyn_slow + weights.rep * &rep_slow)
+                + weights.cross * &cross
+                + weights.slow_image * &slow_image;
+            terms.push(("dyn_slow", dyn_slow));
+            terms.push(("rep_slow", rep_slow));
+            terms.push(("slow_image", slow_image));
+            terms.push(("cross", cross));
+            terms.push(("h_slow_norm", slow.h.norm_scalaropt_dim(2, [-1].as_slice(), false).mean(Kind::Float)));
+        }
+        terms.insert(0, ("loss", total.shallow_clone()));
+        Losses { total, terms: terms.into_iter().map(|(n, v)| (n, v.detach())).collect() }
+    }
+}
+
+/// DreamerV3's KL pair per step `[b, t]`: dyn = max(free, KL[sg(post) || prior]), rep = max(free, KL[post || sg(prior)]).
+pub fn kl_pair(posterior: &Tensor, prior: &Tensor, free: f64) -> (Tensor, Tensor) {
+    let dynamics = free_bits(&categorical_kl(&posterior.detach(), prior), free);
+    let representation = free_bits(&categorical_kl(posterior, &prior.detach()), free);
+    (dynamics, representation)
+}
+
+/// Eq. 13 with the stop-gradient on the slow side, averaged over steps (and over the deter dimensions).
+pub fn cross_timescale(fast_h: &Tensor, slow_h: &Tensor, fast_posterior: &Tensor, slow_posterior: &Tensor) -> Tensor {
+    let state = (fast_h - slow_h.detach()).square().mean_dim(-1, false, Kind::Float); // [b, t]
+    let latent = categorical_kl(fast_posterior, &slow_posterior.detach()); // [b, t]
+    (state + latent).mean(Kind::Float)
+}
+
+/// The fast branch's features from an observed sequence, `[b, t, feat]`.
+pub fn fast_features(obs: &Observed) -> Tensor {
+    Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1)
+}

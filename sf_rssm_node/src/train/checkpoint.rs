@@ -1,0 +1,132 @@
+//! A run folder: the resolved config, the latest weights and optimiser state, numbered snapshots, metrics.
+//!
+//! ```text
+//! RUN/config.yaml             the resolved config (the node reads model sizes from here)
+//! RUN/model.safetensors       latest weights        RUN/optimizer.safetensors  Adam moments and step
+//! RUN/progress.json           step count, bags      RUN/checkpoints/model_NNNNNNN.safetensors
+//! RUN/metrics.jsonl           one line per log step RUN/losses.png             the loss curves
+//! ```
+//! Files are written to a temporary name and renamed, so a killed trainer never leaves a half checkpoint.
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context as _, Result};
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::Device;
+
+use super::adam::Adam;
+use crate::config::Config;
+use crate::model::world_model::WorldModel;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Progress {
+    pub step: u64,
+    pub bags: Vec<String>,
+}
+
+#[derive(Debug, Clone)]
+pub struct RunDir(pub PathBuf);
+
+impl RunDir {
+    pub fn config(&self) -> PathBuf {
+        self.0.join("config.yaml")
+    }
+    pub fn model(&self) -> PathBuf {
+        self.0.join("model.safetensors")
+    }
+    pub fn optimizer(&self) -> PathBuf {
+        self.0.join("optimizer.safetensors")
+    }
+    pub fn progress(&self) -> PathBuf {
+        self.0.join("progress.json")
+    }
+    pub fn metrics(&self) -> PathBuf {
+        self.0.join("metrics.jsonl")
+    }
+    pub fn plot(&self) -> PathBuf {
+        self.0.join("losses.png")
+    }
+    pub fn snapshot(&self, step: u64) -> PathBuf {
+        self.0.join("checkpoints").join(format!("model_{step:07}.safetensors"))
+    }
+
+    /// A model id for diagnostics and bags: the run folder's name and the step.
+    pub fn model_id(&self, step: u64) -> String {
+        let name = self.0.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        format!("{name}@{step}")
+    }
+}
+
+/// Writes through a temporary file in the same folder, then renames. The temporary name keeps the
+/// extension: tch picks the weight format from it.
+fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".tmp-{name}"));
+    write(&tmp)?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+}
+
+pub fn save(run: &RunDir, vs: &VarStore, adam: &Adam, config: &Config, progress: &Progress, snapshot: bool) -> Result<()> {
+    std::fs::create_dir_all(run.0.join("checkpoints")).with_context(|| format!("creating {}", run.0.display()))?;
+    atomically(&run.config(), |p| std::fs::write(p, config.to_yaml()?).with_context(|| p.display().to_string()))?;
+    atomically(&run.model(), |p| vs.save(p).map_err(|e| anyhow!("{}: {e}", p.display())))?;
+    atomically(&run.optimizer(), |p| adam.save(p))?;
+    atomically(&run.progress(), |p| {
+        std::fs::write(p, serde_json::to_string_pretty(progress)?).with_context(|| p.display().to_string())
+    })?;
+    if snapshot {
+        std::fs::copy(run.model(), run.snapshot(progress.step)).context("writing the snapshot")?;
+    }
+    Ok(())
+}
+
+pub fn load_progress(run: &RunDir) -> Result<Progress> {
+    let text = std::fs::read_to_string(run.progress()).with_context(|| format!("{}: not a run folder", run.0.display()))?;
+    serde_json::from_str(&text).map_err(|e| anyhow!("{}: corrupt progress: {e}", run.progress().display()))
+}
+
+/// Loads weights into a model built from `config`, with a clear error when the file does not fit it.
+pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<()> {
+    if !path.is_file() {
+        bail!("{}: no such checkpoint", path.display());
+    }
+    let saved = tch::Tensor::read_safetensors(path).map_err(|e| anyhow!("{}: not a safetensors checkpoint: {e}", path.display()))?;
+    let saved: std::collections::HashMap<String, tch::Tensor> = saved.into_iter().collect();
+    let mut vars = vs.variables();
+    let mut names: Vec<&String> = vars.keys().collect();
+    names.sort();
+    let missing: Vec<&String> = names.iter().copied().filter(|n| !saved.contains_key(*n)).collect();
+    if !missing.is_empty() {
+        bail!("{}: checkpoint does not match the config: {} parameters missing (first: {})", path.display(), missing.len(), missing[0]);
+    }
+    for (name, var) in vars.iter_mut() {
+        let value = &saved[name];
+        if value.size() != var.size() {
+            bail!("{}: checkpoint does not match the config: {name} is {:?} in the file, {:?} in the model", path.display(), value.size(), var.size());
+        }
+        tch::no_grad(|| var.copy_(value));
+    }
+    Ok(())
+}
+
+/// A trained world model read back from a run folder (or a snapshot file inside one), on `device`.
+pub struct LoadedModel {
+    pub config: Config,
+    pub vs: VarStore,
+    pub model: WorldModel,
+    pub step: u64,
+    pub id: String,
+}
+
+pub fn load_run(path: &Path, device: Device) -> Result<LoadedModel> {
+    let (run, weights) = if path.is_dir() { (RunDir(path.to_path_buf()), RunDir(path.to_path_buf()).model()) } else {
+        let run_dir = path.parent().and_then(Path::parent).ok_or_else(|| anyhow!("{}: not inside a run folder", path.display()))?;
+        (RunDir(run_dir.to_path_buf()), path.to_path_buf())
+    };
+    let config = Config::from_yaml_file(&run.config())?;
+    let mut vs = VarStore::new(device);
+    let model = WorldModel::new(&vs.root(), &config.model);
+    load_weights(&mut vs, &weights)?;
+    let step = load_progress(&run).map(|p| p.step).unwrap_or(0);
+    Ok(LoadedModel { id: run.model_id(step), config, vs, model, step })
+}

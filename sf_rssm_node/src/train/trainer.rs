@@ -1,0 +1,153 @@
+//! `sf-rssm train`: the world-model training loop over sequences sampled from bags.
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::{bail, Context as _, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use tch::{nn::VarStore, Device, Tensor};
+
+use super::adam::Adam;
+use super::checkpoint::{self, Progress, RunDir};
+use super::metrics::{self, MetricsLog};
+use crate::config::Config;
+use crate::data::dataset::{Batch, Dataset};
+use crate::model::world_model::{SequenceBatch, WorldModel};
+
+/// The curves drawn into `losses.png`.
+pub const PLOTTED: &[&str] = &["loss", "image", "reward", "cont", "dyn_fast", "rep_fast", "dyn_slow", "cross", "slow_image", "h_fast_norm", "grad_norm", "updates_per_s"];
+
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    pub bags: Vec<PathBuf>,
+    pub configs: Vec<String>,
+    pub overrides: Vec<String>,
+    pub out: PathBuf,
+    /// Continue the run in `out` from its last checkpoint.
+    pub resume: bool,
+    pub device: Device,
+    pub role: String,
+    pub quiet: bool,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TrainSummary {
+    pub steps: u64,
+    pub first_loss: f64,
+    pub last_loss: f64,
+    pub updates_per_s: f64,
+}
+
+/// The batch as tensors on `device`.
+pub fn to_tensors(batch: &Batch, height: u32, width: u32, device: Device) -> SequenceBatch {
+    let (b, t) = (batch.batch as i64, batch.length as i64);
+    let s = &batch.steps;
+    let actions: Vec<f32> = s.actions.iter().flatten().copied().collect();
+    SequenceBatch {
+        images: Tensor::from_slice(&s.images).view([b, t, height as i64, width as i64, 3]).to_device(device),
+        actions: Tensor::from_slice(&actions).view([b, t, 2]).to_device(device),
+        rewards: Tensor::from_slice(&s.rewards).view([b, t]).to_device(device),
+        is_first: Tensor::from_slice(&s.is_first).view([b, t]).to_device(device),
+        is_terminal: Tensor::from_slice(&s.is_terminal).view([b, t]).to_device(device),
+    }
+}
+
+pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
+    let run = RunDir(options.out.clone());
+    let (config, start_step) = if options.resume {
+        let mut config = Config::from_yaml_file(&run.config()).with_context(|| format!("resuming {}", run.0.display()))?;
+        if !options.configs.is_empty() {
+            bail!("--resume continues with the run's saved config; give only --set overrides (e.g. train.steps=2000)");
+        }
+        config = config.with_overrides(&options.overrides)?;
+        (config, checkpoint::load_progress(&run)?.step)
+    } else {
+        if run.progress().exists() {
+            bail!("{} already holds a run: use --resume to continue it, or another --out", run.0.display());
+        }
+        (Config::resolve(&options.configs, &options.overrides)?, 0)
+    };
+    let dataset = Dataset::load(&options.bags, &options.role, Some((config.model.image_size as u32, config.model.image_size as u32)))?;
+    if dataset.len() < config.train.length {
+        bail!("the bags hold {} aligned steps, fewer than one sequence of {}", dataset.len(), config.train.length);
+    }
+    tch::manual_seed(config.train.seed as i64);
+    let mut vs = VarStore::new(options.device);
+    let model = WorldModel::new(&vs.root(), &config.model);
+    let mut adam = Adam::new(&vs, config.train.lr, config.train.eps, config.train.clip);
+    if options.resume {
+        checkpoint::load_weights(&mut vs, &run.model())?;
+        adam.load(&run.optimizer())?;
+        if adam.step as u64 != start_step {
+            bail!("{}: optimizer is at step {}, progress at {start_step}", run.0.display(), adam.step);
+        }
+    }
+    std::fs::create_dir_all(&run.0).with_context(|| format!("creating {}", run.0.display()))?;
+    let mut log = MetricsLog::open(&run.metrics())?;
+    let bags: Vec<String> = options.bags.iter().map(|b| b.display().to_string()).collect();
+    let total = config.train.steps;
+    let bar = if options.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
+    bar.set_style(ProgressStyle::with_template("train {bar:30} {pos}/{len} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_position(start_step);
+    eprintln!(
+        "[sf-rssm train] {} steps in {} episodes from {} bags; {} parameters; {} -> {}",
+        dataset.len(),
+        dataset.stats.episodes,
+        dataset.stats.files,
+        vs.variables().values().map(|t| t.numel()).sum::<usize>(),
+        run.0.display(),
+        if options.resume { format!("resuming at step {start_step}") } else { "new run".into() }
+    );
+    let (mut first_loss, mut last_loss) = (f64::NAN, f64::NAN);
+    let started = Instant::now();
+    let mut window_start = Instant::now();
+    let mut window_steps = 0u64;
+    let mut step = start_step;
+    while step < total && !stop.load(Ordering::Relaxed) {
+        // Every update draws from generators seeded by (seed, step), so a resumed run continues exactly
+        // as an uninterrupted one would.
+        let step_seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(step);
+        tch::manual_seed(step_seed as i64);
+        let mut rng = StdRng::seed_from_u64(step_seed);
+        let batch = dataset.sample(config.train.batch, config.train.length, &mut rng)?;
+        let tensors = to_tensors(&batch, dataset.height, dataset.width, options.device);
+        let losses = model.loss(&tensors, &config.loss);
+        let loss = losses.total.double_value(&[]);
+        if !loss.is_finite() {
+            bail!("the loss became {loss} at step {step}; the last checkpoint in {} is intact", run.0.display());
+        }
+        let grad_norm = adam.step(&losses.total);
+        step += 1;
+        window_steps += 1;
+        if first_loss.is_nan() {
+            first_loss = loss;
+        }
+        last_loss = loss;
+        bar.set_position(step);
+        if step % config.train.log_every == 0 || step == total {
+            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64();
+            let mut values: BTreeMap<String, f64> = losses.terms.iter().map(|(n, v)| (n.to_string(), v.double_value(&[]))).collect();
+            values.insert("grad_norm".into(), grad_norm);
+            values.insert("updates_per_s".into(), rate);
+            log.write(step, &values)?;
+            bar.set_message(format!("loss {loss:.2} image {:.2} dyn {:.3} | {rate:.2} upd/s", values["image"], values["dyn_fast"]));
+            window_start = Instant::now();
+            window_steps = 0;
+        }
+        if step % config.train.checkpoint_every == 0 || step == total {
+            checkpoint::save(&run, &vs, &adam, &config, &Progress { step, bags: bags.clone() }, true)?;
+            metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
+        }
+    }
+    if step % config.train.checkpoint_every != 0 && step != total {
+        // Interrupted: keep what was done.
+        checkpoint::save(&run, &vs, &adam, &config, &Progress { step, bags }, false)?;
+        metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
+    }
+    bar.finish_and_clear();
+    let done = step - start_step;
+    Ok(TrainSummary { steps: step, first_loss, last_loss, updates_per_s: done as f64 / started.elapsed().as_secs_f64().max(1e-9) })
+}
