@@ -1,7 +1,9 @@
 """Helpers for the end-to-end tests: real bridge and node processes on a private ROS_DOMAIN_ID each."""
 import itertools
 import os
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -30,3 +32,18 @@ def wait_until(predicate, timeout, interval=0.05):
             return True
         time.sleep(interval)
     return predicate()
+
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import make_fixture_bags  # noqa: E402
+
+FIXTURE_STEPS = 200
+
+
+@pytest.fixture(scope="session")
+def fixture_run(tmp_path_factory):
+    """One seeded recording from the real bridge and node, shared by the bag and training tests."""
+    out = tmp_path_factory.mktemp("fixture")
+    env = next_domain_env()
+    run = make_fixture_bags.make(out, steps=FIXTURE_STEPS, episode_steps=80, seed=4, domain=int(env["ROS_DOMAIN_ID"]))
+    return out, run

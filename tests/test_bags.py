@@ -3,7 +3,6 @@ and turned back into the exact steps the bridge published."""
 import math
 import signal
 import subprocess
-import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -14,20 +13,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
+from conftest import FIXTURE_STEPS as STEPS
 from conftest import NODE_BIN, next_domain_env, start_bridge, start_node
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import make_fixture_bags  # noqa: E402
-
-STEPS = 200
-
-
-@pytest.fixture(scope="module")
-def fixture_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fixture")
-    env = next_domain_env()
-    run = make_fixture_bags.make(out, steps=STEPS, episode_steps=80, seed=4, domain=int(env["ROS_DOMAIN_ID"]))
-    return out, run
 
 
 def bags_of(out):

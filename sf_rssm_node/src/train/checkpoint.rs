@@ -92,15 +92,14 @@ pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<()> {
     }
     let saved = tch::Tensor::read_safetensors(path).map_err(|e| anyhow!("{}: not a safetensors checkpoint: {e}", path.display()))?;
     let saved: std::collections::HashMap<String, tch::Tensor> = saved.into_iter().collect();
-    let mut vars = vs.variables();
-    let mut names: Vec<&String> = vars.keys().collect();
-    names.sort();
-    let missing: Vec<&String> = names.iter().copied().filter(|n| !saved.contains_key(*n)).collect();
+    let mut vars: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let missing: Vec<&String> = vars.iter().map(|(n, _)| n).filter(|n| !saved.contains_key(*n)).collect();
     if !missing.is_empty() {
         bail!("{}: checkpoint does not match the config: {} parameters missing (first: {})", path.display(), missing.len(), missing[0]);
     }
     for (name, var) in vars.iter_mut() {
-        let value = &saved[name];
+        let value = &saved[name.as_str()];
         if value.size() != var.size() {
             bail!("{}: checkpoint does not match the config: {name} is {:?} in the file, {:?} in the model", path.display(), value.size(), var.size());
         }

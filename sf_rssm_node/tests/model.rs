@@ -1,0 +1,271 @@
+//! The world model's contracts: causality, resets, the slow tick schedule, stop-gradients, ablation switches,
+//! stable parameter names, and checkpoint errors.
+use sf_rssm_node::config::Config;
+use sf_rssm_node::model::rssm::State;
+use sf_rssm_node::model::world_model::{SequenceBatch, WorldModel};
+use sf_rssm_node::train::checkpoint;
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+const B: i64 = 2;
+const T: i64 = 12;
+
+fn debug_config(layers: &[&str]) -> Config {
+    let mut names = vec!["debug".to_string()];
+    names.extend(layers.iter().map(|l| l.to_string()));
+    Config::resolve(&names, &[]).unwrap()
+}
+
+fn model(config: &Config) -> (VarStore, WorldModel) {
+    tch::manual_seed(0);
+    let vs = VarStore::new(Device::Cpu);
+    let model = WorldModel::new(&vs.root(), &config.model);
+    (vs, model)
+}
+
+/// Random images and actions, with episodes starting at t = 0 and, in the second sequence, at t = 6.
+fn inputs() -> (Tensor, Tensor, Tensor) {
+    tch::manual_seed(1);
+    let images = Tensor::randint(256, [B, T, 64, 64, 3], (Kind::Uint8, Device::Cpu));
+    let actions = Tensor::rand([B, T, 2], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+    let is_first = Tensor::zeros([B, T], (Kind::Bool, Device::Cpu));
+    let _ = is_first.get(0).get(0).fill_(1);
+    let _ = is_first.get(1).get(0).fill_(1);
+    let _ = is_first.get(1).get(6).fill_(1);
+    (images, actions, is_first)
+}
+
+fn assert_same(a: &Tensor, b: &Tensor, what: &str) {
+    let diff = (a - b).abs().max().double_value(&[]);
+    assert!(diff < 1e-5, "{what}: max difference {diff}");
+}
+
+#[test]
+fn online_stepping_matches_the_batched_pass() {
+    let (_vs, wm) = model(&debug_config(&[]));
+    let (images, actions, is_first) = inputs();
+    let batched = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
+    let slow = batched.slow.as_ref().unwrap();
+    // The node's way: one step at a time, each frame encoded on its own, the state carried explicitly.
+    let mut state: State = wm.rssm.initial(B);
+    let mut prev_action = Tensor::zeros([B, 2], (Kind::Float, Device::Cpu));
+    for t in 0..T {
+        let embed = tch::no_grad(|| wm.encoder.encode(&images.select(1, t)));
+        let (next, _) = tch::no_grad(|| wm.rssm.observe_step(&state, &prev_action, &embed, &is_first.select(1, t), false));
+        assert_same(&next.fast.h, &batched.fast_h.select(1, t), &format!("fast h at {t}"));
+        assert_same(&next.fast.z, &batched.fast_z.select(1, t), &format!("fast z at {t}"));
+        let s = next.slow.as_ref().unwrap();
+        assert_same(&s.h, &slow.h.select(1, t), &format!("slow h at {t}"));
+        assert_same(&s.z, &slow.z.select(1, t), &format!("slow z at {t}"));
+        prev_action = actions.select(1, t);
+        state = next;
+    }
+}
+
+#[test]
+fn changing_later_inputs_changes_no_earlier_state() {
+    let (_vs, wm) = model(&debug_config(&[]));
+    let (images, actions, is_first) = inputs();
+    let a = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
+    let images2 = images.copy();
+    let _ = images2.narrow(1, 5, T - 5).fill_(7);
+    let actions2 = actions.copy();
+    let _ = actions2.narrow(1, 5, T - 5).fill_(-0.3);
+    let b = tch::no_grad(|| wm.observe(&images2, &actions2, &is_first, None, false));
+    for t in 0..5 {
+        assert_same(&a.fast_h.select(1, t), &b.fast_h.select(1, t), "fast h before the change");
+        assert_same(&a.slow.as_ref().unwrap().h.select(1, t), &b.slow.as_ref().unwrap().h.select(1, t), "slow h");
+    }
+    // h_6 is the first deterministic state to see o_5 (through z_5) and a_5.
+    let later = (a.fast_h.select(1, 6) - b.fast_h.select(1, 6)).abs().max().double_value(&[]);
+    assert!(later > 1e-4, "the changed inputs must matter right after");
+}
+
+#[test]
+fn a_new_episode_inside_a_sequence_starts_from_the_initial_state_in_both_branches() {
+    let (_vs, wm) = model(&debug_config(&[]));
+    let (images, actions, is_first) = inputs();
+    let whole = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
+    // Sequence 1 restarts at t = 6: its states from 6 on equal those of a fresh run on the tail alone.
+    let tail = |x: &Tensor| x.narrow(0, 1, 1).narrow(1, 6, T - 6).contiguous();
+    let fresh = tch::no_grad(|| wm.observe(&tail(&images), &tail(&actions), &tail(&is_first), None, false));
+    assert_same(&whole.fast_h.narrow(0, 1, 1).narrow(1, 6, T - 6), &fresh.fast_h, "fast h after the reset");
+    let (w, f) = (whole.slow.as_ref().unwrap(), fresh.slow.as_ref().unwrap());
+    assert_same(&w.h.narrow(0, 1, 1).narrow(1, 6, T - 6), &f.h, "slow h after the reset");
+    assert_same(&w.z.narrow(0, 1, 1).narrow(1, 6, T - 6), &f.z, "slow z after the reset");
+}
+
+#[test]
+fn the_slow_branch_ticks_every_k_steps_from_the_episode_start() {
+    let (_vs, wm) = model(&debug_config(&[]));
+    let (images, actions, is_first) = inputs();
+    let obs = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
+    let ticks: Vec<Vec<bool>> = (0..B).map(|b| Vec::<bool>::try_from(obs.slow.as_ref().unwrap().tick.get(b)).unwrap()).collect();
+    let at = |row: &Vec<bool>| row.iter().enumerate().filter(|(_, t)| **t).map(|(i, _)| i).collect::<Vec<_>>();
+    assert_eq!(at(&ticks[0]), vec![0, 4, 8], "k = 4 from t = 0");
+    assert_eq!(at(&ticks[1]), vec![0, 4, 6, 10], "counted again from the new episode at t = 6");
+    let eight = debug_config(&[]).with_overrides(&["model.slow_k=8".into()]).unwrap();
+    let (_vs8, wm8) = model(&eight);
+    let obs8 = tch::no_grad(|| wm8.observe(&images, &actions, &is_first, None, false));
+    assert_eq!(at(&Vec::<bool>::try_from(obs8.slow.as_ref().unwrap().tick.get(0)).unwrap()), vec![0, 8]);
+}
+
+#[test]
+fn the_slow_branch_never_sees_an_observation_between_its_ticks() {
+    let (_vs, wm) = model(&debug_config(&[]));
+    let (images, actions, is_first) = inputs();
+    let a = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
+    // Overwrite every observation of sequence 0 that is not a tick (ticks at 0, 4, 8).
+    let images2 = images.copy();
+    for t in (0..T).filter(|t| t % 4 != 0) {
+        let _ = images2.get(0).get(t).fill_(3);
+    }
+    let b = tch::no_grad(|| wm.observe(&images2, &actions, &is_first, None, false));
+    assert_same(&a.slow.as_ref().unwrap().h.get(0), &b.slow.as_ref().unwrap().h.get(0), "slow h");
+    assert_same(&a.slow.as_ref().unwrap().z.get(0), &b.slow.as_ref().unwrap().z.get(0), "slow z");
+    let fast_moved = (a.fast_h.get(0) - b.fast_h.get(0)).abs().max().double_value(&[]);
+    assert!(fast_moved > 1e-4, "the fast branch does see them");
+}
+
+fn batch() -> SequenceBatch {
+    let (images, actions, is_first) = inputs();
+    SequenceBatch {
+        images,
+        actions,
+        rewards: Tensor::rand([B, T], (Kind::Float, Device::Cpu)),
+        is_first,
+        is_terminal: Tensor::zeros([B, T], (Kind::Bool, Device::Cpu)),
+    }
+}
+
+/// The gradient norm of `loss` with respect to the variables whose names start with `prefix`.
+fn grad_norm(vs: &VarStore, loss: &Tensor, prefix: &str) -> f64 {
+    let vars: Vec<Tensor> = vs.variables().into_iter().filter(|(n, _)| n.starts_with(prefix)).map(|(_, t)| t).collect();
+    assert!(!vars.is_empty(), "no variables under {prefix}");
+    let grads = Tensor::run_backward(&[loss], &vars, true, false);
+    grads.iter().map(|g| if g.defined() { g.square().sum(Kind::Float).double_value(&[]) } else { 0.0 }).sum::<f64>().sqrt()
+}
+
+#[test]
+fn the_cross_timescale_loss_teaches_only_the_fast_branch() {
+    let config = debug_config(&[]);
+    let (vs, wm) = model(&config);
+    tch::manual_seed(2);
+    let losses = wm.loss(&batch(), &config.loss);
+    let obs = wm.observe(&batch().images, &batch().actions, &batch().is_first, None, true);
+    let slow = obs.slow.as_ref().unwrap();
+    let cross = sf_rssm_node::model::world_model::cross_timescale(&obs.fast_h, &slow.h, &obs.fast_posterior, &slow.held_posterior);
+    assert!(grad_norm(&vs, &cross, "fast.") > 0.0, "cross must pull the fast branch");
+    assert_eq!(grad_norm(&vs, &cross, "slow."), 0.0, "stop-gradient on the slow side");
+    assert!(losses.terms.iter().any(|(n, v)| *n == "cross" && v.double_value(&[]) > 0.0));
+}
+
+#[test]
+fn ablation_switches_change_the_computation() {
+    let full = debug_config(&["full"]);
+    let (vs, wm) = model(&full);
+    tch::manual_seed(3);
+    let with_cross = wm.loss(&batch(), &full.loss);
+    let no_cross = debug_config(&["no_cross"]);
+    tch::manual_seed(3);
+    let without_cross = wm.loss(&batch(), &no_cross.loss);
+    // Same model and samples; the only difference is the cross term's weight.
+    let term = |l: &sf_rssm_node::model::world_model::Losses, n: &str| l.terms.iter().find(|(k, _)| *k == n).unwrap().1.double_value(&[]);
+    let expected = term(&with_cross, "loss") - full.loss.cross * term(&with_cross, "cross");
+    assert!((term(&without_cross, "loss") - expected).abs() < 1e-2 * expected.abs().max(1.0));
+    let g_full = grad_norm(&vs, &with_cross.total, "fast.gru");
+    let g_no = grad_norm(&vs, &without_cross.total, "fast.gru");
+    assert!((g_full - g_no).abs() > 1e-6, "turning the cross loss off changes the fast branch's gradient");
+
+    let (_vs2, single) = model(&debug_config(&["single_scale"]));
+    assert!(single.rssm.slow.is_none());
+    let (_vs3, fast_fast) = model(&debug_config(&["fast_fast"]));
+    assert_eq!(fast_fast.rssm.k, 1);
+    // The fast transitions differ: same parameters, different next state.
+    let (vs_r, residual) = model(&debug_config(&[]));
+    let mut vs_n = VarStore::new(Device::Cpu);
+    let no_residual = WorldModel::new(&vs_n.root(), &debug_config(&["no_residual"]).model);
+    vs_n.copy(&vs_r).unwrap();
+    let (images, actions, is_first) = inputs();
+    let a = tch::no_grad(|| residual.observe(&images, &actions, &is_first, None, false));
+    let b = tch::no_grad(|| no_residual.observe(&images, &actions, &is_first, None, false));
+    assert!((a.fast_h - b.fast_h).abs().max().double_value(&[]) > 1e-3);
+}
+
+#[test]
+fn the_residual_fast_state_stays_bounded() {
+    let (_vs, wm) = model(&debug_config(&[]));
+    let (images, actions, is_first) = inputs();
+    let obs = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
+    let rms = obs.fast_h.square().mean_dim(-1, false, Kind::Float).sqrt().max().double_value(&[]);
+    assert!(rms <= 1.0 + 1e-5, "RMS of h is {rms}");
+}
+
+#[test]
+fn parameter_names_are_pinned() {
+    let (vs, _) = model(&debug_config(&[]));
+    let mut names: Vec<String> = vs.variables().into_keys().collect();
+    names.sort();
+    let expected = [
+        "cont.layer0.linear.weight", "cont.layer0.norm.bias", "cont.layer0.norm.weight", "cont.out.bias", "cont.out.weight",
+        "decoder.deconv0.weight", "decoder.deconv1.weight", "decoder.deconv2.weight", "decoder.deconv3.bias",
+        "decoder.deconv3.weight", "decoder.input.bias", "decoder.input.weight", "decoder.norm0.bias", "decoder.norm0.weight",
+        "decoder.norm1.bias", "decoder.norm1.weight", "decoder.norm2.bias", "decoder.norm2.weight",
+        "encoder.conv0.weight", "encoder.conv1.weight", "encoder.conv2.weight", "encoder.conv3.weight",
+        "encoder.norm0.bias", "encoder.norm0.weight", "encoder.norm1.bias", "encoder.norm1.weight", "encoder.norm2.bias",
+        "encoder.norm2.weight", "encoder.norm3.bias", "encoder.norm3.weight",
+        "fast.gru.linear.weight", "fast.gru.norm.bias", "fast.gru.norm.weight", "fast.init", "fast.input.linear.weight",
+        "fast.input.norm.bias", "fast.input.norm.weight", "fast.posterior.layer0.linear.weight",
+        "fast.posterior.layer0.norm.bias", "fast.posterior.layer0.norm.weight", "fast.posterior.out.bias",
+        "fast.posterior.out.weight", "fast.prior.layer0.linear.weight", "fast.prior.layer0.norm.bias",
+        "fast.prior.layer0.norm.weight", "fast.prior.out.bias", "fast.prior.out.weight",
+        "reward.layer0.linear.weight", "reward.layer0.norm.bias", "reward.layer0.norm.weight", "reward.out.bias",
+        "reward.out.weight",
+        "slow.gru.linear.weight", "slow.gru.norm.bias", "slow.gru.norm.weight", "slow.init", "slow.input.linear.weight",
+        "slow.input.norm.bias", "slow.input.norm.weight", "slow.posterior.layer0.linear.weight",
+        "slow.posterior.layer0.norm.bias", "slow.posterior.layer0.norm.weight", "slow.posterior.out.bias",
+        "slow.posterior.out.weight", "slow.prior.layer0.linear.weight", "slow.prior.layer0.norm.bias",
+        "slow.prior.layer0.norm.weight", "slow.prior.out.bias", "slow.prior.out.weight",
+    ];
+    assert_eq!(names, expected.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+}
+
+#[test]
+fn the_reward_head_starts_at_zero() {
+    let (_vs, wm) = model(&debug_config(&[]));
+    let features = Tensor::randn([5, 32 + 16], (Kind::Float, Device::Cpu));
+    let mean = wm.reward_mean(&features).abs().max().double_value(&[]);
+    assert!(mean < 1e-6, "a zero-initialised two-hot head predicts 0, got {mean}");
+}
+
+#[test]
+fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let (vs, _) = model(&debug_config(&[]));
+    let good = dir.path().join("good.safetensors");
+    vs.save(&good).unwrap();
+    let garbage = dir.path().join("garbage.safetensors");
+    std::fs::write(&garbage, b"not weights at all").unwrap();
+    let mut target = VarStore::new(Device::Cpu);
+    let _ = WorldModel::new(&target.root(), &debug_config(&[]).model);
+    let err = checkpoint::load_weights(&mut target, &garbage).unwrap_err().to_string();
+    assert!(err.contains("not a safetensors checkpoint"), "{err}");
+    let err = checkpoint::load_weights(&mut target, &dir.path().join("missing.safetensors")).unwrap_err().to_string();
+    assert!(err.contains("no such checkpoint"), "{err}");
+    // A checkpoint of another size does not fit.
+    let mut bigger = VarStore::new(Device::Cpu);
+    let _ = WorldModel::new(&bigger.root(), &debug_config(&[]).with_overrides(&["model.deter=48".into()]).unwrap().model);
+    let err = checkpoint::load_weights(&mut bigger, &good).unwrap_err().to_string();
+    assert!(err.contains("does not match the config") && err.contains("in the file"), "{err}");
+    // And a run without the slow branch misses parameters the full one has.
+    let (single, _) = model(&debug_config(&["single_scale"]));
+    let single_path = dir.path().join("single.safetensors");
+    single.save(&single_path).unwrap();
+    let err = checkpoint::load_weights(&mut target, &single_path).unwrap_err().to_string();
+    assert!(err.contains("parameters missing") && err.contains("slow."), "{err}");
+    // Loading the good one restores every value exactly.
+    checkpoint::load_weights(&mut target, &good).unwrap();
+    for (name, t) in target.variables() {
+        assert_same(&t, &vs.variables()[&name], &name);
+    }
+}

@@ -1,0 +1,78 @@
+"""`sf-rssm train` on bags recorded by the real bridge and node: the loss falls, resume is exact, every ablation
+preset trains, bad checkpoints and configs are clear errors."""
+import json
+import subprocess
+
+import pytest
+
+from conftest import NODE_BIN
+
+ABLATIONS = ["full", "no_slow", "no_residual", "no_cross", "no_curiosity", "single_scale", "fast_fast"]
+
+
+def train(*args, timeout=300):
+    return subprocess.run([NODE_BIN, "train", *map(str, args)], capture_output=True, text=True, timeout=timeout)
+
+
+def metrics(run):
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_debug_preset_lowers_the_world_model_loss_and_writes_its_run(fixture_run, tmp_path):
+    out, _ = fixture_run
+    run = tmp_path / "run"
+    proc = train("--bags", out / "bags", "--configs", "debug", "--set", "train.steps=60", "--out", run)
+    assert proc.returncode == 0, proc.stderr
+    rows = metrics(run)
+    first, last = rows[0], rows[-1]
+    assert last["step"] == 60
+    assert last["loss"] < 0.6 * first["loss"], (first["loss"], last["loss"])
+    assert last["image"] < 0.6 * first["image"]
+    for name in ("config.yaml", "model.safetensors", "optimizer.safetensors", "progress.json", "losses.png",
+                 "checkpoints/model_0000060.safetensors"):
+        assert (run / name).is_file(), name
+    assert (run / "losses.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((run / "progress.json").read_text())["step"] == 60
+
+
+def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(fixture_run, tmp_path):
+    out, _ = fixture_run
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert train("--bags", out / "bags", "--configs", "debug", "--set", "train.steps=30", "--out", straight).returncode == 0
+    assert train("--bags", out / "bags", "--configs", "debug", "--set", "train.steps=15", "--out", split).returncode == 0
+    proc = train("--bags", out / "bags", "--set", "train.steps=30", "--resume", split)
+    assert proc.returncode == 0, proc.stderr
+    assert "resuming at step 15" in proc.stderr
+    assert [r["step"] for r in metrics(split)] == [5, 10, 15, 20, 25, 30]
+    assert (split / "model.safetensors").read_bytes() == (straight / "model.safetensors").read_bytes()
+    assert (split / "optimizer.safetensors").read_bytes() == (straight / "optimizer.safetensors").read_bytes()
+
+
+@pytest.mark.parametrize("preset", ABLATIONS)
+def test_every_ablation_preset_trains(fixture_run, tmp_path, preset):
+    out, _ = fixture_run
+    proc = train("--bags", out / "bags", "--configs", f"debug,{preset}", "--set", "train.steps=3",
+                 "--set", "train.log_every=1", "--out", tmp_path / preset)
+    assert proc.returncode == 0, proc.stderr
+    rows = metrics(tmp_path / preset)
+    assert len(rows) == 3 and all(r["loss"] == r["loss"] for r in rows)
+    has_slow = preset not in ("no_slow", "single_scale")
+    assert ("cross" in rows[0]) == has_slow, rows[0]
+
+
+def test_bad_configs_runs_and_checkpoints_are_clear_errors(fixture_run, tmp_path):
+    out, _ = fixture_run
+    proc = train("--bags", out / "bags", "--configs", "debug,huge", "--out", tmp_path / "a")
+    assert proc.returncode == 1 and 'unknown config "huge"' in proc.stderr
+    proc = train("--bags", out / "bags", "--configs", "debug", "--set", "model.layers=3", "--out", tmp_path / "b")
+    assert proc.returncode == 1 and "unknown field `layers`" in proc.stderr
+    run = tmp_path / "c"
+    assert train("--bags", out / "bags", "--configs", "debug", "--set", "train.steps=5", "--out", run).returncode == 0
+    proc = train("--bags", out / "bags", "--configs", "debug", "--out", run)
+    assert proc.returncode == 1 and "already holds a run" in proc.stderr
+    (run / "model.safetensors").write_bytes(b"truncated")
+    proc = train("--bags", out / "bags", "--set", "train.steps=10", "--resume", run)
+    assert proc.returncode == 1 and "not a safetensors checkpoint" in proc.stderr
+    assert "panicked" not in proc.stderr
+    proc = train("--bags", tmp_path / "nowhere", "--configs", "debug", "--out", tmp_path / "d")
+    assert proc.returncode == 1 and "cannot read" in proc.stderr
