@@ -11,6 +11,7 @@ use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
 use sf_rssm_node::node::drive::{drive, DriveOptions, RecordSettings};
 use sf_rssm_node::node::echo::{echo, EchoOptions};
 use sf_rssm_node::policy::PolicyKind;
+use sf_rssm_node::train::evaluate::{evaluate, format_table, EvalOptions};
 use sf_rssm_node::train::trainer::{train, TrainOptions};
 
 #[derive(Parser)]
@@ -79,6 +80,30 @@ enum Command {
         #[arg(long, conflicts_with = "out")]
         resume: Option<PathBuf>,
         /// cpu, cuda or cuda:N.
+        #[arg(long, default_value = "cpu")]
+        device: String,
+        #[arg(long, default_value = "ego")]
+        role: String,
+    },
+    /// Evaluate a trained world model open loop on held-out bags (image error by horizon, reward error, KL).
+    EvalWm {
+        /// A run folder, or a snapshot inside its checkpoints/.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long, required = true, num_args = 1..)]
+        bags: Vec<PathBuf>,
+        /// Context steps observed with the posterior before imagining.
+        #[arg(long, default_value_t = 5)]
+        context: usize,
+        /// Imagined steps with the fast prior.
+        #[arg(long, default_value_t = 50)]
+        horizon: usize,
+        /// Evaluation windows, spread over the bags.
+        #[arg(long, default_value_t = 32)]
+        windows: usize,
+        /// Folder for eval.json, eval.md and openloop.png (default: RUN/eval).
+        #[arg(long)]
+        out: Option<PathBuf>,
         #[arg(long, default_value = "cpu")]
         device: String,
         #[arg(long, default_value = "ego")]
@@ -230,6 +255,22 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             );
         }
         Command::Bag(command) => return bag_command(command),
+        Command::EvalWm { checkpoint, bags, context, horizon, windows, out, device, role } => {
+            let run_dir = if checkpoint.is_dir() { checkpoint.clone() } else { checkpoint.parent().and_then(|p| p.parent()).map(PathBuf::from).unwrap_or_default() };
+            let options = EvalOptions {
+                out: out.unwrap_or_else(|| run_dir.join("eval")),
+                checkpoint,
+                bags,
+                context,
+                horizon,
+                windows,
+                device: parse_device(&device)?,
+                role,
+            };
+            let report = evaluate(&options)?;
+            print!("{}", format_table(&report));
+            println!("wrote {}/eval.json, eval.md and openloop.png", options.out.display());
+        }
         Command::Train { bags, configs, overrides, out, resume, device, role } => {
             let options = TrainOptions {
                 bags,

@@ -160,6 +160,18 @@ pub struct State {
     pub counter: Tensor,
 }
 
+impl State {
+    pub fn shallow_clone(&self) -> State {
+        State {
+            fast: self.fast.shallow_clone(),
+            slow: self.slow.as_ref().map(BranchState::shallow_clone),
+            slow_posterior: self.slow_posterior.as_ref().map(Tensor::shallow_clone),
+            recent_actions: self.recent_actions.shallow_clone(),
+            counter: self.counter.shallow_clone(),
+        }
+    }
+}
+
 /// What one observed step produced besides the new state.
 #[derive(Debug)]
 pub struct StepStats {
@@ -199,8 +211,22 @@ impl SfRssm {
     /// One observed step: reset where `is_first` `[b]`, advance both branches with the previous action
     /// `[b, action_dim]`, and take each posterior from the observation embedding `[b, embed]`.
     pub fn observe_step(&self, state: &State, prev_action: &Tensor, embed: &Tensor, is_first: &Tensor, sample: bool) -> (State, StepStats) {
+        let initial = self.initial(embed.size()[0]);
+        self.observe_step_from(&initial, state, prev_action, embed, is_first, sample)
+    }
+
+    /// [`Self::observe_step`] with the initial state computed once by the caller (a sequence loop).
+    pub fn observe_step_from(
+        &self,
+        initial: &State,
+        state: &State,
+        prev_action: &Tensor,
+        embed: &Tensor,
+        is_first: &Tensor,
+        sample: bool,
+    ) -> (State, StepStats) {
         let batch = embed.size()[0];
-        let (state, prev_action) = self.reset(state, prev_action, is_first, batch);
+        let (state, prev_action) = self.reset(initial, state, prev_action, is_first, batch);
         // a / max(1, |a|) with the divisor under stop-gradient.
         let action = clip_action(&prev_action);
         let h = self.fast.advance(&state.fast, &action);
@@ -236,8 +262,11 @@ impl SfRssm {
     }
 
     /// Replaces the state, previous action, action buffer and counter of sequences that start here.
-    fn reset(&self, state: &State, prev_action: &Tensor, is_first: &Tensor, batch: i64) -> (State, Tensor) {
-        let init = self.initial(batch);
+    fn reset(&self, init: &State, state: &State, prev_action: &Tensor, is_first: &Tensor, batch: i64) -> (State, Tensor) {
+        // Most steps start no sequence: skip the selects (and their backward) then.
+        if is_first.any().int64_value(&[]) == 0 {
+            return (state.shallow_clone(), prev_action.shallow_clone());
+        }
         let keep = is_first.logical_not();
         let keep2 = keep.unsqueeze(-1);
         let slow_posterior = match (&state.slow_posterior, &init.slow_posterior) {

@@ -93,12 +93,14 @@ impl WorldModel {
     pub fn observe(&self, images: &Tensor, actions: &Tensor, is_first: &Tensor, start: Option<State>, sample: bool) -> Observed {
         let (b, t) = (images.size()[0], images.size()[1]);
         let embed = self.encoder.encode(&images.flatten(0, 1)).view([b, t, -1]); // [b, t, e]
+        let initial = self.rssm.initial(b);
         let mut state = start.unwrap_or_else(|| self.rssm.initial(b));
         let mut collect: Vec<Vec<Tensor>> = (0..10).map(|_| Vec::new()).collect();
         let zero_action = actions.select(1, 0).zeros_like();
         for i in 0..t {
             let prev_action = if i == 0 { zero_action.shallow_clone() } else { actions.select(1, i - 1) };
-            let (next, stats) = self.rssm.observe_step(&state, &prev_action, &embed.select(1, i), &is_first.select(1, i), sample);
+            let (next, stats) =
+                self.rssm.observe_step_from(&initial, &state, &prev_action, &embed.select(1, i), &is_first.select(1, i), sample);
             collect[0].push(next.fast.h.shallow_clone());
             collect[1].push(next.fast.z.shallow_clone());
             collect[2].push(stats.fast_prior);

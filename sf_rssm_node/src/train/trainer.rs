@@ -56,6 +56,7 @@ pub fn to_tensors(batch: &Batch, height: u32, width: u32, device: Device) -> Seq
 }
 
 pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
+    super::allocator::keep_buffers();
     let run = RunDir(options.out.clone());
     let (config, start_step) = if options.resume {
         let mut config = Config::from_yaml_file(&run.config()).with_context(|| format!("resuming {}", run.0.display()))?;

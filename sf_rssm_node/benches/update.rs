@@ -1,0 +1,50 @@
+//! World-model updates per second for a preset on random data (no bag reading): one update is the loss over a
+//! batch of sequences, backward, and an Adam step. Run by `benchmarks/world_model.py`; prints one JSON object.
+//!
+//!     cargo bench --bench update -- PRESET[,PRESET...] [UPDATES]
+use std::time::Instant;
+
+use sf_rssm_node::config::Config;
+use sf_rssm_node::model::world_model::{SequenceBatch, WorldModel};
+use sf_rssm_node::train::adam::Adam;
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    let presets: Vec<String> = args.first().map(|p| p.split(',').map(String::from).collect()).unwrap_or_else(|| vec!["cpu".into()]);
+    let updates: usize = args.get(1).and_then(|n| n.parse().ok()).unwrap_or(5);
+    let config = Config::resolve(&presets, &[]).expect("config");
+    sf_rssm_node::train::allocator::keep_buffers();
+    tch::manual_seed(0);
+    let vs = VarStore::new(Device::Cpu);
+    let model = WorldModel::new(&vs.root(), &config.model);
+    let mut adam = Adam::new(&vs, config.train.lr, config.train.eps, config.train.clip);
+    let (b, t, s) = (config.train.batch as i64, config.train.length as i64, config.model.image_size);
+    let is_first = Tensor::zeros([b, t], (Kind::Bool, Device::Cpu));
+    let _ = is_first.narrow(1, 0, 1).fill_(1);
+    let batch = SequenceBatch {
+        images: Tensor::randint(256, [b, t, s, s, 3], (Kind::Uint8, Device::Cpu)),
+        actions: Tensor::rand([b, t, 2], (Kind::Float, Device::Cpu)) * 2.0 - 1.0,
+        rewards: Tensor::rand([b, t], (Kind::Float, Device::Cpu)),
+        is_first,
+        is_terminal: Tensor::zeros([b, t], (Kind::Bool, Device::Cpu)),
+    };
+    let mut step = || {
+        let losses = model.loss(&batch, &config.loss);
+        adam.step(&losses.total);
+    };
+    step(); // warm-up
+    let start = Instant::now();
+    for _ in 0..updates {
+        step();
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let params: usize = vs.variables().values().map(|t| t.numel()).sum();
+    println!(
+        "{{\"presets\": \"{}\", \"updates\": {updates}, \"seconds\": {seconds:.4}, \"updates_per_s\": {:.4}, \"parameters\": {params}, \"threads\": {}}}",
+        presets.join(","),
+        updates as f64 / seconds,
+        tch::get_num_threads()
+    );
+}
