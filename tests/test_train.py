@@ -76,3 +76,24 @@ def test_bad_configs_runs_and_checkpoints_are_clear_errors(fixture_run, tmp_path
     assert "panicked" not in proc.stderr
     proc = train("--bags", tmp_path / "nowhere", "--configs", "debug", "--out", tmp_path / "d")
     assert proc.returncode == 1 and "cannot read" in proc.stderr
+
+
+def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_path):
+    out, _ = fixture_run
+    run = tmp_path / "run"
+    assert train("--bags", out / "bags", "--configs", "debug", "--set", "train.steps=10", "--out", run).returncode == 0
+    proc = subprocess.run([NODE_BIN, "eval-wm", "--checkpoint", run, "--bags", out / "bags", "--context", "5",
+                           "--horizon", "50", "--windows", "4"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((run / "eval" / "eval.json").read_text())
+    assert report["windows"] == 4 and report["model"] == "run@10"
+    horizons = [h for h, _ in report["image_mse"]]
+    assert horizons == [1, 5, 15, 50]
+    assert all(0 < mse < 1 for _, mse in report["image_mse"]) and report["kl_prior_posterior"] > 0
+    assert "image MSE h=50" in proc.stdout
+    png = (run / "eval" / "openloop.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    # 80-step episodes hold no window of 5 + 100 steps: a clear error, not a crash.
+    proc = subprocess.run([NODE_BIN, "eval-wm", "--checkpoint", run, "--bags", out / "bags", "--horizon", "100"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "no episode in the bags is 105 steps long" in proc.stderr
