@@ -46,3 +46,17 @@ train:
   log_every: 10
   checkpoint_every: 1000
   seed: 0
+behavior:
+  # Actor-critic in imagination after every world-model update (off: world model only).
+  enabled: true
+  horizon: 15
+  gamma: 0.997
+  lambda: 0.95
+  entropy: 3.0e-4
+  actor_lr: 3.0e-5
+  critic_lr: 3.0e-5
+  eps: 1.0e-5
+  clip: 100.0
+  slow_critic_rate: 0.02
+  slow_critic_weight: 1.0
+  return_decay: 0.99

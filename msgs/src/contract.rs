@@ -32,6 +32,7 @@ pub struct Topics {
     pub cmd_vel: String,
     pub action: String,
     pub curiosity: String,
+    pub prediction: String,
     pub diagnostics: String,
 }
 
@@ -45,6 +46,7 @@ impl Topics {
             cmd_vel: format!("/{role}/cmd_vel"),
             action: "/sf_rssm/action".into(),
             curiosity: "/sf_rssm/curiosity".into(),
+            prediction: "/sf_rssm/prediction".into(),
             diagnostics: "/sf_rssm/diagnostics".into(),
         }
     }
@@ -60,6 +62,7 @@ impl Topics {
             spec(&self.cmd_vel, TwistStamped::TYPE_NAME, Origin::Node),
             spec(&self.action, Joy::TYPE_NAME, Origin::Node),
             spec(&self.curiosity, Float32::TYPE_NAME, Origin::Node),
+            spec(&self.prediction, Image::TYPE_NAME, Origin::Node),
             spec(&self.diagnostics, DiagnosticArray::TYPE_NAME, Origin::Node),
         ]
     }

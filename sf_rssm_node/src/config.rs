@@ -31,6 +31,7 @@ pub struct Config {
     pub loss: LossConfig,
     pub curiosity: CuriosityConfig,
     pub train: TrainConfig,
+    pub behavior: BehaviorConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -74,6 +75,23 @@ pub struct CuriosityConfig {
     pub enabled: bool,
     pub scale: f64,
     pub decay: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BehaviorConfig {
+    pub enabled: bool,
+    pub horizon: i64,
+    pub gamma: f64,
+    pub lambda: f64,
+    pub entropy: f64,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub eps: f64,
+    pub clip: f64,
+    pub slow_critic_rate: f64,
+    pub slow_critic_weight: f64,
+    pub return_decay: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -166,6 +184,9 @@ impl Config {
         }
         if m.reward_bins < 3 {
             bail!("model.reward_bins must be at least 3");
+        }
+        if self.behavior.horizon < 2 {
+            bail!("behavior.horizon must be at least 2");
         }
         if self.train.batch == 0 || self.train.length < 2 {
             bail!("train.batch must be at least 1 and train.length at least 2");

@@ -60,6 +60,12 @@ enum Command {
         /// Seconds between chunk flushes: at most this much is lost if the node is killed.
         #[arg(long, default_value_t = 1.0)]
         flush_interval: f64,
+        /// Drive with the world model and actor of this training run (a newer checkpoint is picked up live).
+        #[arg(long, value_name = "RUN")]
+        checkpoint: Option<PathBuf>,
+        /// With --checkpoint: take the actor's mode (the default samples).
+        #[arg(long)]
+        greedy: bool,
     },
     /// Train the world model offline from bags.
     Train {
@@ -208,6 +214,8 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             split_size_mb,
             split_minutes,
             flush_interval,
+            checkpoint,
+            greedy,
         } => {
             let (image_width, image_height) = parse_size(&image_size)?;
             let record = match record {
@@ -234,6 +242,8 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
                 summary,
                 progress_every: seconds(progress_every, "--progress-every")?,
                 record,
+                checkpoint,
+                greedy,
             };
             let s = drive(options, stop)?;
             let ended: Vec<_> = s.episodes.iter().filter(|e| e.terminated || e.truncated).collect();

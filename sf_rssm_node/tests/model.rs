@@ -269,3 +269,31 @@ fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
         assert_same(&t, &vs.variables()[&name], &name);
     }
 }
+
+#[test]
+fn no_actor_or_critic_gradient_reaches_the_world_model() {
+    use sf_rssm_node::model::behavior::{Behavior, BehaviorState};
+    use sf_rssm_node::model::returns::ReturnNorm;
+    let config = debug_config(&[]);
+    let (vs, wm) = model(&config);
+    let behavior = Behavior::new(&vs.root(), &config.model);
+    let losses = wm.loss(&batch(), &config.loss);
+    let mut state = BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default() };
+    let bl = behavior.losses(&wm, losses.observed.starts(), &config.behavior, &config.curiosity, &mut state, 1000.0);
+    let world: Vec<Tensor> = vs
+        .variables()
+        .into_iter()
+        .filter(|(n, _)| !(n.starts_with("actor.") || n.starts_with("critic.") || n.starts_with("slow_critic.")))
+        .map(|(_, t)| t)
+        .collect();
+    for loss in [&bl.actor, &bl.critic] {
+        assert!(!loss.double_value(&[]).is_nan());
+        let grads = Tensor::run_backward(&[loss], &world, true, true);
+        let leaked: f64 = grads.iter().filter(|g| g.defined()).map(|g| g.abs().sum(Kind::Float).double_value(&[])).sum();
+        assert_eq!(leaked, 0.0, "behaviour gradients must stop at the world model");
+    }
+    assert!(grad_norm(&vs, &bl.actor, "actor.") > 0.0, "the actor learns");
+    assert!(grad_norm(&vs, &bl.critic, "critic.") > 0.0, "the critic learns");
+    assert_eq!(grad_norm(&vs, &bl.critic, "slow_critic."), 0.0, "the slow critic is an EMA, not trained");
+    assert!(bl.terms.iter().any(|(n, v)| *n == "curiosity" && *v >= 0.0));
+}

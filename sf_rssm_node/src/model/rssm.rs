@@ -225,32 +225,64 @@ impl SfRssm {
         is_first: &Tensor,
         sample: bool,
     ) -> (State, StepStats) {
+        let (mid, fast_prior, fast_posterior) = self.observe_fast(initial, state, prev_action, embed, is_first, sample);
+        let (next, slow_prior, slow_posterior, tick) = self.update_slow(&mid, embed, sample);
+        (next, StepStats { fast_prior, fast_posterior, slow_prior, slow_posterior, tick })
+    }
+
+    /// The control path: resets, then the fast branch's prior and posterior step. The returned state has the
+    /// new fast state and action buffer; the slow branch is still held and the counter not yet advanced, which
+    /// [`Self::update_slow`] does (off the control path, in the node). Returns (state, prior, posterior).
+    pub fn observe_fast(
+        &self,
+        initial: &State,
+        state: &State,
+        prev_action: &Tensor,
+        embed: &Tensor,
+        is_first: &Tensor,
+        sample: bool,
+    ) -> (State, Tensor, Tensor) {
         let batch = embed.size()[0];
         let (state, prev_action) = self.reset(initial, state, prev_action, is_first, batch);
-        // a / max(1, |a|) with the divisor under stop-gradient.
         let action = clip_action(&prev_action);
         let h = self.fast.advance(&state.fast, &action);
         let fast_prior = self.fast.prior_logits(&h);
         let fast_posterior = self.fast.posterior_logits(&h, embed);
         let fast = BranchState { z: draw(&fast_posterior, sample), h };
-        let recent_actions = self.push_action(&state.recent_actions, &action);
-        let mut stats = StepStats { fast_prior, fast_posterior, slow_prior: None, slow_posterior: None, tick: None };
-        let (mut slow, mut slow_posterior) = (None, None);
-        if let (Some(branch), Some(held)) = (&self.slow, &state.slow) {
-            let tick = state.counter.remainder(self.k).eq(0); // [b]
-            let h = branch.advance(held, &recent_actions);
+        let mid = State {
+            fast,
+            slow: state.slow,
+            slow_posterior: state.slow_posterior,
+            recent_actions: self.push_action(&state.recent_actions, &action),
+            counter: state.counter,
+        };
+        (mid, fast_prior, fast_posterior)
+    }
+
+    /// The slow branch's part of a step: ticks where the counter is a multiple of k (its posterior from this
+    /// step's embedding), holds elsewhere, and advances the counter.
+    pub fn update_slow(&self, mid: &State, embed: &Tensor, sample: bool) -> (State, Option<Tensor>, Option<Tensor>, Option<Tensor>) {
+        let batch = embed.size()[0];
+        let (mut slow, mut slow_posterior, mut stats) = (None, None, (None, None, None));
+        if let (Some(branch), Some(held)) = (&self.slow, &mid.slow) {
+            let tick = mid.counter.remainder(self.k).eq(0); // [b]
+            let h = branch.advance(held, &mid.recent_actions);
             let prior = branch.prior_logits(&h);
             let posterior = branch.posterior_logits(&h, embed);
             let ticked = BranchState { z: draw(&posterior, sample), h };
             slow = Some(ticked.select(&tick, held));
-            let held_posterior = state.slow_posterior.as_ref().expect("slow posterior with the slow state");
+            let held_posterior = mid.slow_posterior.as_ref().expect("slow posterior with the slow state");
             slow_posterior = Some(posterior.where_self(&tick.view([batch, 1, 1]), held_posterior));
-            stats.slow_prior = Some(prior);
-            stats.slow_posterior = Some(posterior);
-            stats.tick = Some(tick);
+            stats = (Some(prior), Some(posterior), Some(tick));
         }
-        let next = State { fast, slow, slow_posterior, recent_actions, counter: &state.counter + 1 };
-        (next, stats)
+        let next = State {
+            fast: mid.fast.shallow_clone(),
+            slow,
+            slow_posterior,
+            recent_actions: mid.recent_actions.shallow_clone(),
+            counter: &mid.counter + 1,
+        };
+        (next, stats.0, stats.1, stats.2)
     }
 
     /// Drops the oldest of the k buffered actions and appends `action`.

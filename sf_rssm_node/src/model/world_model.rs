@@ -11,7 +11,7 @@ use tch::{Kind, Tensor};
 
 use super::dists::{bins, categorical_kl, free_bits, twohot_mean, twohot_nll};
 use super::nets::{ConvDecoder, ConvEncoder, Mlp};
-use super::rssm::{Branch, BranchSizes, SfRssm, State};
+use super::rssm::{Branch, BranchSizes, BranchState, SfRssm, State};
 use crate::config::{LossConfig, ModelConfig};
 
 pub struct WorldModel {
@@ -42,7 +42,24 @@ pub struct Observed {
     pub fast_prior: Tensor,
     pub fast_posterior: Tensor,
     pub slow: Option<SlowObserved>,
+    /// The slow branch's action buffer and the steps since the episode start, per step.
+    pub recent_actions: Tensor,
+    pub counter: Tensor,
     pub last: State,
+}
+
+impl Observed {
+    /// Every posterior state of the sequence as a batch of `b * t` imagination starts, detached.
+    pub fn starts(&self) -> State {
+        let flat = |x: &Tensor| x.flatten(0, 1).detach();
+        State {
+            fast: BranchState { h: flat(&self.fast_h), z: flat(&self.fast_z) },
+            slow: self.slow.as_ref().map(|s| BranchState { h: flat(&s.h), z: flat(&s.z) }),
+            slow_posterior: self.slow.as_ref().map(|s| flat(&s.held_posterior)),
+            recent_actions: flat(&self.recent_actions),
+            counter: flat(&self.counter),
+        }
+    }
 }
 
 pub struct SlowObserved {
@@ -56,10 +73,11 @@ pub struct SlowObserved {
     pub tick: Tensor,
 }
 
-/// The loss and its terms (scalars, detached) for metrics.
+/// The loss, its terms (scalars, detached) for metrics, and the observed sequence (imagination starts there).
 pub struct Losses {
     pub total: Tensor,
     pub terms: Vec<(&'static str, Tensor)>,
+    pub observed: Observed,
 }
 
 impl WorldModel {
@@ -95,7 +113,7 @@ impl WorldModel {
         let embed = self.encoder.encode(&images.flatten(0, 1)).view([b, t, -1]); // [b, t, e]
         let initial = self.rssm.initial(b);
         let mut state = start.unwrap_or_else(|| self.rssm.initial(b));
-        let mut collect: Vec<Vec<Tensor>> = (0..10).map(|_| Vec::new()).collect();
+        let mut collect: Vec<Vec<Tensor>> = (0..12).map(|_| Vec::new()).collect();
         let zero_action = actions.select(1, 0).zeros_like();
         for i in 0..t {
             let prev_action = if i == 0 { zero_action.shallow_clone() } else { actions.select(1, i - 1) };
@@ -105,6 +123,8 @@ impl WorldModel {
             collect[1].push(next.fast.z.shallow_clone());
             collect[2].push(stats.fast_prior);
             collect[3].push(stats.fast_posterior);
+            collect[10].push(next.recent_actions.shallow_clone());
+            collect[11].push(next.counter.shallow_clone());
             if let (Some(slow), Some(prior), Some(posterior), Some(tick), Some(held)) =
                 (&next.slow, stats.slow_prior, stats.slow_posterior, stats.tick, &next.slow_posterior)
             {
@@ -132,6 +152,8 @@ impl WorldModel {
             fast_prior: stack(&collect[2]),
             fast_posterior: stack(&collect[3]),
             slow,
+            recent_actions: stack(&collect[10]),
+            counter: stack(&collect[11]),
             last: state,
         }
     }
@@ -185,7 +207,7 @@ impl WorldModel {
             terms.push(("h_slow_norm", slow.h.norm_scalaropt_dim(2, [-1].as_slice(), false).mean(Kind::Float)));
         }
         terms.insert(0, ("loss", total.shallow_clone()));
-        Losses { total, terms: terms.into_iter().map(|(n, v)| (n, v.detach())).collect() }
+        Losses { total, terms: terms.into_iter().map(|(n, v)| (n, v.detach())).collect(), observed: obs }
     }
 }
 

@@ -16,7 +16,7 @@ use msgs::geometry_msgs::{Twist, TwistStamped, Vector3};
 use msgs::nav_msgs::Odometry;
 use msgs::rosgraph_msgs::Clock;
 use msgs::sensor_msgs::{Image, Joy};
-use msgs::std_msgs::Header;
+use msgs::std_msgs::{Float32, Header};
 use msgs::RosMessage;
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
 use ros2_client::{MessageInfo, Publisher, Subscription};
@@ -29,7 +29,7 @@ use super::ros;
 use super::topics::{Topics, CONTRACT_QOS, LISTEN_ANY_QOS};
 use super::watchdog::{Watchdog, WatchdogState};
 use crate::observation::{validate_image, validate_odometry, validate_status, Reject};
-use crate::policy::{make_policy, Policy, PolicyKind};
+use crate::policy::{make_policy, LearnedPolicy, Policy, PolicyKind};
 use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
 const CLOCK: Token = Token(0);
@@ -57,6 +57,10 @@ pub struct DriveOptions {
     pub progress_every: Duration,
     /// Record every topic to MCAP files in this folder.
     pub record: Option<RecordSettings>,
+    /// Drive with the world model and actor of this training run (overrides `policy`).
+    pub checkpoint: Option<PathBuf>,
+    /// With a checkpoint: the actor's mode instead of a sample.
+    pub greedy: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -98,6 +102,8 @@ struct Outputs {
     cmd_vel: Publisher<TwistStamped>,
     action: Publisher<Joy>,
     diagnostics: Publisher<DiagnosticArray>,
+    curiosity: Publisher<Float32>,
+    prediction: Publisher<Image>,
 }
 
 /// Everything the loop mutates, apart from DDS handles.
@@ -110,12 +116,23 @@ struct Driver {
     stats: NodeStats,
     clock: Time,
     frame_id: String,
+    /// The latest (curiosity, branch distance) of a learned policy, for diagnostics.
+    insight: Option<(f32, f32)>,
     topics: Topics,
     recorder: Option<Recorder>,
 }
 
-pub fn drive(options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
+pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
     let topics = Topics::for_role(&options.role);
+    let policy: Box<dyn Policy> = match &options.checkpoint {
+        Some(run) => {
+            let learned = LearnedPolicy::load(run, options.greedy)?;
+            // The camera size comes from the model's config, never from a flag that could disagree.
+            (options.image_width, options.image_height) = (learned.image_size(), learned.image_size());
+            Box::new(learned)
+        }
+        None => make_policy(options.policy, options.seed),
+    };
     let mut node = ros::create_node("sf_rssm")?;
     let mut inputs = Inputs {
         clock: ros::subscribe(&mut node, &topics.clock, &LISTEN_ANY_QOS)?,
@@ -127,6 +144,8 @@ pub fn drive(options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
         cmd_vel: ros::advertise(&mut node, &topics.cmd_vel, &CONTRACT_QOS)?,
         action: ros::advertise(&mut node, &topics.action, &CONTRACT_QOS)?,
         diagnostics: ros::advertise(&mut node, &topics.diagnostics, &CONTRACT_QOS)?,
+        curiosity: ros::advertise(&mut node, &topics.curiosity, &CONTRACT_QOS)?,
+        prediction: ros::advertise(&mut node, &topics.prediction, &CONTRACT_QOS)?,
     };
     let mut poll = Poll::new().context("creating the poll")?;
     poll.registry().register(&mut inputs.clock, CLOCK, Interest::READABLE)?;
@@ -134,14 +153,13 @@ pub fn drive(options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
     poll.registry().register(&mut inputs.odometry, ODOMETRY, Interest::READABLE)?;
     poll.registry().register(&mut inputs.status, STATUS, Interest::READABLE)?;
 
-    let policy = make_policy(options.policy, options.seed);
     let recorder = match &options.record {
         None => None,
         Some(settings) => {
             let metadata = BTreeMap::from([
                 ("sf_rssm_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
                 ("policy".to_string(), policy.name().to_string()),
-                ("checkpoint".to_string(), "none".to_string()),
+                ("checkpoint".to_string(), policy.model_id()),
                 ("role".to_string(), options.role.clone()),
                 ("ros_domain_id".to_string(), ros::domain_id()?.to_string()),
             ]);
@@ -167,6 +185,7 @@ pub fn drive(options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
         stats: NodeStats::default(),
         clock: Time::default(),
         frame_id: options.role.clone(),
+        insight: None,
         options,
     };
     eprintln!(
@@ -216,6 +235,14 @@ impl Driver {
                 );
                 rejected_at_last_diagnostics = rejected;
                 let mut msg = msg;
+                let values = &mut msg.status[0].values;
+                if let Some(kv) = values.iter_mut().find(|kv| kv.key == "checkpoint") {
+                    kv.value = self.policy.model_id();
+                }
+                if let Some((curiosity, distance)) = self.insight {
+                    values.push(KeyValue { key: "curiosity".into(), value: format!("{curiosity:.6}") });
+                    values.push(KeyValue { key: "branch_distance".into(), value: format!("{distance:.6}") });
+                }
                 if let Some(recorder) = &self.recorder {
                     let values = &mut msg.status[0].values;
                     for (key, counter) in [("record_written", &recorder.stats.written), ("record_dropped", &recorder.stats.dropped),
@@ -313,6 +340,25 @@ impl Driver {
         self.publish_command(outputs, step.stamp, command, Some(action));
         let latency = SystemTime::now().duration_since(assembled.last_part_received).unwrap_or_default();
         self.stats.record_latency(latency.as_secs_f64() * 1e3);
+        // Off the control path: the slow branch, curiosity and the model's prediction.
+        if let Some(insight) = self.policy.after_act() {
+            self.insight = Some((insight.curiosity, insight.branch_distance));
+            let topic = self.topics.curiosity.clone();
+            self.emit(&outputs.curiosity, &topic, step.stamp, Float32 { data: insight.curiosity });
+            if let Some(frame) = insight.prediction {
+                let image = Image {
+                    header: Header { stamp: step.stamp, frame_id: format!("{}/camera", self.frame_id) },
+                    height: frame.height,
+                    width: frame.width,
+                    encoding: "rgb8".into(),
+                    is_bigendian: 0,
+                    step: frame.width * 3,
+                    data: frame.rgb,
+                };
+                let topic = self.topics.prediction.clone();
+                self.emit(&outputs.prediction, &topic, step.stamp, image);
+            }
+        }
         self.stats.steps += 1;
         self.watchdog.step_arrived(Instant::now());
         if let Some(episode) = self.stats.episodes.last_mut() {

@@ -17,8 +17,15 @@ pub struct Adam {
 }
 
 impl Adam {
+    /// Adam over every trainable variable of `vs`.
     pub fn new(vs: &VarStore, lr: f64, eps: f64, clip: f64) -> Self {
-        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        Self::over(vs, |_| true, lr, eps, clip)
+    }
+
+    /// Adam over the trainable variables whose names `select` accepts (one optimiser per network).
+    pub fn over(vs: &VarStore, select: impl Fn(&str) -> bool, lr: f64, eps: f64, clip: f64) -> Self {
+        let mut named: Vec<(String, Tensor)> =
+            vs.variables().into_iter().filter(|(n, t)| t.requires_grad() && select(n)).collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let vars = named.into_iter().map(|(n, t)| {
             let (m, v) = (t.zeros_like(), t.zeros_like());

@@ -15,13 +15,20 @@ use tch::nn::VarStore;
 use tch::Device;
 
 use super::adam::Adam;
+use crate::model::behavior::{Behavior, BehaviorState};
 use crate::config::Config;
 use crate::model::world_model::WorldModel;
 
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Progress {
     pub step: u64,
     pub bags: Vec<String>,
+    /// Return normalisation and curiosity maxima of behaviour learning, when it runs.
+    #[serde(default)]
+    pub behavior: Option<BehaviorState>,
+    /// Environment steps in the training data (the t of the curiosity decay).
+    #[serde(default)]
+    pub env_steps: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -34,8 +41,12 @@ impl RunDir {
     pub fn model(&self) -> PathBuf {
         self.0.join("model.safetensors")
     }
-    pub fn optimizer(&self) -> PathBuf {
-        self.0.join("optimizer.safetensors")
+    /// The Adam state of one network: `optimizer.safetensors` (world model), `optimizer_actor...`, ...
+    pub fn optimizer(&self, network: &str) -> PathBuf {
+        match network {
+            "world_model" => self.0.join("optimizer.safetensors"),
+            other => self.0.join(format!("optimizer_{other}.safetensors")),
+        }
     }
     pub fn progress(&self) -> PathBuf {
         self.0.join("progress.json")
@@ -66,11 +77,14 @@ fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
-pub fn save(run: &RunDir, vs: &VarStore, adam: &Adam, config: &Config, progress: &Progress, snapshot: bool) -> Result<()> {
+/// Saves config, weights, each named optimiser and the progress; `snapshot` also keeps a numbered copy.
+pub fn save(run: &RunDir, vs: &VarStore, optimizers: &[(&str, &Adam)], config: &Config, progress: &Progress, snapshot: bool) -> Result<()> {
     std::fs::create_dir_all(run.0.join("checkpoints")).with_context(|| format!("creating {}", run.0.display()))?;
     atomically(&run.config(), |p| std::fs::write(p, config.to_yaml()?).with_context(|| p.display().to_string()))?;
     atomically(&run.model(), |p| vs.save(p).map_err(|e| anyhow!("{}: {e}", p.display())))?;
-    atomically(&run.optimizer(), |p| adam.save(p))?;
+    for (network, adam) in optimizers {
+        atomically(&run.optimizer(network), |p| adam.save(p))?;
+    }
     atomically(&run.progress(), |p| {
         std::fs::write(p, serde_json::to_string_pretty(progress)?).with_context(|| p.display().to_string())
     })?;
@@ -113,7 +127,9 @@ pub struct LoadedModel {
     pub config: Config,
     pub vs: VarStore,
     pub model: WorldModel,
-    pub step: u64,
+    /// The actor and critics, when the run learned behaviour.
+    pub behavior: Option<Behavior>,
+    pub progress: Progress,
     pub id: String,
 }
 
@@ -125,7 +141,8 @@ pub fn load_run(path: &Path, device: Device) -> Result<LoadedModel> {
     let config = Config::from_yaml_file(&run.config())?;
     let mut vs = VarStore::new(device);
     let model = WorldModel::new(&vs.root(), &config.model);
+    let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model));
     load_weights(&mut vs, &weights)?;
-    let step = load_progress(&run).map(|p| p.step).unwrap_or(0);
-    Ok(LoadedModel { id: run.model_id(step), config, vs, model, step })
+    let progress = load_progress(&run)?;
+    Ok(LoadedModel { id: run.model_id(progress.step), config, vs, model, behavior, progress })
 }

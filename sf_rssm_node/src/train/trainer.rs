@@ -15,10 +15,20 @@ use super::checkpoint::{self, Progress, RunDir};
 use super::metrics::{self, MetricsLog};
 use crate::config::Config;
 use crate::data::dataset::{Batch, Dataset};
+use crate::model::behavior::{Behavior, BehaviorState};
+use crate::model::returns::ReturnNorm;
 use crate::model::world_model::{SequenceBatch, WorldModel};
 
+/// Actor, critic and slow critic variables: trained by their own optimisers, never by the world model's.
+fn is_behavior(name: &str) -> bool {
+    name.starts_with("actor.") || name.starts_with("critic.") || name.starts_with("slow_critic.")
+}
+
 /// The curves drawn into `losses.png`.
-pub const PLOTTED: &[&str] = &["loss", "image", "reward", "cont", "dyn_fast", "rep_fast", "dyn_slow", "cross", "slow_image", "h_fast_norm", "grad_norm", "updates_per_s"];
+pub const PLOTTED: &[&str] = &[
+    "loss", "image", "reward", "cont", "dyn_fast", "rep_fast", "dyn_slow", "cross", "slow_image", "h_fast_norm", "grad_norm",
+    "updates_per_s", "actor_loss", "critic_loss", "imagined_return", "curiosity", "return_scale", "actor_entropy",
+];
 
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
@@ -78,10 +88,27 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     tch::manual_seed(config.train.seed as i64);
     let mut vs = VarStore::new(options.device);
     let model = WorldModel::new(&vs.root(), &config.model);
-    let mut adam = Adam::new(&vs, config.train.lr, config.train.eps, config.train.clip);
+    let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model));
+    let b = &config.behavior;
+    let mut adam = Adam::over(&vs, |n| !is_behavior(n), config.train.lr, config.train.eps, config.train.clip);
+    let mut actor_adam = Adam::over(&vs, |n| n.starts_with("actor."), b.actor_lr, b.eps, b.clip);
+    let mut critic_adam = Adam::over(&vs, |n| n.starts_with("critic."), b.critic_lr, b.eps, b.clip);
+    let mut behavior_state = BehaviorState { returns: ReturnNorm::new(b.return_decay), maxima: Default::default() };
+    if behavior.is_some() {
+        // The slow critic starts as a copy of the critic.
+        Behavior::update_slow_critic(&vs, 1.0);
+    }
     if options.resume {
         checkpoint::load_weights(&mut vs, &run.model())?;
-        adam.load(&run.optimizer())?;
+        adam.load(&run.optimizer("world_model"))?;
+        if behavior.is_some() {
+            actor_adam.load(&run.optimizer("actor"))?;
+            critic_adam.load(&run.optimizer("critic"))?;
+        }
+        let progress = checkpoint::load_progress(&run)?;
+        if let Some(state) = progress.behavior {
+            behavior_state = state;
+        }
         if adam.step as u64 != start_step {
             bail!("{}: optimizer is at step {}, progress at {start_step}", run.0.display(), adam.step);
         }
@@ -121,6 +148,16 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             bail!("the loss became {loss} at step {step}; the last checkpoint in {} is intact", run.0.display());
         }
         let grad_norm = adam.step(&losses.total);
+        let mut behavior_terms = Vec::new();
+        if let Some(behavior) = &behavior {
+            let starts = losses.observed.starts();
+            let env_steps = dataset.len() as f64;
+            let bl = behavior.losses(&model, starts, b, &config.curiosity, &mut behavior_state, env_steps);
+            actor_adam.step(&bl.actor);
+            critic_adam.step(&bl.critic);
+            Behavior::update_slow_critic(&vs, b.slow_critic_rate);
+            behavior_terms = bl.terms;
+        }
         step += 1;
         window_steps += 1;
         if first_loss.is_nan() {
@@ -132,6 +169,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             let rate = window_steps as f64 / window_start.elapsed().as_secs_f64();
             let mut values: BTreeMap<String, f64> = losses.terms.iter().map(|(n, v)| (n.to_string(), v.double_value(&[]))).collect();
             values.insert("grad_norm".into(), grad_norm);
+            values.extend(behavior_terms.iter().map(|(n, v)| (n.to_string(), *v)));
             values.insert("updates_per_s".into(), rate);
             log.write(step, &values)?;
             bar.set_message(format!("loss {loss:.2} image {:.2} dyn {:.3} | {rate:.2} upd/s", values["image"], values["dyn_fast"]));
@@ -139,13 +177,23 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             window_steps = 0;
         }
         if step % config.train.checkpoint_every == 0 || step == total {
-            checkpoint::save(&run, &vs, &adam, &config, &Progress { step, bags: bags.clone() }, true)?;
+            let progress = Progress {
+                step,
+                bags: bags.clone(),
+                behavior: behavior.is_some().then_some(behavior_state),
+                env_steps: dataset.len() as u64,
+            };
+            let optimizers = [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
+            checkpoint::save(&run, &vs, &optimizers, &config, &progress, true)?;
             metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
         }
     }
     if step % config.train.checkpoint_every != 0 && step != total {
         // Interrupted: keep what was done.
-        checkpoint::save(&run, &vs, &adam, &config, &Progress { step, bags }, false)?;
+        let progress =
+            Progress { step, bags, behavior: behavior.is_some().then_some(behavior_state), env_steps: dataset.len() as u64 };
+        let optimizers = [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
+        checkpoint::save(&run, &vs, &optimizers, &config, &progress, false)?;
         metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
     }
     bar.finish_and_clear();

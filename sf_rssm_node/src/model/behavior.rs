@@ -1,0 +1,195 @@
+//! Behaviour learning in imagination: actor, critic with its slow EMA copy, and their losses.
+//!
+//! Imagination starts from every posterior state of the batch (detached), rolls `horizon` steps with the fast
+//! branch's prior (the slow branch's prior ticks every k imagined steps), under no-grad: the world model is
+//! frozen here, so no actor or critic gradient can reach it. The actor learns by REINFORCE on normalised
+//! advantages with an entropy bonus; the critic regresses the lambda-returns (two-hot) and is regularised
+//! toward its slow copy. Curiosity (Eq. 15-16) is added to the predicted reward inside the returns only.
+use tch::nn;
+use tch::{Kind, Tensor};
+
+use super::dists::{bins, twohot_mean, twohot_nll};
+use super::nets::Mlp;
+use super::returns::{curiosity, lambda_returns, CuriosityMaxima, ReturnNorm};
+use super::world_model::WorldModel;
+use crate::config::{BehaviorConfig, CuriosityConfig, ModelConfig};
+
+/// A squashed-mean Gaussian policy over `[steer, throttle_brake]`: mean tanh, std 0.9 sigmoid(s + 2) + 0.1.
+pub struct Actor {
+    net: Mlp,
+    action_dim: i64,
+}
+
+impl Actor {
+    pub fn new(p: nn::Path, features: i64, config: &ModelConfig) -> Self {
+        Actor { net: Mlp::new(p, features, config.hidden, config.head_layers, 2 * config.action_dim, false), action_dim: config.action_dim }
+    }
+
+    /// Mean and standard deviation `[n, action_dim]` each.
+    pub fn distribution(&self, features: &Tensor) -> (Tensor, Tensor) {
+        let out = features.apply(&self.net);
+        let parts = out.split(self.action_dim, -1);
+        (parts[0].tanh(), (&parts[1] + 2.0).sigmoid() * 0.9 + 0.1)
+    }
+
+    /// A sampled action (greedy: the mean), clipped to [-1, 1].
+    pub fn act(&self, features: &Tensor, greedy: bool) -> Tensor {
+        let (mean, std) = self.distribution(features);
+        let action = if greedy { mean } else { &mean + std * mean.randn_like() };
+        action.clamp(-1.0, 1.0)
+    }
+
+    /// Log-density and entropy of `action` under the policy at `features`, summed over action dimensions.
+    pub fn log_prob_entropy(&self, features: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
+        let (mean, std) = self.distribution(features);
+        let z = (action - &mean) / &std;
+        let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let log_prob = (z.square() * -0.5 - std.log() - half_log_2pi).sum_dim_intlist(-1, false, Kind::Float);
+        let entropy = (std.log() + 0.5 + half_log_2pi).sum_dim_intlist(-1, false, Kind::Float);
+        (log_prob, entropy)
+    }
+}
+
+/// A two-hot value head over symlog returns, zero-initialised.
+pub struct Critic {
+    net: Mlp,
+    bins: Tensor,
+}
+
+impl Critic {
+    pub fn new(p: nn::Path, features: i64, config: &ModelConfig) -> Self {
+        Critic { net: Mlp::new(p, features, config.hidden, config.head_layers, config.reward_bins, true), bins: bins(config.reward_bins, -20.0, 20.0) }
+    }
+
+    pub fn value(&self, features: &Tensor) -> Tensor {
+        twohot_mean(&features.apply(&self.net), &self.bins)
+    }
+
+    pub fn nll(&self, features: &Tensor, target: &Tensor) -> Tensor {
+        twohot_nll(&features.apply(&self.net), target, &self.bins)
+    }
+}
+
+pub struct Behavior {
+    pub actor: Actor,
+    pub critic: Critic,
+    pub slow_critic: Critic,
+}
+
+/// The behaviour losses and what to log.
+pub struct BehaviorLosses {
+    pub actor: Tensor,
+    pub critic: Tensor,
+    pub terms: Vec<(&'static str, f64)>,
+}
+
+/// Running state of behaviour learning that checkpoints keep.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+pub struct BehaviorState {
+    pub returns: ReturnNorm,
+    pub maxima: CuriosityMaxima,
+}
+
+impl Behavior {
+    pub fn new(p: &nn::Path, config: &ModelConfig) -> Self {
+        let features = config.deter + config.stoch * config.classes;
+        Behavior {
+            actor: Actor::new(p / "actor", features, config),
+            critic: Critic::new(p / "critic", features, config),
+            slow_critic: Critic::new(p / "slow_critic", features, config),
+        }
+    }
+
+    /// Imagines from every posterior state and returns the actor and critic losses (world model untouched).
+    #[allow(clippy::too_many_arguments)]
+    pub fn losses(
+        &self,
+        world: &WorldModel,
+        starts: super::rssm::State,
+        config: &BehaviorConfig,
+        curiosity_config: &CuriosityConfig,
+        state: &mut BehaviorState,
+        env_steps: f64,
+    ) -> BehaviorLosses {
+        let horizon = config.horizon;
+        let (features, actions, rewards, conts, intrinsic) = tch::no_grad(|| {
+            let mut s = starts;
+            let mut features = vec![s.fast.features()];
+            let mut fast_h = vec![s.fast.h.shallow_clone()];
+            let mut slow_h = s.slow.as_ref().map(|b| vec![b.h.shallow_clone()]);
+            let mut actions = Vec::new();
+            for _ in 0..horizon {
+                let action = self.actor.act(&s.fast.features(), false);
+                s = world.rssm.imagine_step(&s, &action, true);
+                actions.push(action);
+                features.push(s.fast.features());
+                fast_h.push(s.fast.h.shallow_clone());
+                if let (Some(list), Some(b)) = (slow_h.as_mut(), s.slow.as_ref()) {
+                    list.push(b.h.shallow_clone());
+                }
+            }
+            let features = Tensor::stack(&features, 1); // [n, H + 1, feat]
+            let rewards = world.reward_mean(&features);
+            let conts = features.apply(&world.cont).squeeze_dim(-1).sigmoid();
+            let intrinsic = match (&slow_h, curiosity_config.enabled) {
+                (Some(slow), true) => Some(curiosity(
+                    &Tensor::stack(&fast_h, 1),
+                    &Tensor::stack(slow, 1),
+                    &rewards,
+                    &mut state.maxima,
+                    curiosity_config.scale,
+                    curiosity_config.decay,
+                    env_steps,
+                )),
+                _ => None,
+            };
+            (features, Tensor::stack(&actions, 1), rewards, conts, intrinsic)
+        });
+        let total_reward = match &intrinsic {
+            Some(r_i) => &rewards + r_i,
+            None => rewards.shallow_clone(),
+        };
+        let values = tch::no_grad(|| self.critic.value(&features));
+        let returns = lambda_returns(&total_reward, &conts, &values, config.gamma, config.lambda); // [n, H]
+        let scale = state.returns.update(&returns);
+        // Weights: the probability of still being in the episode, cumulative over the imagined steps.
+        let weights = tch::no_grad(|| {
+            let c = conts.narrow(1, 0, horizon) * config.gamma;
+            let ones = c.narrow(1, 0, 1).ones_like();
+            Tensor::cat(&[&ones, &c.narrow(1, 1, horizon - 1)], 1).cumprod(1, Kind::Float)
+        });
+        let start_features = features.narrow(1, 0, horizon);
+        let advantage = ((&returns - values.narrow(1, 0, horizon)) / scale).detach();
+        let (log_prob, entropy) = self.actor.log_prob_entropy(&start_features, &actions);
+        let actor = -((log_prob * &advantage + entropy.shallow_clone() * config.entropy) * &weights).mean(Kind::Float);
+        let slow_values = tch::no_grad(|| self.slow_critic.value(&start_features));
+        let critic = ((self.critic.nll(&start_features, &returns.detach())
+            + self.critic.nll(&start_features, &slow_values) * config.slow_critic_weight)
+            * &weights)
+            .mean(Kind::Float);
+        let mut terms = vec![
+            ("actor_loss", actor.double_value(&[])),
+            ("critic_loss", critic.double_value(&[])),
+            ("imagined_return", returns.mean(Kind::Float).double_value(&[])),
+            ("imagined_reward", rewards.mean(Kind::Float).double_value(&[])),
+            ("return_scale", scale),
+            ("actor_entropy", entropy.mean(Kind::Float).double_value(&[])),
+        ];
+        if let Some(r_i) = &intrinsic {
+            terms.push(("curiosity", r_i.mean(Kind::Float).double_value(&[])));
+        }
+        BehaviorLosses { actor, critic, terms }
+    }
+
+    /// Moves the slow critic `rate` of the way toward the critic (an EMA of the weights).
+    pub fn update_slow_critic(vs: &nn::VarStore, rate: f64) {
+        let vars = vs.variables();
+        tch::no_grad(|| {
+            for (name, slow) in vars.iter().filter(|(n, _)| n.starts_with("slow_critic.")) {
+                let fast = &vars[&name.replacen("slow_critic.", "critic.", 1)];
+                let mut slow = slow.shallow_clone();
+                let _ = slow.g_mul_scalar_(1.0 - rate).g_add_(&(fast * rate));
+            }
+        });
+    }
+}

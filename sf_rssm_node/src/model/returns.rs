@@ -1,0 +1,126 @@
+//! Returns for behaviour learning: lambda-returns, return normalisation and the curiosity reward (Eq. 15-16).
+use tch::{Kind, Tensor};
+
+/// DreamerV3's lambda-returns over an imagined trajectory of H + 1 states (the start and H imagined ones):
+/// `R_t = r_{t+1} + gamma c_{t+1} ((1 - lambda) v_{t+1} + lambda R_{t+1})`, `R_H = v_H`.
+/// `rewards`, `conts` and `values` are `[b, H + 1]`, index t belonging to state t (index 0 of rewards and
+/// conts is unused). Returns `[b, H]` for t = 0..H-1.
+pub fn lambda_returns(rewards: &Tensor, conts: &Tensor, values: &Tensor, gamma: f64, lambda: f64) -> Tensor {
+    let horizon = values.size()[1] - 1;
+    let mut next = values.select(1, horizon);
+    let mut out = Vec::with_capacity(horizon as usize);
+    for t in (0..horizon).rev() {
+        let bootstrap = values.select(1, t + 1) * (1.0 - lambda) + &next * lambda;
+        next = rewards.select(1, t + 1) + conts.select(1, t + 1) * gamma * bootstrap;
+        out.push(next.shallow_clone());
+    }
+    out.reverse();
+    Tensor::stack(&out, 1)
+}
+
+/// The scale of returns: EMAs (decay 0.99) of their 5th and 95th percentiles; advantages are divided by
+/// `max(1, hi - lo)`, so small returns are not blown up.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ReturnNorm {
+    pub lo: f64,
+    pub hi: f64,
+    pub decay: f64,
+    pub initialised: bool,
+}
+
+impl ReturnNorm {
+    pub fn new(decay: f64) -> Self {
+        ReturnNorm { lo: 0.0, hi: 0.0, decay, initialised: false }
+    }
+
+    /// Folds in a batch of returns and gives the current scale.
+    pub fn update(&mut self, returns: &Tensor) -> f64 {
+        let flat = returns.detach().flatten(0, -1).to_kind(Kind::Float);
+        let lo = flat.quantile_scalar(0.05, None, false, "linear").double_value(&[]);
+        let hi = flat.quantile_scalar(0.95, None, false, "linear").double_value(&[]);
+        if self.initialised {
+            self.lo = self.decay * self.lo + (1.0 - self.decay) * lo;
+            self.hi = self.decay * self.hi + (1.0 - self.decay) * hi;
+        } else {
+            (self.lo, self.hi, self.initialised) = (lo, hi, true);
+        }
+        self.scale()
+    }
+
+    pub fn scale(&self) -> f64 {
+        (self.hi - self.lo).max(1.0)
+    }
+}
+
+/// Running maxima of the absolute extrinsic reward and of the raw branch distance, for Eq. 16's ratio.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct CuriosityMaxima {
+    pub extrinsic: f64,
+    pub intrinsic: f64,
+}
+
+/// Eq. 15-16: `r_i = scale exp(-decay t) ||h_slow - h_fast||_2 (r_e_max / r_i_max)` per state, under
+/// stop-gradient. `t` is the global env-step count; the maxima are updated with this batch first.
+pub fn curiosity(h_fast: &Tensor, h_slow: &Tensor, extrinsic: &Tensor, maxima: &mut CuriosityMaxima, scale: f64, decay: f64, t: f64) -> Tensor {
+    let distance = (h_slow.detach() - h_fast.detach()).norm_scalaropt_dim(2, [-1].as_slice(), false);
+    maxima.extrinsic = maxima.extrinsic.max(extrinsic.detach().abs().max().double_value(&[]));
+    maxima.intrinsic = maxima.intrinsic.max(distance.max().double_value(&[]));
+    let ratio = if maxima.intrinsic > 1e-8 { maxima.extrinsic / maxima.intrinsic } else { 0.0 };
+    distance * (scale * (-decay * t).exp() * ratio)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(t: &Tensor) -> Vec<f64> {
+        Vec::<f64>::try_from(t.flatten(0, -1).to_kind(Kind::Double)).unwrap()
+    }
+
+    #[test]
+    fn lambda_returns_by_hand() {
+        // H = 2, gamma 0.5, lambda 0.5. r = [_, 1, 2], c = [_, 1, 0], v = [0, 4, 8].
+        // R_1 = r_2 + g c_2 ((1-l) v_2 + l R_2), R_2 = v_2 = 8 -> 2 + 0.5 * 0 * ... = 2
+        // R_0 = r_1 + g c_1 ((1-l) v_1 + l R_1) = 1 + 0.5 * (0.5 * 4 + 0.5 * 2) = 2.5
+        let r = Tensor::from_slice(&[0.0f32, 1.0, 2.0]).view([1, 3]);
+        let c = Tensor::from_slice(&[1.0f32, 1.0, 0.0]).view([1, 3]);
+        let v = Tensor::from_slice(&[0.0f32, 4.0, 8.0]).view([1, 3]);
+        assert_eq!(values(&lambda_returns(&r, &c, &v, 0.5, 0.5)), vec![2.5, 2.0]);
+        // lambda = 0 is the one-step TD target, lambda = 1 the discounted sum bootstrapped at the end.
+        assert_eq!(values(&lambda_returns(&r, &c, &v, 0.5, 0.0)), vec![1.0 + 0.5 * 4.0, 2.0]);
+        let full = lambda_returns(&r, &Tensor::ones([1, 3], (Kind::Float, tch::Device::Cpu)), &v, 0.5, 1.0);
+        assert_eq!(values(&full), vec![1.0 + 0.5 * (2.0 + 0.5 * 8.0), 2.0 + 0.5 * 8.0]);
+    }
+
+    #[test]
+    fn return_scale_is_clamped_at_one_and_follows_percentiles() {
+        let mut norm = ReturnNorm::new(0.99);
+        let small = Tensor::linspace(0.0, 0.5, 101, (Kind::Float, tch::Device::Cpu));
+        assert_eq!(norm.update(&small), 1.0, "a spread below 1 is not blown up");
+        let mut norm = ReturnNorm::new(0.99);
+        let wide = Tensor::linspace(0.0, 100.0, 101, (Kind::Float, tch::Device::Cpu));
+        assert!((norm.update(&wide) - 90.0).abs() < 1e-3, "95th - 5th percentile of 0..100");
+        // Then an EMA: one batch of zeros moves the scale by 1%.
+        norm.update(&Tensor::zeros([10], (Kind::Float, tch::Device::Cpu)));
+        assert!((norm.scale() - 0.99 * 90.0).abs() < 1e-3, "{}", norm.scale());
+    }
+
+    #[test]
+    fn curiosity_formula_decay_scaling_and_agreement() {
+        let h_fast = Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]).view([2, 2]);
+        let h_slow = Tensor::from_slice(&[3.0f32, 4.0, 1.0, 1.0]).view([2, 2]);
+        let extrinsic = Tensor::from_slice(&[2.0f32, -10.0]);
+        let mut maxima = CuriosityMaxima::default();
+        // Distances 5 and 0; maxima 10 and 5: r_i = 0.1 * 1 * 5 * (10 / 5) = 1.0, and 0 where they agree.
+        let r = curiosity(&h_fast, &h_slow, &extrinsic, &mut maxima, 0.1, 0.0, 0.0);
+        assert_eq!(values(&r), vec![1.0, 0.0]);
+        assert_eq!(maxima, CuriosityMaxima { extrinsic: 10.0, intrinsic: 5.0 });
+        // Decay: exp(-1e-3 * 1000) = e^-1.
+        let r = curiosity(&h_fast, &h_slow, &extrinsic, &mut maxima, 0.1, 1e-3, 1000.0);
+        assert!((values(&r)[0] - (-1.0f64).exp()).abs() < 1e-6);
+        // Stop-gradient: no gradient flows back into either branch.
+        let h = h_fast.set_requires_grad(true);
+        let r = curiosity(&h, &h_slow, &extrinsic, &mut maxima, 0.1, 0.0, 0.0);
+        assert!(!r.requires_grad());
+    }
+}

@@ -1,0 +1,197 @@
+//! The learned driver: the world model's fast branch and the actor, from a training run.
+//!
+//! On the control path, per step: encode the camera, the fast branch's posterior step, the actor (mode or
+//! sample). After the command is out (`after_act`): the slow branch's step at its ticks, the online curiosity
+//! from the distance between the branches, and the decoded one-step prior prediction. Every second it looks at
+//! the run's progress file; a newer checkpoint is loaded on a background thread and swapped in between steps,
+//! starting from the initial state at its first step.
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver};
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{anyhow, Result};
+use tch::{Device, Kind, Tensor};
+
+use super::{Insight, Policy};
+use crate::model::dists::mode_onehot;
+use crate::model::rssm::State;
+use crate::observation::{CameraFrame, Step};
+use crate::train::checkpoint::{load_run, LoadedModel, RunDir};
+use crate::vehicle::Action;
+
+/// Seconds between looks at the run for a newer checkpoint.
+const RELOAD_CHECK: Duration = Duration::from_secs(1);
+
+struct Carry {
+    state: State,
+    prev_action: Tensor,
+}
+
+/// What `act` leaves for `after_act`.
+struct Pending {
+    mid: State,
+    embed: Tensor,
+    prior: Tensor,
+}
+
+pub struct LearnedPolicy {
+    run: PathBuf,
+    brain: LoadedModel,
+    greedy: bool,
+    carry: Option<Carry>,
+    pending: Option<Pending>,
+    episode_start: bool,
+    steps: u64,
+    loaded_mtime: Option<SystemTime>,
+    last_check: Instant,
+    reloading: Option<Receiver<Result<LoadedModel>>>,
+}
+
+fn progress_mtime(run: &Path) -> Option<SystemTime> {
+    std::fs::metadata(RunDir(run.to_path_buf()).progress()).and_then(|m| m.modified()).ok()
+}
+
+impl LearnedPolicy {
+    pub fn load(run: &Path, greedy: bool) -> Result<Self> {
+        // One intra-op thread: a batch of one gains nothing from more, and the simulator needs the other core.
+        tch::set_num_threads(1);
+        let brain = load_run(run, Device::Cpu)?;
+        if brain.behavior.is_none() {
+            return Err(anyhow!("{}: this run trained no actor (behavior.enabled was false)", run.display()));
+        }
+        Ok(LearnedPolicy {
+            run: run.to_path_buf(),
+            brain,
+            greedy,
+            carry: None,
+            pending: None,
+            episode_start: true,
+            steps: 0,
+            loaded_mtime: progress_mtime(run),
+            last_check: Instant::now(),
+            reloading: None,
+        })
+    }
+
+    pub fn image_size(&self) -> u32 {
+        self.brain.config.model.image_size as u32
+    }
+
+    /// Starts a background load when the run has a newer checkpoint; swaps one in when it is ready.
+    fn poll_reload(&mut self) {
+        if let Some(rx) = &self.reloading {
+            match rx.try_recv() {
+                Ok(Ok(brain)) => {
+                    eprintln!("[sf-rssm] switched to model {} (was {})", brain.id, self.brain.id);
+                    self.brain = brain;
+                    self.carry = None;
+                    self.reloading = None;
+                }
+                Ok(Err(e)) => {
+                    eprintln!("[sf-rssm] keeping model {}: the new checkpoint did not load: {e:#}", self.brain.id);
+                    self.reloading = None;
+                }
+                Err(mpsc::TryRecvError::Empty) => {}
+                Err(mpsc::TryRecvError::Disconnected) => self.reloading = None,
+            }
+            return;
+        }
+        if self.last_check.elapsed() < RELOAD_CHECK {
+            return;
+        }
+        self.last_check = Instant::now();
+        let mtime = progress_mtime(&self.run);
+        if mtime.is_some() && mtime != self.loaded_mtime {
+            self.loaded_mtime = mtime;
+            let (tx, rx) = mpsc::channel();
+            let run = self.run.clone();
+            std::thread::spawn(move || {
+                let _ = tx.send(load_run(&run, Device::Cpu));
+            });
+            self.reloading = Some(rx);
+        }
+    }
+
+    fn frame_tensor(&self, camera: &CameraFrame) -> Tensor {
+        Tensor::from_slice(&camera.rgb).view([1, camera.height as i64, camera.width as i64, 3])
+    }
+}
+
+impl Policy for LearnedPolicy {
+    fn name(&self) -> &str {
+        "sf_rssm"
+    }
+
+    fn reset(&mut self) {
+        self.episode_start = true;
+    }
+
+    fn model_id(&self) -> String {
+        self.brain.id.clone()
+    }
+
+    fn act(&mut self, step: &Step) -> Action {
+        let size = self.image_size();
+        if step.camera.width != size || step.camera.height != size {
+            eprintln!("[sf-rssm] camera is {}x{}, the model wants {size}x{size}: braking", step.camera.width, step.camera.height);
+            return Action::BRAKE;
+        }
+        let action = tch::no_grad(|| {
+            let model = &self.brain.model;
+            let initial = model.rssm.initial(1);
+            let first = self.episode_start || self.carry.is_none();
+            let carry = self.carry.take().unwrap_or_else(|| Carry {
+                state: model.rssm.initial(1),
+                prev_action: Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
+            });
+            let embed = model.encoder.encode(&self.frame_tensor(&step.camera));
+            let is_first = Tensor::from_slice(&[first]);
+            let (mid, prior, _) = model.rssm.observe_fast(&initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
+            let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
+            let action = actor.act(&mid.fast.features(), self.greedy); // [1, 2]
+            self.pending = Some(Pending { mid, embed, prior });
+            self.carry = Some(Carry { state: carry.state, prev_action: action.shallow_clone() });
+            action
+        });
+        self.episode_start = false;
+        self.steps += 1;
+        let values = Vec::<f32>::try_from(action.flatten(0, -1)).unwrap_or_default();
+        match values.as_slice() {
+            [steer, throttle] => Action::new(*steer, *throttle),
+            _ => Action::BRAKE,
+        }
+    }
+
+    fn after_act(&mut self) -> Option<Insight> {
+        let pending = self.pending.take()?;
+        let insight = tch::no_grad(|| {
+            let model = &self.brain.model;
+            let (next, ..) = model.rssm.update_slow(&pending.mid, &pending.embed, true);
+            let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
+            let config = &self.brain.config.curiosity;
+            let curiosity = match (distance, self.brain.progress.behavior) {
+                (Some(d), Some(state)) if config.enabled && state.maxima.intrinsic > 1e-8 => {
+                    let t = (self.brain.progress.env_steps + self.steps) as f64;
+                    config.scale * (-config.decay * t).exp() * d * state.maxima.extrinsic / state.maxima.intrinsic
+                }
+                _ => 0.0,
+            };
+            // What the model expected this step to look like before seeing it: the fast prior's mode.
+            let prior_z = mode_onehot(&pending.prior).flatten(1, -1);
+            let features = Tensor::cat(&[&pending.mid.fast.h, &prior_z], -1);
+            let frame = (model.decode(&features).clamp(0.0, 1.0) * 255.0).to_kind(Kind::Uint8).contiguous();
+            let size = self.brain.config.model.image_size as u32;
+            let rgb = Vec::<u8>::try_from(frame.flatten(0, -1)).unwrap_or_default();
+            if let Some(carry) = self.carry.as_mut() {
+                carry.state = next;
+            }
+            Insight {
+                curiosity: curiosity as f32,
+                branch_distance: distance.unwrap_or(0.0) as f32,
+                prediction: Some(CameraFrame { width: size, height: size, rgb }),
+            }
+        });
+        self.poll_reload();
+        Some(insight)
+    }
+}
