@@ -4,6 +4,7 @@
 //! decision makers that turn one assembled step into an action; `vehicle` the mapping from the normalised
 //! action to the contract's drive command.
 
+pub mod campaign;
 pub mod config;
 pub mod data;
 pub mod model;

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
+use sf_rssm_node::campaign::{campaign, default_bridge, format_rounds, CampaignOptions};
 use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
 use sf_rssm_node::node::drive::{drive, DriveOptions, RecordSettings};
 use sf_rssm_node::node::echo::{echo, EchoOptions};
@@ -114,6 +115,39 @@ enum Command {
         device: String,
         #[arg(long, default_value = "ego")]
         role: String,
+    },
+    /// Collect with the current policy while recording, train on all bags so far, evaluate; R rounds.
+    Campaign {
+        /// The campaign folder (created; an existing one is continued).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 3)]
+        rounds: u32,
+        /// Environment steps collected per round (random policy in round 0).
+        #[arg(long, default_value_t = 1000)]
+        collect_steps: u64,
+        /// Training updates per round.
+        #[arg(long, default_value_t = 200)]
+        train_updates: u64,
+        /// Greedy evaluation episodes per round, on held-out seeds.
+        #[arg(long, default_value_t = 3)]
+        eval_episodes: u32,
+        #[arg(long, default_value = "highway-fast-v0")]
+        scenario: String,
+        #[arg(long, default_value_t = 150)]
+        episode_steps: u32,
+        /// World-model presets, as for train.
+        #[arg(long, value_delimiter = ',', default_value = "cpu")]
+        configs: Vec<String>,
+        #[arg(long = "set")]
+        overrides: Vec<String>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The bridge executable (default: .venv/bin/sim-bridge of this checkout).
+        #[arg(long)]
+        bridge: Option<PathBuf>,
+        #[arg(long, default_value = "cpu")]
+        device: String,
     },
     /// Inspect, validate, repair and export recorded bags.
     #[command(subcommand)]
@@ -265,6 +299,38 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             );
         }
         Command::Bag(command) => return bag_command(command),
+        Command::Campaign {
+            out,
+            rounds,
+            collect_steps,
+            train_updates,
+            eval_episodes,
+            scenario,
+            episode_steps,
+            configs,
+            overrides,
+            seed,
+            bridge,
+            device,
+        } => {
+            let options = CampaignOptions {
+                out,
+                rounds,
+                collect_steps,
+                train_updates,
+                eval_episodes,
+                scenario,
+                episode_steps,
+                configs,
+                overrides,
+                seed,
+                bridge: bridge.unwrap_or_else(default_bridge),
+                device: parse_device(&device)?,
+            };
+            let results = campaign(&options, stop)?;
+            print!("{}", format_rounds(&results));
+            println!("wrote {}/rounds.csv and rounds.png", options.out.display());
+        }
         Command::EvalWm { checkpoint, bags, context, horizon, windows, out, device, role } => {
             let run_dir = if checkpoint.is_dir() { checkpoint.clone() } else { checkpoint.parent().and_then(|p| p.parent()).map(PathBuf::from).unwrap_or_default() };
             let options = EvalOptions {
