@@ -1,33 +1,56 @@
 #!/usr/bin/env bash
-# The main job on the embedded default: sets everything up, starts the highway-env bridge and the node, and
-# drives in lockstep for a while with the scripted baseline, printing progress and a summary.
-#   scripts/run.sh [--steps N] [--policy scripted|random] [--config configs/bridge/FILE.yaml]
+# The main job on the embedded default (highway-env, local bags): sets everything up, then runs a short
+# collect-train-evaluate campaign with the CPU preset, then drives with the learned model while its curiosity
+# is printed. About ten minutes on a 2-core CPU; a second run continues the campaign where it stopped.
+#   scripts/run.sh [--out runs/quickstart] [--rounds 2] [--collect-steps 1000] [--train-updates 300]
+#   scripts/run.sh --baseline [--steps 1500]    # the scripted lane keeper in lockstep, no learning
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
-steps=1500 policy=scripted config=configs/bridge/highway-fast.yaml
+out=runs/quickstart rounds=2 collect=1000 updates=300 baseline=0 steps=1500
 while [ $# -gt 0 ]; do
   case "$1" in
+    --out) out=$2; shift 2 ;;
+    --rounds) rounds=$2; shift 2 ;;
+    --collect-steps) collect=$2; shift 2 ;;
+    --train-updates) updates=$2; shift 2 ;;
+    --baseline) baseline=1; shift ;;
     --steps) steps=$2; shift 2 ;;
-    --policy) policy=$2; shift 2 ;;
-    --config) config=$2; shift 2 ;;
-    *) echo "usage: scripts/run.sh [--steps N] [--policy scripted|random] [--config FILE]" >&2; exit 2 ;;
+    *) echo "usage: scripts/run.sh [--out DIR] [--rounds R] [--collect-steps N] [--train-updates M] | --baseline [--steps N]" >&2; exit 2 ;;
   esac
 done
 bash scripts/setup.sh
 export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-0}
 # Bridge and node share this machine: keep DDS on loopback unless the user chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
-out=$(mktemp -d)
-echo "[run] ROS_DOMAIN_ID=$ROS_DOMAIN_ID, $steps lockstep steps, policy $policy, bridge config $config; logs in $out"
-target/release/sf-rssm drive --policy "$policy" --summary "$out/node.json" &
-node_pid=$!
-trap 'kill -INT $node_pid 2>/dev/null || true' EXIT
-.venv/bin/sim-bridge --config "$config" --max-steps "$steps" --summary "$out/bridge.json"
-kill -INT $node_pid
-wait $node_pid
-trap - EXIT
-.venv/bin/python - "$out/bridge.json" <<'PY'
+node=target/release/sf-rssm
+logs=$(mktemp -d)
+
+drive_against_bridge() { # drive ARGS... ; the bridge runs $steps lockstep ticks
+  "$node" drive --summary "$logs/node.json" "$@" &
+  local pid=$!
+  trap 'kill -INT $pid 2>/dev/null || true' EXIT
+  .venv/bin/sim-bridge --config configs/bridge/highway-fast.yaml --max-steps "$steps" --summary "$logs/bridge.json"
+  kill -INT $pid
+  wait $pid
+  trap - EXIT
+}
+
+if [ "$baseline" = 1 ]; then
+  echo "[run] ROS_DOMAIN_ID=$ROS_DOMAIN_ID: $steps lockstep steps with the scripted baseline; logs in $logs"
+  drive_against_bridge --policy scripted
+else
+  echo "[run] campaign in $out: $rounds rounds of $collect collected steps and $updates updates (cpu preset)"
+  "$node" campaign --out "$out" --rounds "$rounds" --collect-steps "$collect" --train-updates "$updates" \
+    --eval-episodes 3 --configs cpu
+  steps=300
+  echo "[run] driving $steps steps with the learned model ($out/run); curiosity from /sf_rssm/curiosity:"
+  "$node" echo /sf_rssm/curiosity --count "$steps" --timeout 60 | awk '/^data:/ { n++; if (n % 25 == 1) printf "[run]   step %d curiosity %s\n", n, $2 }' &
+  echo_pid=$!
+  drive_against_bridge --checkpoint "$out/run" --greedy
+  wait $echo_pid || true
+fi
+.venv/bin/python - "$logs/bridge.json" <<'PY'
 import json, sys
 s = json.load(open(sys.argv[1]))
 eps = s["episodes"]

@@ -1,0 +1,105 @@
+"""The learned driver end to end: a debug campaign on highway-env, curiosity on the wire, the model's
+prediction, and hot reload of a newer checkpoint without a missed step."""
+import math
+import subprocess
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32
+
+from conftest import NODE_BIN, next_domain_env, start_bridge, start_node
+from rclpy_peer import RclpyPeer
+
+
+def values(array):
+    return {kv.key: kv.value for kv in array.status[0].values}
+
+
+@pytest.fixture(scope="module")
+def campaign_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("campaign")
+    env = next_domain_env()
+    args = [NODE_BIN, "campaign", "--out", out, "--rounds", "2", "--collect-steps", "120", "--train-updates", "20",
+            "--eval-episodes", "2", "--episode-steps", "60", "--configs", "debug"]
+    proc = subprocess.run([str(a) for a in args], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, args, env, proc
+
+
+def test_a_debug_campaign_of_two_rounds_runs_through_and_resumes(campaign_dir):
+    out, args, env, proc = campaign_dir
+    rows = (out / "rounds.csv").read_text().splitlines()
+    assert rows[0].startswith("round,env_steps,train_steps") and len(rows) == 3, rows
+    assert [r.split(",")[2] for r in rows[1:]] == ["20", "40"], "updates accumulate over rounds"
+    assert [r.split(",")[1] for r in rows[1:]] == ["120", "240"], "training sees every round's bags"
+    assert (out / "rounds.png").read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in (out / "bags").iterdir()) == ["round_000", "round_001"]
+    assert "| round | env steps |" in proc.stdout
+    again = subprocess.run([str(a) for a in args], env=env, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and again.stderr.count("already evaluated, skipping") == 2, again.stderr
+    assert (out / "rounds.csv").read_text().splitlines() == rows
+
+
+def test_the_learned_node_publishes_curiosity_and_its_prediction(campaign_dir, tmp_path):
+    out, *_ = campaign_dir
+    env = next_domain_env()
+    peer = RclpyPeer(env["ROS_DOMAIN_ID"])
+    curiosity = peer.subscribe(Float32, "/sf_rssm/curiosity")
+    predictions = peer.subscribe(Image, "/sf_rssm/prediction")
+    diagnostics = peer.subscribe(DiagnosticArray, "/sf_rssm/diagnostics")
+    node = start_node(env, tmp_path, "--checkpoint", out / "run", "--greedy")
+    echo = subprocess.Popen([str(NODE_BIN), "echo", "/sf_rssm/curiosity", "--count", "5", "--timeout", "60"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert peer.spin_until(peer.matched, 20)
+        peer.spin_for(1.0)
+        bridge = start_bridge(env, tmp_path, "--max-steps", "100", "--episode-steps", "60")
+        assert peer.spin_until(lambda: bridge.popen.poll() is not None, 120), bridge.output()
+        peer.spin_until(lambda: diagnostics and "curiosity" in values(diagnostics[-1]), 5)
+        assert bridge.stop() == 0
+        echoed, _ = echo.communicate(timeout=60)
+    finally:
+        node.stop()
+        peer.close()
+    data = [m.data for m in curiosity]
+    assert len(data) == 100, "one curiosity value per step"
+    assert all(math.isfinite(x) and x >= 0 for x in data)
+    assert len(set(data)) > 10, "it changes from step to step"
+    assert echoed.count("data: ") == 5
+    assert all(p.width == 64 and p.height == 64 and p.encoding == "rgb8" and len(p.data) == 64 * 64 * 3
+               for p in predictions)
+    assert len(predictions) == 100
+    last = values(diagnostics[-1])
+    assert last["checkpoint"] == "run@40" and last["policy"] == "sf_rssm"
+    assert float(last["curiosity"]) >= 0 and float(last["branch_distance"]) > 0
+
+
+def test_a_newer_checkpoint_is_picked_up_without_a_missed_step(campaign_dir, tmp_path):
+    out, *_ = campaign_dir
+    run = tmp_path / "run"
+    subprocess.run(["cp", "-r", str(out / "run"), str(run)], check=True)
+    env = next_domain_env()
+    peer = RclpyPeer(env["ROS_DOMAIN_ID"])
+    diagnostics = peer.subscribe(DiagnosticArray, "/sf_rssm/diagnostics")
+    node = start_node(env, tmp_path, "--checkpoint", run)
+    bridge = start_bridge(env, tmp_path, "--max-steps", "100000", "--episode-steps", "60")
+    try:
+        assert peer.spin_until(lambda: diagnostics and int(values(diagnostics[-1])["steps"]) > 50, 60)
+        assert values(diagnostics[-1])["checkpoint"] == "run@40"
+        # Train on: a newer checkpoint lands in the run while the node drives.
+        proc = subprocess.run([str(NODE_BIN), "train", "--bags", str(out / "bags" / "round_000"), "--set",
+                               "train.steps=45", "--resume", str(run)], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert peer.spin_until(lambda: values(diagnostics[-1])["checkpoint"] == "run@45", 20)
+        steps_at_switch = int(values(diagnostics[-1])["steps"])
+        assert peer.spin_until(lambda: int(values(diagnostics[-1])["steps"]) > steps_at_switch + 50, 60)
+    finally:
+        bridge.popen.send_signal(2)
+        bridge.stop()
+        node.stop()
+        peer.close()
+    import json
+    summary = json.loads(bridge.summary_path.read_text())
+    assert summary["timeouts"] == 0 and summary["commands_missing"] == 0, summary
+    assert "switched to model run@45 (was run@40)" in node.output()
