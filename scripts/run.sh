@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The main job on the embedded default (highway-env, local bags): sets everything up, then runs a short
 # collect-train-evaluate campaign with the CPU preset, then drives with the learned model while its curiosity
-# is printed. About ten minutes on a 2-core CPU; a second run continues the campaign where it stopped.
+# is printed. About six minutes on a 2-core CPU; a second run continues the campaign where it stopped.
 #   scripts/run.sh [--out runs/quickstart] [--rounds 2] [--collect-steps 1000] [--train-updates 300]
 #   scripts/run.sh --baseline [--steps 1500]    # the scripted lane keeper in lockstep, no learning
 set -euo pipefail
