@@ -1,11 +1,13 @@
 """Writes one benchmark's section of BENCHMARKS.md, between markers, so reruns replace their own results."""
+import os
 import platform
 import re
 import subprocess
 from datetime import datetime, timezone
 from pathlib import Path
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
+# SF_RSSM_BENCHMARKS points a smoke run of a benchmark at another file, so BENCHMARKS.md only gets real runs.
+BENCHMARKS = Path(os.environ.get("SF_RSSM_BENCHMARKS", Path(__file__).resolve().parents[1] / "BENCHMARKS.md"))
 HEADER = "# Benchmarks\n\nEach section is written by the command it names; rerun it to refresh the numbers.\n"
 
 

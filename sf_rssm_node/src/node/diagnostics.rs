@@ -79,12 +79,21 @@ impl NodeStats {
         }
     }
 
-    /// The diagnostics message; WARN while the watchdog is stale or inputs are being rejected.
-    pub fn to_message(&self, stamp: Time, policy: &str, watchdog: &str, rejected_recently: bool) -> DiagnosticArray {
+    /// The diagnostics message; WARN while the watchdog is stale or inputs are being rejected. `extra` key/values
+    /// (curiosity, recorder counters) follow the node's own.
+    pub fn to_message(
+        &self,
+        stamp: Time,
+        policy: &str,
+        checkpoint: &str,
+        watchdog: &str,
+        rejected_recently: bool,
+        extra: Vec<(String, String)>,
+    ) -> DiagnosticArray {
         let latency = self.latency();
         let mut values: Vec<(String, String)> = vec![
             ("policy".into(), policy.into()),
-            ("checkpoint".into(), "none".into()),
+            ("checkpoint".into(), checkpoint.into()),
             ("watchdog".into(), watchdog.into()),
             ("steps".into(), self.steps.to_string()),
             ("commands".into(), self.commands.to_string()),
@@ -100,6 +109,7 @@ impl NodeStats {
         for reason in Reject::ALL {
             values.push((reason.as_key().into(), self.rejected.get(&reason).copied().unwrap_or(0).to_string()));
         }
+        values.extend(extra);
         let (level, message) = match (watchdog, rejected_recently) {
             ("stale", _) => (DiagnosticStatus::LEVEL_WARN, "inputs stale: commanding stop"),
             (_, true) => (DiagnosticStatus::LEVEL_WARN, "rejecting malformed inputs"),
@@ -137,10 +147,11 @@ mod tests {
         let mut stats = NodeStats::default();
         stats.reject(Reject::ImageWrongSize);
         stats.reject(Reject::ImageWrongSize);
-        let msg = stats.to_message(Time::default(), "scripted", "ok", true);
+        let msg = stats.to_message(Time::default(), "scripted", "none", "ok", true, vec![("curiosity".into(), "0.5".into())]);
         let status = &msg.status[0];
         assert_eq!(status.get("rejected_image_wrong_size"), Some("2"));
         assert_eq!(status.get("rejected_odometry_non_finite"), Some("0"));
         assert_eq!(status.level, DiagnosticStatus::LEVEL_WARN);
+        assert_eq!(status.get("curiosity"), Some("0.5"));
     }
 }

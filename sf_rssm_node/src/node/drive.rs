@@ -11,7 +11,7 @@ use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context as _, Result};
 use msgs::builtin_interfaces::Time;
-use msgs::diagnostic_msgs::{DiagnosticArray, KeyValue};
+use msgs::diagnostic_msgs::DiagnosticArray;
 use msgs::geometry_msgs::{Twist, TwistStamped, Vector3};
 use msgs::nav_msgs::Odometry;
 use msgs::rosgraph_msgs::Clock;
@@ -227,29 +227,8 @@ impl Driver {
                     self.publish_stop(outputs);
                 }
                 let rejected = self.stats.rejected_total();
-                let msg = self.stats.to_message(
-                    self.clock,
-                    self.policy.name(),
-                    self.watchdog.state().as_str(),
-                    rejected > rejected_at_last_diagnostics,
-                );
+                let msg = self.diagnostics_message(rejected > rejected_at_last_diagnostics);
                 rejected_at_last_diagnostics = rejected;
-                let mut msg = msg;
-                let values = &mut msg.status[0].values;
-                if let Some(kv) = values.iter_mut().find(|kv| kv.key == "checkpoint") {
-                    kv.value = self.policy.model_id();
-                }
-                if let Some((curiosity, distance)) = self.insight {
-                    values.push(KeyValue { key: "curiosity".into(), value: format!("{curiosity:.6}") });
-                    values.push(KeyValue { key: "branch_distance".into(), value: format!("{distance:.6}") });
-                }
-                if let Some(recorder) = &self.recorder {
-                    let values = &mut msg.status[0].values;
-                    for (key, counter) in [("record_written", &recorder.stats.written), ("record_dropped", &recorder.stats.dropped),
-                        ("record_errors", &recorder.stats.errors), ("record_files", &recorder.stats.files)] {
-                        values.push(KeyValue { key: key.into(), value: counter.load(Ordering::Relaxed).to_string() });
-                    }
-                }
                 let topic = self.topics.diagnostics.clone();
                 self.emit(&outputs.diagnostics, &topic, self.clock, msg);
                 next_diagnostics = now + Duration::from_secs(1);
@@ -272,6 +251,23 @@ impl Driver {
                 .with_context(|| format!("writing the summary to {}", path.display()))?;
         }
         Ok(summary)
+    }
+
+    /// The once-a-second `/sf_rssm/diagnostics`, with the learned policy's and the recorder's figures.
+    fn diagnostics_message(&self, rejected_recently: bool) -> DiagnosticArray {
+        let mut extra = Vec::new();
+        if let Some((curiosity, distance)) = self.insight {
+            extra.push(("curiosity".to_string(), format!("{curiosity:.6}")));
+            extra.push(("branch_distance".to_string(), format!("{distance:.6}")));
+        }
+        if let Some(recorder) = &self.recorder {
+            let s = &recorder.stats;
+            for (key, counter) in [("record_written", &s.written), ("record_dropped", &s.dropped), ("record_errors", &s.errors), ("record_files", &s.files)] {
+                extra.push((key.to_string(), counter.load(Ordering::Relaxed).to_string()));
+            }
+        }
+        let watchdog = self.watchdog.state().as_str();
+        self.stats.to_message(self.clock, self.policy.name(), &self.policy.model_id(), watchdog, rejected_recently, extra)
     }
 
     fn done(&self) -> bool {
