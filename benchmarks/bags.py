@@ -79,7 +79,9 @@ def main():
     rust_rate = statistics.median(r["steps_per_s"] for r in rust)
     python_rate = statistics.median(n / s for n, s in python)
     speedup = rust_rate / python_rate
-    memory_ratio = statistics.median(r["peak_rss_bytes"] / r["raw_pixel_bytes"] for r in rust)
+    # The loader's own memory: peak RSS less the RSS before loading (the process with libtorch's code mapped).
+    loader_bytes = lambda r: r["peak_rss_bytes"] - r["baseline_rss_bytes"]
+    memory_ratio = statistics.median(loader_bytes(r) / r["raw_pixel_bytes"] for r in rust)
     steps = rust[0]["steps"]
     e2e_rate = run.bridge["steps_per_s"]
     body = "\n".join([
@@ -99,13 +101,14 @@ def main():
         f"**Loading** that bag ({steps} steps, {rust[0]['messages']} messages): the Rust dataset loader (decode, "
         "validate, align by stamp, episodes) against rosbags (AnyReader + deserialize into NumPy, no alignment).",
         "",
-        "| round | Rust steps/s | rosbags steps/s | Rust peak RSS / raw pixels |",
-        "|---|---|---|---|",
-        *[f"| {i + 1} | {r['steps_per_s']:.0f} | {n / s:.0f} | {r['peak_rss_bytes'] / r['raw_pixel_bytes']:.3f} |"
-          for i, (r, (n, s)) in enumerate(zip(rust, python))],
+        "| round | Rust steps/s | rosbags steps/s | Rust loader memory / raw pixels | process peak RSS MB |",
+        "|---|---|---|---|---|",
+        *[f"| {i + 1} | {r['steps_per_s']:.0f} | {n / s:.0f} | {loader_bytes(r) / r['raw_pixel_bytes']:.3f} | "
+          f"{r['peak_rss_bytes'] / 1e6:.0f} |" for i, (r, (n, s)) in enumerate(zip(rust, python))],
         "",
-        f"Median speed-up {speedup:.1f}x (goal at least 5x). Peak memory {memory_ratio:.2f}x the raw pixel bytes "
-        f"({rust[0]['raw_pixel_bytes'] / 1e6:.1f} MB of pixels; the rest is the process, the mapped bag and the "
+        f"Median speed-up {speedup:.1f}x (goal at least 5x). The loader's peak memory (peak RSS less the RSS before "
+        f"loading, {rust[0]['baseline_rss_bytes'] / 1e6:.0f} MB, mostly libtorch's code) is {memory_ratio:.2f}x the "
+        f"raw pixel bytes ({rust[0]['raw_pixel_bytes'] / 1e6:.1f} MB of pixels; the rest is the mapped bag and the "
         "per-step arrays).",
     ])
     write_section("bags", "python benchmarks/bags.py " + " ".join(sys.argv[1:]), body, {
