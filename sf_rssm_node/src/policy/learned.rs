@@ -37,6 +37,8 @@ struct Pending {
 pub struct LearnedPolicy {
     run: PathBuf,
     brain: LoadedModel,
+    /// The brain's initial recurrent state, computed once per loaded model rather than on every step.
+    initial: State,
     greedy: bool,
     carry: Option<Carry>,
     pending: Option<Pending>,
@@ -59,8 +61,10 @@ impl LearnedPolicy {
         if brain.behavior.is_none() {
             return Err(anyhow!("{}: this run trained no actor (behavior.enabled was false)", run.display()));
         }
+        let initial = tch::no_grad(|| brain.model.rssm.initial(1));
         Ok(LearnedPolicy {
             run: run.to_path_buf(),
+            initial,
             brain,
             greedy,
             carry: None,
@@ -83,6 +87,7 @@ impl LearnedPolicy {
             match rx.try_recv() {
                 Ok(Ok(brain)) => {
                     eprintln!("[sf-rssm] switched to model {} (was {})", brain.id, self.brain.id);
+                    self.initial = tch::no_grad(|| brain.model.rssm.initial(1));
                     self.brain = brain;
                     self.carry = None;
                     self.reloading = None;
@@ -138,15 +143,15 @@ impl Policy for LearnedPolicy {
         }
         let action = tch::no_grad(|| {
             let model = &self.brain.model;
-            let initial = model.rssm.initial(1);
+            let initial = &self.initial;
             let first = self.episode_start || self.carry.is_none();
             let carry = self.carry.take().unwrap_or_else(|| Carry {
-                state: model.rssm.initial(1),
+                state: initial.shallow_clone(),
                 prev_action: Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
             });
             let embed = model.encoder.encode(&self.frame_tensor(&step.camera));
             let is_first = Tensor::from_slice(&[first]);
-            let (mid, prior, _) = model.rssm.observe_fast(&initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
+            let (mid, prior, _) = model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
             let action = actor.act(&mid.fast.features(), self.greedy); // [1, 2]
             self.pending = Some(Pending { mid, embed, prior });
