@@ -2,18 +2,19 @@
 one env-step budget, several seeds each; mean and standard deviation of the final greedy evaluation return.
 
     .venv/bin/python benchmarks/learning.py [--seeds 3] [--rounds 6] [--collect-steps 2000] [--train-updates 500]
-                                            [--eval-episodes 10]
+                                            [--eval-episodes 10] [--work runs/bench-learning]
 
 Each learned variant is one `sf-rssm campaign` per seed (`cpu` preset plus the variant's preset); its last round's
 evaluation is the result. Scripted and random drive the same held-out evaluation seeds. With the defaults a
 campaign is 12000 env steps and 3000 updates (about 30 minutes here), so the whole benchmark takes about five hours;
-the run time is measured and written with the results.
+the run time is measured and written with the results. Every campaign lives under `--work` and is resumable, so
+running the same command again after an interruption continues where it stopped.
 """
 import argparse
+import json
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -33,10 +34,10 @@ def campaign_return(out, presets, seed, a, env):
     return float(last[5])
 
 
-def baseline_return(tmp, policy, seed, a, env):
+def baseline_return(out_dir, policy, seed, a, env):
     # The campaign's last evaluation seeds: 1_000_000 + seed + 100 * (rounds - 1).
     eval_seed = 1_000_000 + seed + 100 * (a.rounds - 1)
-    run = run_lockstep(env, tmp, policy, ["--seed", str(eval_seed), "--max-episodes", str(a.eval_episodes),
+    run = run_lockstep(env, out_dir, policy, ["--seed", str(eval_seed), "--max-episodes", str(a.eval_episodes),
                                           "--episode-steps", "150"], node_args=["--seed", str(seed)],
                        name=f"{policy}{seed}")
     return statistics.mean(e["episode_return"] for e in run.bridge["episodes"])
@@ -49,20 +50,31 @@ def main():
     p.add_argument("--collect-steps", type=int, default=2000)
     p.add_argument("--train-updates", type=int, default=500)
     p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-learning",
+                   help="campaigns and finished results, kept so that a rerun resumes")
     a = p.parse_args()
+    work = a.work / f"r{a.rounds}_n{a.collect_steps}_m{a.train_updates}_e{a.eval_episodes}"
+    work.mkdir(parents=True, exist_ok=True)
+    # Finished results and the hours spent on them survive an interruption.
+    done_file = work / "results.json"
+    done = json.loads(done_file.read_text()) if done_file.exists() else {"hours": 0.0, "returns": {}}
     start = time.monotonic()
     results = {name: [] for name in [*VARIANTS, "scripted", "random"]}
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        for seed in range(a.seeds):
-            env = local_env(190 + seed)
-            for name, presets in VARIANTS.items():
-                results[name].append(campaign_return(tmp / f"{name}_{seed}", presets, seed, a, env))
-                print(name, seed, results[name][-1], flush=True)
-            for policy in ("scripted", "random"):
-                results[policy].append(baseline_return(tmp, policy, seed, a, env))
-                print(policy, seed, results[policy][-1], flush=True)
-    hours = (time.monotonic() - start) / 3600
+    for seed in range(a.seeds):
+        env = local_env(190 + seed)
+        for name in results:
+            key = f"{name}_{seed}"
+            if key not in done["returns"]:
+                if name in VARIANTS:
+                    done["returns"][key] = campaign_return(work / key, VARIANTS[name], seed, a, env)
+                else:
+                    done["returns"][key] = baseline_return(work, name, seed, a, env)
+                done["hours"] += (time.monotonic() - start) / 3600
+                start = time.monotonic()
+                done_file.write_text(json.dumps(done, indent=1))
+            results[name].append(done["returns"][key])
+            print(name, seed, results[name][-1], flush=True)
+    hours = done["hours"]
     stats = {k: (statistics.mean(v), statistics.pstdev(v)) for k, v in results.items()}
     rows = [f"| {k} | {m:.2f} | {s:.2f} | {', '.join(f'{x:.2f}' for x in results[k])} |" for k, (m, s) in stats.items()]
     body = "\n".join([
