@@ -31,7 +31,11 @@ pub struct CampaignOptions {
     pub train_updates: u64,
     /// Evaluation episodes per round.
     pub eval_episodes: u32,
-    pub scenario: String,
+    /// The bridge's backend, scenario (None: the backend's default), camera condition and settings file.
+    pub backend: String,
+    pub scenario: Option<String>,
+    pub condition: String,
+    pub bridge_config: Option<PathBuf>,
     pub episode_steps: u32,
     pub configs: Vec<String>,
     pub overrides: Vec<String>,
@@ -94,8 +98,15 @@ impl Phase<'_> {
             .spawn()
             .context("starting sf-rssm drive")?;
         let bridge_log = self.log(&format!("{name}_bridge.log"))?;
-        let bridge = Command::new(&o.bridge)
-            .args(["--scenario", &o.scenario, "--episode-steps", &o.episode_steps.to_string()])
+        let mut bridge = Command::new(&o.bridge);
+        if let Some(file) = &o.bridge_config {
+            bridge.arg("--config").arg(file);
+        }
+        if let Some(scenario) = &o.scenario {
+            bridge.args(["--scenario", scenario]);
+        }
+        let bridge = bridge
+            .args(["--backend", &o.backend, "--condition", &o.condition, "--episode-steps", &o.episode_steps.to_string()])
             .args(bridge_args)
             .arg("--summary")
             .arg(&summary)

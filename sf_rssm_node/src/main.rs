@@ -132,8 +132,18 @@ enum Command {
         /// Greedy evaluation episodes per round, on held-out seeds.
         #[arg(long, default_value_t = 3)]
         eval_episodes: u32,
-        #[arg(long, default_value = "highway-fast-v0")]
-        scenario: String,
+        /// The bridge's simulator: highway (highway-env) or sumo.
+        #[arg(long, default_value = "highway")]
+        backend: String,
+        /// The bridge's scenario (default: the backend's first, highway-fast-v0 or highway-ramp).
+        #[arg(long)]
+        scenario: Option<String>,
+        /// The camera's weather (sim-bridge --help lists the six).
+        #[arg(long, default_value = "default")]
+        condition: String,
+        /// A YAML file of further bridge settings (configs/bridge/*.yaml), under the flags above.
+        #[arg(long)]
+        bridge_config: Option<PathBuf>,
         #[arg(long, default_value_t = 150)]
         episode_steps: u32,
         /// World-model presets, as for train.
@@ -305,7 +315,10 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             collect_steps,
             train_updates,
             eval_episodes,
+            backend,
             scenario,
+            condition,
+            bridge_config,
             episode_steps,
             configs,
             overrides,
@@ -319,7 +332,10 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
                 collect_steps,
                 train_updates,
                 eval_episodes,
+                backend,
                 scenario,
+                condition,
+                bridge_config,
                 episode_steps,
                 configs,
                 overrides,

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import yaml
 
-from .config import BridgeConfig, ConfigError
+from .config import CONDITIONS, REWARDS, SCENARIOS, BridgeConfig, ConfigError
 
 
 def parse_args(argv):
@@ -13,8 +13,12 @@ def parse_args(argv):
     p = argparse.ArgumentParser(prog="sim-bridge", description=__doc__, argument_default=argparse.SUPPRESS,
                                 epilog="Values come from the built-in defaults, then --config, then the flags.")
     p.add_argument("--config", help="YAML file of bridge settings (configs/bridge/*.yaml)")
-    p.add_argument("--backend", help=f"simulator: highway (default {d.backend})")
-    p.add_argument("--scenario", help=f"highway-v0, highway-fast-v0 or merge-v0 (default {d.scenario})")
+    p.add_argument("--backend", help=f"simulator: {' or '.join(SCENARIOS)} (default {d.backend})")
+    p.add_argument("--scenario", help="; ".join(f"{b}: {', '.join(s)}" for b, s in SCENARIOS.items()) +
+                   " (default: the backend's first)")
+    p.add_argument("--condition", help=f"camera weather: {', '.join(CONDITIONS)} (default {d.condition})")
+    p.add_argument("--reward", help=f"{' or '.join(REWARDS)} (default: highway on highway-env, carla on SUMO; "
+                                    "the carla weights are settings of --config)")
     p.add_argument("--seed", type=int, help=f"seed of episode 0; episode i uses seed + i (default {d.seed})")
     p.add_argument("--episode-steps", type=int, help=f"time limit in ticks (default {d.episode_steps})")
     p.add_argument("--density", type=float, help=f"traffic density (default {d.density})")
@@ -75,11 +79,11 @@ def main(argv=None):
     except ConfigError as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 2
-    from .backends import make_backend
+    from .backends import SpawnError, make_backend
     from .bridge import run_bridge
     try:
         run_bridge(config, make_backend(config))
-    except TimeoutError as e:
+    except (TimeoutError, SpawnError) as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 3
     return 0

@@ -22,7 +22,9 @@ from sensor_msgs.msg import Image
 from diagnostic_msgs.msg import DiagnosticArray
 
 from . import messages
-from .vehicle import command_to_controls
+from .conditions import Condition
+from .rewards import rewarder
+from .vehicle import VehicleLimits, command_to_controls
 
 # Reliable, so a lockstep step is never lost on loopback; volatile, so a late node never sees stale ticks.
 CONTRACT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -95,6 +97,8 @@ class Bridge(Node):
         self.stats = RunStats()
         self.stop_requested = False
         self.dump = StepDump() if config.dump_steps else None
+        self.condition = Condition(config.condition)
+        self.reward = rewarder(config, VehicleLimits())
 
     def _on_command(self, msg):
         key = messages.stamp_key(msg.header.stamp)
@@ -120,8 +124,8 @@ class Bridge(Node):
     def _publish_tick(self, tick, state, frame, episode, step):
         stamp = messages.stamp_of(tick, self.backend.dt)
         self.pub_clock.publish(messages.clock_msg(stamp))
-        self.pub_status.publish(messages.status_msg(state, stamp, episode, step, self.backend.name, "default",
-                                                    self.backend.dt))
+        self.pub_status.publish(messages.status_msg(state, stamp, episode, step, self.backend.name,
+                                                    self.condition.name, self.backend.dt))
         self.pub_odom.publish(messages.odometry_msg(state, stamp, self.child_frame))
         self.pub_camera.publish(messages.image_msg(frame, stamp, self.camera_frame))
         return messages.stamp_key(stamp)
@@ -144,12 +148,17 @@ class Bridge(Node):
         fresh = time.monotonic() - self.latest_command_wall < self.config.command_timeout_s
         return self.latest_command[1:] if (self.latest_command is not None and fresh) else None
 
-    def run(self):
+    def _camera(self, episode_seed, step):
+        """The backend's frame seen through the condition (its weather is seeded by the episode and the step)."""
+        return self.condition.apply(self.backend.camera(), episode_seed, step)
+
+    def run(self, state):
+        """Runs from `state`, the backend's first reset (done before the node is awaited, so that a seed that
+        cannot start fails at once)."""
         cfg, backend, stats = self.config, self.backend, self.stats
         episode, step = 0, 0
         record = EpisodeRecord(episode=0, seed=cfg.seed)
-        state = backend.reset(cfg.seed)
-        frame = backend.camera()
+        frame = self._camera(record.seed, step)
         started = time.monotonic()
         while not self.stop_requested:
             if cfg.max_steps and stats.ticks >= cfg.max_steps:
@@ -191,13 +200,13 @@ class Bridge(Node):
                 if self.dump:
                     self.dump.applied(accel, steer)
                 t0 = time.monotonic()
-                state = backend.step(accel, steer)
+                state = self.reward(backend.step(accel, steer), steer)
                 stats.sim_s += time.monotonic() - t0
                 step += 1
                 record.length = step
                 record.episode_return += state.reward
             t0 = time.monotonic()
-            frame = backend.camera()
+            frame = self._camera(record.seed, step)
             stats.render_s += time.monotonic() - t0
         stats.wall_s = time.monotonic() - started
         # Late duplicates of the last command would still show up in the count.
@@ -234,6 +243,7 @@ def run_bridge(config, backend):
     signal.signal(signal.SIGTERM, request_stop)
     try:
         log = bridge.get_logger()
+        state = backend.reset(config.seed)
         if config.lockstep:
             log.info(f"waiting up to {config.wait_for_node_s:.0f} s for a node on /{config.role}/cmd_vel")
             if not bridge.wait_for_node():
@@ -241,7 +251,7 @@ def run_bridge(config, backend):
                     f"no node subscribed to /{config.role}/camera/image_raw and publishing /{config.role}/cmd_vel "
                     f"within {config.wait_for_node_s:.0f} s: is `sf-rssm drive` running with the same ROS_DOMAIN_ID?")
         log.info(f"running {config.scenario} ({'lockstep' if config.lockstep else 'free-running'}), seed {config.seed}")
-        bridge.run()
+        bridge.run(state)
         summary = bridge.summary()
         if config.summary:
             with open(config.summary, "w") as f:

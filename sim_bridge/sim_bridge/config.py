@@ -1,7 +1,15 @@
 """The bridge's configuration, validated up front so a bad value fails with one clear line."""
 from dataclasses import dataclass, field, fields
 
+from .conditions import CONDITIONS
+
 HIGHWAY_SCENARIOS = ("highway-v0", "highway-fast-v0", "merge-v0")
+# The SUMO networks (sumo_networks.NETWORKS, not imported here so that validating never loads libsumo).
+SUMO_SCENARIOS = ("highway-ramp", "urban-grid")
+SCENARIOS = {"highway": HIGHWAY_SCENARIOS, "sumo": SUMO_SCENARIOS}
+# "highway": highway-env's own reward (highway backend only); "carla": progress - impulse - steering.
+REWARDS = ("highway", "carla")
+MAX_SEED = 2**31 - 1
 MIN_IMAGE_SIDE, MAX_IMAGE_SIDE = 16, 512
 
 
@@ -12,13 +20,24 @@ class ConfigError(ValueError):
 @dataclass
 class BridgeConfig:
     backend: str = "highway"
-    scenario: str = "highway-fast-v0"
+    # Empty: the backend's first scenario (highway-fast-v0, highway-ramp).
+    scenario: str = ""
     seed: int = 0
+    condition: str = "default"
+    # Empty: the backend's own (highway-env's reward; carla on SUMO, which has none).
+    reward: str = ""
+    # The CARLA-style reward r = progress_weight * (v . u_lane) dt - impulse_weight * impulse - steer_weight * |steer|,
+    # steer normalised to [-1, 1] (the Dreamer-family CARLA setup).
+    reward_progress_weight: float = 1.0
+    reward_impulse_weight: float = 1e-4
+    reward_steer_weight: float = 1.0
     # Ticks per episode before the time limit (is_last, not terminal).
     episode_steps: int = 150
-    # highway-env's vehicles_density (traffic per lane length) and vehicles_count.
+    # Traffic: highway-env's vehicles_density and vehicles_count; on SUMO, density scales the flows' rates.
     density: float = 1.0
     vehicles: int = 20
+    # SUMO: the ego starts where no other vehicle's centre is within this distance [m].
+    spawn_clearance_m: float = 10.0
     policy_hz: float = 5.0
     image_width: int = 64
     image_height: int = 64
@@ -41,20 +60,38 @@ class BridgeConfig:
     extra: dict = field(default_factory=dict)
 
     def validate(self):
-        if self.backend != "highway":
-            raise ConfigError(f"unknown backend {self.backend!r}; available: highway")
-        if self.scenario not in HIGHWAY_SCENARIOS:
-            raise ConfigError(f"unknown scenario {self.scenario!r}; available: {', '.join(HIGHWAY_SCENARIOS)}")
+        """Checks every value and fills the backend-dependent defaults; returns self."""
+        if self.backend not in SCENARIOS:
+            raise ConfigError(f"unknown backend {self.backend!r}; available: {', '.join(SCENARIOS)}")
+        scenarios = SCENARIOS[self.backend]
+        self.scenario = self.scenario or scenarios[0]
+        if self.scenario not in scenarios:
+            raise ConfigError(f"unknown scenario {self.scenario!r} for the {self.backend} backend; available: "
+                              f"{', '.join(scenarios)}")
+        if self.condition not in CONDITIONS:
+            raise ConfigError(f"unknown condition {self.condition!r}; available: {', '.join(CONDITIONS)}")
+        self.reward = self.reward or ("highway" if self.backend == "highway" else "carla")
+        if self.reward not in REWARDS or (self.reward == "highway" and self.backend != "highway"):
+            allowed = REWARDS if self.backend == "highway" else ("carla",)
+            raise ConfigError(f"reward {self.reward!r} is not available on the {self.backend} backend; available: "
+                              f"{', '.join(allowed)}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"seed {self.seed} is out of range: seeds go from 0 to {MAX_SEED}")
         for name in ("image_width", "image_height"):
             side = getattr(self, name)
             if not MIN_IMAGE_SIDE <= side <= MAX_IMAGE_SIDE:
                 raise ConfigError(
                     f"{name.replace('_', ' ')} {side} is impossible: it must be between {MIN_IMAGE_SIDE} and "
                     f"{MAX_IMAGE_SIDE} pixels (larger frames are silently lost by DDS)")
-        positive = ("episode_steps", "policy_hz", "command_timeout_s", "realtime_factor", "pixels_per_metre")
+        positive = ("episode_steps", "policy_hz", "spawn_clearance_m", "command_timeout_s", "realtime_factor",
+                    "pixels_per_metre")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        weights = ("reward_progress_weight", "reward_impulse_weight", "reward_steer_weight")
+        for name in weights:
+            if not (isinstance(getattr(self, name), (int, float)) and getattr(self, name) >= 0):
+                raise ConfigError(f"{name} must be a non-negative number, got {getattr(self, name)!r}")
         if self.density < 0 or self.vehicles < 0:
             raise ConfigError(f"traffic must be non-negative, got density {self.density}, vehicles {self.vehicles}")
         if not self.role.isidentifier():

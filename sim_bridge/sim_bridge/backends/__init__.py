@@ -1,4 +1,4 @@
-"""Simulator backends. Each offers reset(seed) -> EgoState, step(accel, steer) -> EgoState and camera()."""
+"""Simulator backends. Each offers reset(seed) -> EgoState, step(accel, steer) -> EgoState, camera() and close()."""
 from dataclasses import dataclass
 
 
@@ -24,8 +24,16 @@ class EgoState:
     progress: float
 
 
+class SpawnError(RuntimeError):
+    """The ego cannot be placed with this seed (for example, the traffic is too dense where it may start)."""
+
+
 def make_backend(config):
+    """The backend of a validated config; each is imported only when chosen (highway-env and libsumo are slow)."""
     if config.backend == "highway":
         from .highway import HighwayBackend
         return HighwayBackend(config)
+    if config.backend == "sumo":
+        from .sumo import SumoBackend
+        return SumoBackend(config)
     raise ValueError(f"unknown backend {config.backend!r}")

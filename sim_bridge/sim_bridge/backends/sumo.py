@@ -1,0 +1,266 @@
+"""SUMO backend through libsumo: background traffic from seeded flows, an ego driven by the node's commands.
+
+The ego is a kinematic bicycle integrated here (the same model and limits as highway-env's, so the node's command
+mapping means the same on both backends) and placed in SUMO with moveToXY every simulation step; SUMO's traffic
+sees it and reacts to it. Collisions (oriented boxes), off-road (outside every lane), lane-relative pose and
+progress are computed here from the lanes' shapes, because SUMO checks collisions only between vehicles on the
+same lane and never for a vehicle it does not move itself.
+
+libsumo runs one simulation per process: every backend object drives that same simulation, so only the newest
+one is valid.
+"""
+import math
+import shutil
+import tempfile
+from pathlib import Path
+
+import libsumo
+import numpy as np
+
+from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, project_on_polyline
+from ..frames import wrap_angle
+from ..vehicle import VehicleLimits
+from . import EgoState, SpawnError
+from .sumo_networks import NETWORKS, network_file, write_routes
+
+EGO = "ego"
+EGO_MASS_KG = 1500.0
+EGO_WIDTH_M = 1.8
+# SUMO's step [s]; a policy tick runs a whole number of them.
+SUMO_STEP_S = 0.1
+# The ego is off the road when its centre is this far beyond the border of the nearest lane [m].
+OFFROAD_MARGIN_M = 0.5
+SPAWN_TRIES = 40
+# The ego starts at this fraction of its lane's speed limit.
+START_SPEED_FRACTION = 0.8
+MAX_SPEED_M_S = 40.0
+
+
+def _sumo_angle(yaw):
+    """SUMO's heading: degrees clockwise from north; REP-103 yaw: radians counter-clockwise from east."""
+    return (90.0 - math.degrees(yaw)) % 360.0
+
+
+def _yaw(sumo_angle):
+    return wrap_angle(math.radians(90.0 - sumo_angle))
+
+
+def boxes_overlap(a, b):
+    """Separating-axis test of two oriented rectangles."""
+    corners = []
+    for box in (a, b):
+        c, s = math.cos(box.yaw), math.sin(box.yaw)
+        hl, hw = box.length / 2, box.width / 2
+        corners.append(np.array([[box.x + c * dl - s * dw, box.y + s * dl + c * dw]
+                                 for dl, dw in ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))]))
+    for box in (a, b):
+        for axis in ((math.cos(box.yaw), math.sin(box.yaw)), (-math.sin(box.yaw), math.cos(box.yaw))):
+            pa, pb = corners[0] @ axis, corners[1] @ axis
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+    return True
+
+
+class SumoBackend:
+    name = "sumo"
+
+    def __init__(self, config):
+        self.config = config
+        self.network = NETWORKS[config.scenario]
+        self.limits = VehicleLimits()
+        self.dt = 1.0 / config.policy_hz
+        self.substeps = max(1, round(self.dt / SUMO_STEP_S))
+        self.step_length = self.dt / self.substeps
+        self.net_file = network_file(config.scenario)
+        self.workdir = Path(tempfile.mkdtemp(prefix="sim_bridge_sumo_"))
+        self._load(["-n", str(self.net_file)])
+        self._read_geometry()
+        self.camera_ = BirdsEyeCamera(self.road_map, config.image_width, config.image_height,
+                                      config.pixels_per_metre)
+        self._sizes = {}
+
+    def _load(self, args):
+        args = [*args, "--step-length", repr(self.step_length), "--no-step-log", "--no-warnings",
+                "--time-to-teleport", "-1", "--collision.action", "none"]
+        if libsumo.simulation.isLoaded():
+            libsumo.load(args)
+        else:
+            libsumo.start(["sumo", *args])
+
+    def _read_geometry(self):
+        """Lanes (shape, width, markings), junction areas and spawn places, read once from the network."""
+        self.lanes = {}
+        for lane_id in libsumo.lane.getIDList():
+            edge = libsumo.lane.getEdgeID(lane_id)
+            index, count = int(lane_id.rsplit("_", 1)[1]), libsumo.edge.getLaneNumber(edge)
+            internal = lane_id.startswith(":")
+            self.lanes[lane_id] = Lane(
+                shape=np.array(libsumo.lane.getShape(lane_id), float), width=libsumo.lane.getWidth(lane_id),
+                left="" if internal else ("solid" if index == count - 1 else "dashed"),
+                right="" if internal or index > 0 else "solid")
+        junctions = [libsumo.junction.getShape(j) for j in libsumo.junction.getIDList() if not j.startswith(":")]
+        (x0, y0), (x1, y1) = libsumo.simulation.getNetBoundary()
+        margin = 40.0
+        self.road_map = RoadMap(list(self.lanes.values()), [j for j in junctions if len(j) >= 3],
+                                ((x0 - margin, y0 - margin), (x1 + margin, y1 + margin)),
+                                map_ppm=2 * self.config.pixels_per_metre,
+                                marking_width=max(0.3, 1.0 / self.config.pixels_per_metre))
+        # Fringe nodes (one road in, one out): where grid traffic enters and leaves.
+        self.fringe = []
+        for j in libsumo.junction.getIDList():
+            incoming, outgoing = libsumo.junction.getIncomingEdges(j), libsumo.junction.getOutgoingEdges(j)
+            if len(incoming) == 1 and len(outgoing) == 1 and not j.startswith(":"):
+                self.fringe.append((outgoing[0], incoming[0]))
+        fringe_edges = {e for pair in self.fringe for e in pair}
+        spawn_edges = self.network.spawn_edges or tuple(
+            (e, 0, libsumo.edge.getLaneNumber(e) - 1, (15.0, libsumo.lane.getLength(f"{e}_0") - 25.0))
+            for e in sorted(libsumo.edge.getIDList()) if not e.startswith(":") and e not in fringe_edges)
+        self.spawn_lanes = [(f"{edge}_{i}", span) for edge, first, last, span in spawn_edges
+                            for i in range(first, last + 1)]
+
+    def reset(self, seed):
+        rng = np.random.default_rng(seed)
+        routes = self.workdir / "routes.xml"
+        write_routes(self.config.scenario, routes, self.config.density, self.fringe, rng)
+        self._load(["-n", str(self.net_file), "-r", str(routes), "--seed", str(seed)])
+        for _ in range(round(self.network.warmup_s / self.step_length)):
+            libsumo.simulationStep()
+        lane_id, along = self._free_spawn_place(seed, rng)
+        shape = self.lanes[lane_id].shape
+        x, y, yaw = self._point_on(shape, along)
+        self.speed = START_SPEED_FRACTION * libsumo.lane.getMaxSpeed(lane_id)
+        self.x, self.y, self.yaw, self.steer = x, y, yaw, 0.0
+        edge = libsumo.lane.getEdgeID(lane_id)
+        libsumo.route.add(f"ego_{seed}", [edge])
+        libsumo.vehicle.add(EGO, f"ego_{seed}", typeID="ego", departLane=lane_id.rsplit("_", 1)[1],
+                            departPos=str(along), departSpeed=str(self.speed))
+        libsumo.vehicle.setSpeedMode(EGO, 0)
+        libsumo.vehicle.setLaneChangeMode(EGO, 0)
+        self._place_ego()
+        libsumo.simulationStep()
+        self.step_count = 0
+        return self._state(progress=0.0, impulse=0.0)
+
+    def _free_spawn_place(self, seed, rng):
+        others = self._other_boxes()
+        for _ in range(SPAWN_TRIES):
+            lane_id, (lo, hi) = self.spawn_lanes[rng.integers(len(self.spawn_lanes))]
+            along = float(rng.uniform(lo, hi))
+            x, y, _ = self._point_on(self.lanes[lane_id].shape, along)
+            if all(math.hypot(b.x - x, b.y - y) > self.config.spawn_clearance_m for b in others):
+                return lane_id, along
+        raise SpawnError(
+            f"seed {seed}: no free place for the ego on {self.config.scenario} after {SPAWN_TRIES} tries "
+            f"with {self.config.spawn_clearance_m} m clearance (traffic density {self.config.density}, {len(others)} "
+            f"vehicles); use another seed, a lower density or a smaller spawn_clearance_m")
+
+    @staticmethod
+    def _point_on(shape, along):
+        """(x, y, heading) at distance `along` on a lane's centre line."""
+        d = np.diff(shape, axis=0)
+        lengths = np.hypot(d[:, 0], d[:, 1])
+        i = int(min(np.searchsorted(np.cumsum(lengths), along), len(lengths) - 1))
+        t = (along - lengths[:i].sum()) / max(lengths[i], 1e-9)
+        x, y = shape[i] + t * d[i]
+        return float(x), float(y), float(math.atan2(d[i, 1], d[i, 0]))
+
+    def _place_ego(self):
+        """moveToXY takes the front bumper; our state is the centre of the car."""
+        half = self.limits.length / 2
+        libsumo.vehicle.moveToXY(EGO, "", -1, self.x + half * math.cos(self.yaw), self.y + half * math.sin(self.yaw),
+                                 _sumo_angle(self.yaw), 2)
+
+    def step(self, accel, steer):
+        """Applies accel [m/s^2] and steering [rad, +left] for one policy period (several SUMO steps)."""
+        accel = float(np.clip(accel, -self.limits.max_accel, self.limits.max_accel))
+        self.steer = float(np.clip(steer, -self.limits.max_steer, self.limits.max_steer))
+        _, _, lane_heading, _ = self._lane_frame()
+        start = (self.x, self.y)
+        impulse = 0.0
+        for _ in range(self.substeps):
+            beta = math.atan(math.tan(self.steer) / 2)
+            h = self.step_length
+            self.x += self.speed * math.cos(self.yaw + beta) * h
+            self.y += self.speed * math.sin(self.yaw + beta) * h
+            self.yaw = wrap_angle(self.yaw + self.speed * math.sin(beta) / (self.limits.length / 2) * h)
+            self.speed = float(np.clip(self.speed + accel * h, 0.0, MAX_SPEED_M_S))
+            self._place_ego()
+            libsumo.simulationStep()
+            impulse = self._collision_impulse()
+            if impulse > 0:
+                break
+        self.step_count += 1
+        progress = (self.x - start[0]) * math.cos(lane_heading) + (self.y - start[1]) * math.sin(lane_heading)
+        return self._state(progress=progress, impulse=impulse)
+
+    def _other_boxes(self):
+        boxes = []
+        for vid in libsumo.vehicle.getIDList():
+            if vid == EGO:
+                continue
+            if vid not in self._sizes:
+                self._sizes[vid] = (libsumo.vehicle.getLength(vid), libsumo.vehicle.getWidth(vid))
+            length, width = self._sizes[vid]
+            fx, fy = libsumo.vehicle.getPosition(vid)
+            yaw = _yaw(libsumo.vehicle.getAngle(vid))
+            boxes.append(Box(fx - length / 2 * math.cos(yaw), fy - length / 2 * math.sin(yaw), yaw, length, width))
+        return boxes
+
+    def _ego_box(self):
+        return Box(self.x, self.y, self.yaw, self.limits.length, EGO_WIDTH_M)
+
+    def _collision_impulse(self):
+        """Momentum change [N s] of stopping the ego relative to the first vehicle it overlaps; 0 without contact."""
+        ego = self._ego_box()
+        for vid in libsumo.vehicle.getIDList():
+            if vid == EGO:
+                continue
+            fx, fy = libsumo.vehicle.getPosition(vid)
+            if math.hypot(fx - ego.x, fy - ego.y) > 12.0:
+                continue
+            length, width = self._sizes.get(vid) or (libsumo.vehicle.getLength(vid), libsumo.vehicle.getWidth(vid))
+            yaw = _yaw(libsumo.vehicle.getAngle(vid))
+            other = Box(fx - length / 2 * math.cos(yaw), fy - length / 2 * math.sin(yaw), yaw, length, width)
+            if boxes_overlap(ego, other):
+                v = libsumo.vehicle.getSpeed(vid)
+                dvx = self.speed * math.cos(self.yaw) - v * math.cos(yaw)
+                dvy = self.speed * math.sin(self.yaw) - v * math.sin(yaw)
+                # A touch at equal speeds still ends the episode: at least 1 m/s of impact.
+                return EGO_MASS_KG * max(1.0, math.hypot(dvx, dvy))
+        return 0.0
+
+    def _lane_frame(self):
+        """(lane id, signed offset from its centre +left, its heading, its width) of the lane nearest the ego."""
+        try:
+            edge, _, index = libsumo.simulation.convertRoad(self.x, self.y, False, "passenger")
+        except libsumo.TraCIException:
+            return "", math.inf, self.yaw, 0.0
+        lane = self.lanes.get(f"{edge}_{index}")
+        if lane is None:
+            return "", math.inf, self.yaw, 0.0
+        _, offset, heading = project_on_polyline(lane.shape, self.x, self.y)
+        return f"{edge}_{index}", offset, heading, lane.width
+
+    def _state(self, progress, impulse):
+        lane_id, offset, lane_heading, width = self._lane_frame()
+        off_road = abs(offset) > width / 2 + OFFROAD_MARGIN_M
+        terminated = impulse > 0 or off_road
+        beta = math.atan(math.tan(self.steer) / 2)
+        return EgoState(
+            x=self.x, y=self.y, yaw=self.yaw, speed=self.speed,
+            vx=self.speed * math.cos(beta), vy=self.speed * math.sin(beta),
+            yaw_rate=self.speed * math.sin(beta) / (self.limits.length / 2),
+            reward=0.0, terminated=terminated,
+            truncated=not terminated and self.step_count >= self.config.episode_steps,
+            collision_impulse=impulse,
+            lane_offset=float(offset) if math.isfinite(offset) else 0.0,
+            heading_error=wrap_angle(self.yaw - lane_heading), progress=float(progress))
+
+    def camera(self):
+        """The bird's-eye ego camera, (height, width, 3) uint8 RGB."""
+        return self.camera_.render(self._ego_box(), self._other_boxes())
+
+    def close(self):
+        if libsumo.simulation.isLoaded():
+            libsumo.close()
+        shutil.rmtree(self.workdir, ignore_errors=True)

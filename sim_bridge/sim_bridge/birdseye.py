@@ -1,0 +1,158 @@
+"""An ego-centred, heading-up bird's-eye RGB camera: road surface, lane markings and vehicles, in numpy.
+
+The static road is rasterised once into a map at twice the camera's resolution; each frame samples that map
+through the ego's pose (one gather of H x W pixels) and draws the vehicles near the ego as oriented boxes. So a
+frame costs about the same whatever the network's size, and it is a pure function of the poses (deterministic).
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+BACKGROUND = (70, 96, 62)     # grass / off-road
+ROAD = (92, 92, 92)
+MARKING = (228, 228, 228)
+EGO = (60, 200, 70)
+OTHER = (60, 110, 220)
+# Dashed lane lines: metres painted, metres gap (close to German motorway markings, 6 m / 12 m, halved to show
+# in a 32 m view).
+DASH_ON_M, DASH_OFF_M = 3.0, 6.0
+# The ego sits this far down the image: more road ahead than behind.
+EGO_ROW_FRACTION = 0.65
+
+
+@dataclass(frozen=True)
+class Lane:
+    """A lane's centre line (N x 2, metres, in driving direction), width and which borders carry markings."""
+    shape: np.ndarray
+    width: float
+    # "solid", "dashed" or "" (no marking) for the lane's left and right border.
+    left: str
+    right: str
+
+
+@dataclass(frozen=True)
+class Box:
+    """A vehicle footprint: centre (x, y), yaw [rad, counter-clockwise from +x], length and width [m]."""
+    x: float
+    y: float
+    yaw: float
+    length: float
+    width: float
+
+
+def project_on_polyline(shape, x, y):
+    """(distance along the line, signed offset to its left, heading of the segment) of the nearest point."""
+    a, b = shape[:-1], shape[1:]
+    d = b - a
+    seg_len = np.hypot(d[:, 0], d[:, 1])
+    t = np.clip(((x - a[:, 0]) * d[:, 0] + (y - a[:, 1]) * d[:, 1]) / np.maximum(seg_len ** 2, 1e-12), 0.0, 1.0)
+    px, py = a[:, 0] + t * d[:, 0], a[:, 1] + t * d[:, 1]
+    i = int(np.argmin((x - px) ** 2 + (y - py) ** 2))
+    cross = d[i, 0] * (y - a[i, 1]) - d[i, 1] * (x - a[i, 0])
+    offset = float(np.hypot(x - px[i], y - py[i])) * (1.0 if cross >= 0 else -1.0)
+    along = float(seg_len[:i].sum() + t[i] * seg_len[i])
+    return along, offset, float(np.arctan2(d[i, 1], d[i, 0]))
+
+
+def _offset_polyline(shape, distance):
+    """The polyline moved `distance` to its left, segment by segment (the corners do not matter at map scale)."""
+    d = np.diff(shape, axis=0)
+    normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    return [(a + n * distance, b + n * distance) for a, b, n in zip(shape[:-1], shape[1:], normal)]
+
+
+class RoadMap:
+    """The static road raster of a network, `map_ppm` pixels per metre, row 0 at the largest y."""
+
+    def __init__(self, lanes, polygons, bounds, map_ppm, marking_width):
+        (x0, y0), (x1, y1) = bounds
+        self.origin, self.ppm = (x0, y1), map_ppm
+        self.height = int(np.ceil((y1 - y0) * map_ppm)) + 1
+        self.width = int(np.ceil((x1 - x0) * map_ppm)) + 1
+        self.pixels = np.empty((self.height, self.width, 3), np.uint8)
+        self.pixels[:] = BACKGROUND
+        for polygon in polygons:
+            self._fill_polygon(np.asarray(polygon, float), ROAD)
+        for lane in lanes:
+            for a, b in zip(lane.shape[:-1], lane.shape[1:]):
+                self._fill_capsule(a, b, lane.width / 2, ROAD)
+        for lane in lanes:
+            for side, style in ((1.0, lane.left), (-1.0, lane.right)):
+                if style:
+                    self._draw_line(_offset_polyline(lane.shape, side * lane.width / 2), marking_width / 2, style)
+
+    def _window(self, xs, ys, margin):
+        """Pixel index ranges and centre coordinates [m] of the pixels covering the box around the points."""
+        c0 = max(0, int((min(xs) - margin - self.origin[0]) * self.ppm))
+        c1 = min(self.width, int((max(xs) + margin - self.origin[0]) * self.ppm) + 2)
+        r0 = max(0, int((self.origin[1] - max(ys) - margin) * self.ppm))
+        r1 = min(self.height, int((self.origin[1] - min(ys) + margin) * self.ppm) + 2)
+        cols = self.origin[0] + (np.arange(c0, c1) + 0.5) / self.ppm
+        rows = self.origin[1] - (np.arange(r0, r1) + 0.5) / self.ppm
+        px, py = np.meshgrid(cols, rows)
+        return (slice(r0, r1), slice(c0, c1)), px, py
+
+    def _fill_capsule(self, a, b, radius, colour, mask_fn=None):
+        window, px, py = self._window((a[0], b[0]), (a[1], b[1]), radius)
+        d = b - a
+        t = np.clip(((px - a[0]) * d[0] + (py - a[1]) * d[1]) / max(float(d @ d), 1e-12), 0.0, 1.0)
+        inside = (px - a[0] - t * d[0]) ** 2 + (py - a[1] - t * d[1]) ** 2 <= radius ** 2
+        if mask_fn is not None:
+            inside &= mask_fn(t)
+        self.pixels[window][inside] = colour
+
+    def _draw_line(self, segments, half_width, style):
+        travelled = 0.0
+        for a, b in segments:
+            length = float(np.hypot(*(b - a)))
+            if style == "dashed":
+                start = travelled
+                self._fill_capsule(a, b, half_width, MARKING,
+                                   lambda t, s=start, n=length: (s + t * n) % (DASH_ON_M + DASH_OFF_M) < DASH_ON_M)
+            else:
+                self._fill_capsule(a, b, half_width, MARKING)
+            travelled += length
+
+    def _fill_polygon(self, polygon, colour):
+        """Even-odd fill, vectorised over the polygon's bounding box."""
+        window, px, py = self._window(polygon[:, 0], polygon[:, 1], 0.0)
+        inside = np.zeros(px.shape, bool)
+        for (xa, ya), (xb, yb) in zip(polygon, np.roll(polygon, -1, axis=0)):
+            crosses = (ya > py) != (yb > py)
+            x_at = xa + (py - ya) * (xb - xa) / np.where(yb == ya, 1e-12, yb - ya)
+            inside ^= crosses & (px < x_at)
+        self.pixels[window][inside] = colour
+
+
+class BirdsEyeCamera:
+    """Samples a RoadMap around the ego, heading up, and draws vehicles; frames are (height, width, 3) uint8."""
+
+    def __init__(self, road_map, width, height, pixels_per_metre):
+        self.road_map = road_map
+        rows, cols = np.mgrid[0:height, 0:width]
+        # Pixel centres in the ego frame: forward (up the image) and left (toward column 0).
+        self.forward = ((EGO_ROW_FRACTION * height - 0.5 - rows) / pixels_per_metre).ravel()
+        self.left = ((width / 2 - 0.5 - cols) / pixels_per_metre).ravel()
+        self.shape = (height, width, 3)
+        self.radius = float(np.hypot(self.forward, self.left).max())
+
+    def render(self, ego, others):
+        """`ego` and `others` are Boxes in map coordinates; the ego is drawn last, on top."""
+        c, s = np.cos(ego.yaw), np.sin(ego.yaw)
+        wx = ego.x + self.forward * c - self.left * s
+        wy = ego.y + self.forward * s + self.left * c
+        m = self.road_map
+        col = np.floor((wx - m.origin[0]) * m.ppm).astype(np.int64)
+        row = np.floor((m.origin[1] - wy) * m.ppm).astype(np.int64)
+        inside = (col >= 0) & (col < m.width) & (row >= 0) & (row < m.height)
+        frame = np.empty((wx.size, 3), np.uint8)
+        frame[:] = BACKGROUND
+        frame[inside] = m.pixels[row[inside], col[inside]]
+        reach = self.radius + 5.0
+        for box, colour in [*((b, OTHER) for b in others), (ego, EGO)]:
+            if abs(box.x - ego.x) > reach or abs(box.y - ego.y) > reach:
+                continue
+            bc, bs = np.cos(box.yaw), np.sin(box.yaw)
+            dx, dy = wx - box.x, wy - box.y
+            frame[(np.abs(dx * bc + dy * bs) <= box.length / 2) & (np.abs(dy * bc - dx * bs) <= box.width / 2)] = colour
+        return frame.reshape(self.shape)
