@@ -18,7 +18,8 @@ DT = 0.2
 
 def ego_state(**overrides):
     values = dict(x=1.0, y=0.0, yaw=0.0, speed=20.0, vx=20.0, vy=0.0, yaw_rate=0.0, reward=0.5, terminated=False,
-                  truncated=False, collision_impulse=0.0, lane_offset=0.2, heading_error=0.0, progress=4.0)
+                  truncated=False, collision_impulse=0.0, lane_offset=0.2, heading_error=0.0, progress=4.0,
+                  speed_limit=30.0)
     values.update(overrides)
     return EgoState(**values)
 

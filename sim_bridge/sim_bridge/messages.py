@@ -10,7 +10,7 @@ from .frames import yaw_to_quaternion
 # Ground truth from a simulator: tiny, not zero, so consumers that invert covariances stay finite.
 GROUND_TRUTH_VARIANCE = 1e-6
 STATUS_KEYS = ("episode", "step", "reward", "terminated", "truncated", "collision_impulse", "lane_offset",
-               "heading_error", "progress", "backend", "condition", "dt")
+               "heading_error", "progress", "speed_limit", "backend", "condition", "dt")
 
 
 def stamp_of(tick, dt):
@@ -55,6 +55,7 @@ def status_msg(state, stamp, episode, step, backend, condition, dt):
         "terminated": str(state.terminated).lower(), "truncated": str(state.truncated).lower(),
         "collision_impulse": repr(state.collision_impulse), "lane_offset": repr(state.lane_offset),
         "heading_error": repr(state.heading_error), "progress": repr(state.progress),
+        "speed_limit": repr(state.speed_limit),
         "backend": backend, "condition": condition, "dt": repr(dt),
     }
     status = DiagnosticStatus(level=DiagnosticStatus.OK, name="sim", message="running", hardware_id=backend,

@@ -57,7 +57,7 @@ def test_status_message_carries_every_contract_key(backend):
     msg = messages.status_msg(state, messages.stamp_of(3, 0.2), 4, 3, backend.name, "default", 0.2)
     values = {kv.key: kv.value for kv in msg.status[0].values}
     for key in ("episode", "step", "reward", "terminated", "truncated", "collision_impulse", "lane_offset",
-                "heading_error", "progress", "backend", "condition"):
+                "heading_error", "progress", "speed_limit", "backend", "condition"):
         assert key in values
     assert values["episode"] == "4" and values["terminated"] == "false"
     assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 600_000_000

@@ -83,7 +83,8 @@ def test_steering_left_moves_left_of_the_lane_in_rep103(empty_highway):
 def test_driving_forward_along_the_lane_earns_more_than_standing_still(empty_highway):
     empty_highway.reset(3)
     forward = carla_reward_of(empty_highway, 0.0, 0.0)
-    assert forward.reward == pytest.approx(forward.progress) and forward.progress > 3.0  # about 16 m/s for 0.2 s
+    assert forward.reward == pytest.approx(forward.progress) and forward.progress > 3.0  # about 27 m/s for 0.2 s
+    assert forward.speed_limit == pytest.approx(33.33) or forward.speed_limit == pytest.approx(22.22), "motorway, ramp"
     for _ in range(30):  # brake to a stop
         still = carla_reward_of(empty_highway, -5.0, 0.0)
     assert still.speed == 0.0 and not still.terminated

@@ -22,6 +22,8 @@ class EgoState:
     heading_error: float
     # Distance travelled along the lane during the last tick [m].
     progress: float
+    # The current lane's speed limit [m/s].
+    speed_limit: float
 
 
 class SpawnError(RuntimeError):

@@ -91,6 +91,7 @@ class HighwayBackend:
             reward=reward, terminated=terminated, truncated=truncated and not terminated,
             collision_impulse=EGO_MASS_KG * abs(float(v.speed)) if (terminated and v.crashed) else 0.0,
             lane_offset=-float(lateral), heading_error=angle_to_ros(v.heading - lane_heading), progress=progress,
+            speed_limit=float(lane.speed_limit),
         )
 
     def close(self):

@@ -254,7 +254,8 @@ class SumoBackend:
             truncated=not terminated and self.step_count >= self.config.episode_steps,
             collision_impulse=impulse,
             lane_offset=float(offset) if math.isfinite(offset) else 0.0,
-            heading_error=wrap_angle(self.yaw - lane_heading), progress=float(progress))
+            heading_error=wrap_angle(self.yaw - lane_heading), progress=float(progress),
+            speed_limit=libsumo.lane.getMaxSpeed(lane_id) if lane_id else 0.0)
 
     def camera(self):
         """The bird's-eye ego camera, (height, width, 3) uint8 RGB."""
