@@ -125,6 +125,7 @@ class SumoBackend:
         self._load(["-n", str(self.net_file), "-r", str(routes), "--seed", str(seed)])
         for _ in range(round(self.network.warmup_s / self.step_length)):
             libsumo.simulationStep()
+        self._sizes.clear()
         lane_id, along = self._free_spawn_place(seed, rng)
         shape = self.lanes[lane_id].shape
         x, y, yaw = self._point_on(shape, along)
@@ -193,18 +194,17 @@ class SumoBackend:
         progress = (self.x - start[0]) * math.cos(lane_heading) + (self.y - start[1]) * math.sin(lane_heading)
         return self._state(progress=progress, impulse=impulse)
 
+    def _vehicle_box(self, vid):
+        """A SUMO vehicle's footprint; SUMO's position is the front bumper, its angle clockwise from north."""
+        if vid not in self._sizes:
+            self._sizes[vid] = (libsumo.vehicle.getLength(vid), libsumo.vehicle.getWidth(vid))
+        length, width = self._sizes[vid]
+        fx, fy = libsumo.vehicle.getPosition(vid)
+        yaw = _yaw(libsumo.vehicle.getAngle(vid))
+        return Box(fx - length / 2 * math.cos(yaw), fy - length / 2 * math.sin(yaw), yaw, length, width)
+
     def _other_boxes(self):
-        boxes = []
-        for vid in libsumo.vehicle.getIDList():
-            if vid == EGO:
-                continue
-            if vid not in self._sizes:
-                self._sizes[vid] = (libsumo.vehicle.getLength(vid), libsumo.vehicle.getWidth(vid))
-            length, width = self._sizes[vid]
-            fx, fy = libsumo.vehicle.getPosition(vid)
-            yaw = _yaw(libsumo.vehicle.getAngle(vid))
-            boxes.append(Box(fx - length / 2 * math.cos(yaw), fy - length / 2 * math.sin(yaw), yaw, length, width))
-        return boxes
+        return [self._vehicle_box(vid) for vid in libsumo.vehicle.getIDList() if vid != EGO]
 
     def _ego_box(self):
         return Box(self.x, self.y, self.yaw, self.limits.length, EGO_WIDTH_M)
@@ -215,16 +215,11 @@ class SumoBackend:
         for vid in libsumo.vehicle.getIDList():
             if vid == EGO:
                 continue
-            fx, fy = libsumo.vehicle.getPosition(vid)
-            if math.hypot(fx - ego.x, fy - ego.y) > 12.0:
-                continue
-            length, width = self._sizes.get(vid) or (libsumo.vehicle.getLength(vid), libsumo.vehicle.getWidth(vid))
-            yaw = _yaw(libsumo.vehicle.getAngle(vid))
-            other = Box(fx - length / 2 * math.cos(yaw), fy - length / 2 * math.sin(yaw), yaw, length, width)
-            if boxes_overlap(ego, other):
+            other = self._vehicle_box(vid)
+            if math.hypot(other.x - ego.x, other.y - ego.y) < 12.0 and boxes_overlap(ego, other):
                 v = libsumo.vehicle.getSpeed(vid)
-                dvx = self.speed * math.cos(self.yaw) - v * math.cos(yaw)
-                dvy = self.speed * math.sin(self.yaw) - v * math.sin(yaw)
+                dvx = self.speed * math.cos(self.yaw) - v * math.cos(other.yaw)
+                dvy = self.speed * math.sin(self.yaw) - v * math.sin(other.yaw)
                 # A touch at equal speeds still ends the episode: at least 1 m/s of impact.
                 return EGO_MASS_KG * max(1.0, math.hypot(dvx, dvy))
         return 0.0
