@@ -3,12 +3,14 @@ backend and the condition, and a campaign runs against SUMO unchanged."""
 import json
 import math
 import subprocess
+from pathlib import Path
 
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from conftest import NODE_BIN, run_lockstep
 
+ROOT = Path(__file__).resolve().parents[1]
 STEPS = 300
 
 
@@ -42,11 +44,11 @@ def test_the_node_drives_sumo_for_300_lockstep_steps_across_two_episodes(domain_
     assert len({s["episode"] for s in status}) >= 3, "ended episodes and the one running at the end"
 
 
-def test_a_campaign_runs_against_sumo_and_a_condition(domain_env, tmp_path):
+def test_a_campaign_runs_against_a_sumo_preset_and_a_condition(domain_env, tmp_path):
     out = tmp_path / "campaign"
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", "1", "--collect-steps", "80", "--train-updates", "5",
-            "--eval-episodes", "1", "--episode-steps", "40", "--configs", "debug", "--backend", "sumo",
-            "--scenario", "urban-grid", "--condition", "hard_rain_noon"]
+            "--eval-episodes", "1", "--episode-steps", "40", "--configs", "debug",
+            "--bridge-config", ROOT / "configs" / "bridge" / "sumo-grid.yaml", "--condition", "hard_rain_noon"]
     proc = subprocess.run([str(a) for a in args], env=domain_env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = (out / "rounds.csv").read_text().splitlines()

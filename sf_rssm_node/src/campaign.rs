@@ -31,12 +31,13 @@ pub struct CampaignOptions {
     pub train_updates: u64,
     /// Evaluation episodes per round.
     pub eval_episodes: u32,
-    /// The bridge's backend, scenario (None: the backend's default), camera condition and settings file.
-    pub backend: String,
-    pub scenario: Option<String>,
-    pub condition: String,
+    /// Bridge settings: a YAML file, then the backend, scenario, camera condition and episode length over it
+    /// (None: the file's or the bridge's default).
     pub bridge_config: Option<PathBuf>,
-    pub episode_steps: u32,
+    pub backend: Option<String>,
+    pub scenario: Option<String>,
+    pub condition: Option<String>,
+    pub episode_steps: Option<u32>,
     pub configs: Vec<String>,
     pub overrides: Vec<String>,
     pub seed: u64,
@@ -102,11 +103,18 @@ impl Phase<'_> {
         if let Some(file) = &o.bridge_config {
             bridge.arg("--config").arg(file);
         }
-        if let Some(scenario) = &o.scenario {
-            bridge.args(["--scenario", scenario]);
+        let settings = [
+            ("--backend", o.backend.clone()),
+            ("--scenario", o.scenario.clone()),
+            ("--condition", o.condition.clone()),
+            ("--episode-steps", o.episode_steps.map(|n| n.to_string())),
+        ];
+        for (flag, value) in settings {
+            if let Some(value) = value {
+                bridge.args([flag, &value]);
+            }
         }
         let bridge = bridge
-            .args(["--backend", &o.backend, "--condition", &o.condition, "--episode-steps", &o.episode_steps.to_string()])
             .args(bridge_args)
             .arg("--summary")
             .arg(&summary)

@@ -132,20 +132,21 @@ enum Command {
         /// Greedy evaluation episodes per round, on held-out seeds.
         #[arg(long, default_value_t = 3)]
         eval_episodes: u32,
-        /// The bridge's simulator: highway (highway-env) or sumo.
-        #[arg(long, default_value = "highway")]
-        backend: String,
+        /// A YAML file of bridge settings (configs/bridge/*.yaml); the four flags below override it.
+        #[arg(long)]
+        bridge_config: Option<PathBuf>,
+        /// The bridge's simulator: highway (highway-env, the bridge's default) or sumo.
+        #[arg(long)]
+        backend: Option<String>,
         /// The bridge's scenario (default: the backend's first, highway-fast-v0 or highway-ramp).
         #[arg(long)]
         scenario: Option<String>,
-        /// The camera's weather (sim-bridge --help lists the six).
-        #[arg(long, default_value = "default")]
-        condition: String,
-        /// A YAML file of further bridge settings (configs/bridge/*.yaml), under the flags above.
+        /// The camera's weather (default: default; sim-bridge --help lists the six).
         #[arg(long)]
-        bridge_config: Option<PathBuf>,
-        #[arg(long, default_value_t = 150)]
-        episode_steps: u32,
+        condition: Option<String>,
+        /// Ticks per episode (the bridge's default: 150).
+        #[arg(long)]
+        episode_steps: Option<u32>,
         /// World-model presets, as for train.
         #[arg(long, value_delimiter = ',', default_value = "cpu")]
         configs: Vec<String>,

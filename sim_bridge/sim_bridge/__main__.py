@@ -81,10 +81,16 @@ def main(argv=None):
         return 2
     from .backends import SpawnError, make_backend
     from .bridge import run_bridge
+    backend = make_backend(config)
     try:
-        run_bridge(config, make_backend(config))
+        summary = run_bridge(config, backend)
     except (TimeoutError, SpawnError) as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 3
+    finally:
+        backend.close()
+    if summary["error"]:
+        print(f"sim-bridge: error: {summary['error']}", file=sys.stderr)
         return 3
     return 0
 

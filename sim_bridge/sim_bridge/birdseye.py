@@ -54,6 +54,16 @@ def project_on_polyline(shape, x, y):
     return along, offset, float(np.arctan2(d[i, 1], d[i, 0]))
 
 
+def inside_polygon(polygon, px, py):
+    """Even-odd rule: which of the points (arrays or scalars px, py) lie inside the polygon (N x 2)."""
+    inside = np.zeros(np.shape(px), bool)
+    for (xa, ya), (xb, yb) in zip(polygon, np.roll(polygon, -1, axis=0)):
+        crosses = (ya > py) != (yb > py)
+        x_at = xa + (py - ya) * (xb - xa) / np.where(yb == ya, 1e-12, yb - ya)
+        inside ^= crosses & (px < x_at)
+    return inside
+
+
 def _offset_polyline(shape, distance):
     """The polyline moved `distance` to its left, segment by segment (the corners do not matter at map scale)."""
     d = np.diff(shape, axis=0)
@@ -114,14 +124,9 @@ class RoadMap:
             travelled += length
 
     def _fill_polygon(self, polygon, colour):
-        """Even-odd fill, vectorised over the polygon's bounding box."""
+        """Fills the polygon, vectorised over its bounding box."""
         window, px, py = self._window(polygon[:, 0], polygon[:, 1], 0.0)
-        inside = np.zeros(px.shape, bool)
-        for (xa, ya), (xb, yb) in zip(polygon, np.roll(polygon, -1, axis=0)):
-            crosses = (ya > py) != (yb > py)
-            x_at = xa + (py - ya) * (xb - xa) / np.where(yb == ya, 1e-12, yb - ya)
-            inside ^= crosses & (px < x_at)
-        self.pixels[window][inside] = colour
+        self.pixels[window][inside_polygon(polygon, px, py)] = colour
 
 
 class BirdsEyeCamera:

@@ -22,6 +22,7 @@ from sensor_msgs.msg import Image
 from diagnostic_msgs.msg import DiagnosticArray
 
 from . import messages
+from .backends import SpawnError
 from .conditions import Condition
 from .rewards import rewarder
 from .vehicle import VehicleLimits, command_to_controls
@@ -96,6 +97,8 @@ class Bridge(Node):
         self.latest_command_wall = 0.0
         self.stats = RunStats()
         self.stop_requested = False
+        # Why the run ended early, if it did (a later episode's seed could not place the ego).
+        self.error = ""
         self.dump = StepDump() if config.dump_steps else None
         self.condition = Condition(config.condition)
         self.reward = rewarder(config, VehicleLimits())
@@ -188,7 +191,12 @@ class Bridge(Node):
                 episode, step = episode + 1, 0
                 record = EpisodeRecord(episode=episode, seed=cfg.seed + episode)
                 t0 = time.monotonic()
-                state = backend.reset(record.seed)
+                try:
+                    state = backend.reset(record.seed)
+                except SpawnError as e:
+                    self.error = str(e)
+                    self.get_logger().error(f"ending the run: {e}")
+                    break
                 stats.sim_s += time.monotonic() - t0
             else:
                 speed_cmd, yaw_rate_cmd = command if command is not None else (0.0, 0.0)
@@ -228,11 +236,15 @@ class Bridge(Node):
                              "wait_command": stats.wait_s, "wall": stats.wall_s},
             "episodes": [vars(e) for e in stats.episodes],
             "config": {name: getattr(self.config, name) for name in self.config.field_names()},
+            "error": self.error,
         }
 
 
 def run_bridge(config, backend):
-    """Runs the bridge until max steps, max episodes or a signal; returns the summary dict."""
+    """Runs the bridge until max steps, max episodes, a signal or an episode that cannot start; writes the outputs
+    and returns the summary dict (its "error" says why it ended early)."""
+    # Before any DDS: a first seed that cannot place the ego fails without touching the network.
+    state = backend.reset(config.seed)
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     bridge = Bridge(config, backend)
 
@@ -243,7 +255,6 @@ def run_bridge(config, backend):
     signal.signal(signal.SIGTERM, request_stop)
     try:
         log = bridge.get_logger()
-        state = backend.reset(config.seed)
         if config.lockstep:
             log.info(f"waiting up to {config.wait_for_node_s:.0f} s for a node on /{config.role}/cmd_vel")
             if not bridge.wait_for_node():

@@ -1,4 +1,5 @@
 """The bridge's configuration, validated up front so a bad value fails with one clear line."""
+import math
 from dataclasses import dataclass, field, fields
 
 from .conditions import CONDITIONS
@@ -59,8 +60,19 @@ class BridgeConfig:
     dump_steps: str = ""
     extra: dict = field(default_factory=dict)
 
+    def _check_types(self):
+        """Each setting has its field's type (an int is a fine float) and every number is finite."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            accepted = (int, float) if f.type is float else f.type
+            if not isinstance(value, accepted) or (isinstance(value, bool) and f.type is not bool):
+                raise ConfigError(f"{f.name} must be of type {f.type.__name__}, got {value!r}")
+            if f.type is float and not math.isfinite(value):
+                raise ConfigError(f"{f.name} must be a finite number, got {value!r}")
+
     def validate(self):
         """Checks every value and fills the backend-dependent defaults; returns self."""
+        self._check_types()
         if self.backend not in SCENARIOS:
             raise ConfigError(f"unknown backend {self.backend!r}; available: {', '.join(SCENARIOS)}")
         scenarios = SCENARIOS[self.backend]
@@ -88,10 +100,9 @@ class BridgeConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
-        weights = ("reward_progress_weight", "reward_impulse_weight", "reward_steer_weight")
-        for name in weights:
-            if not (isinstance(getattr(self, name), (int, float)) and getattr(self, name) >= 0):
-                raise ConfigError(f"{name} must be a non-negative number, got {getattr(self, name)!r}")
+        for name in ("reward_progress_weight", "reward_impulse_weight", "reward_steer_weight"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be non-negative, got {getattr(self, name)!r}")
         if self.density < 0 or self.vehicles < 0:
             raise ConfigError(f"traffic must be non-negative, got density {self.density}, vehicles {self.vehicles}")
         if not self.role.isidentifier():

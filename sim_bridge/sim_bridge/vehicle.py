@@ -17,6 +17,11 @@ class VehicleLimits:
     min_speed_for_steering: float = 0.5
 
 
+def slip_angle(steer):
+    """The kinematic bicycle's slip angle at the centre of the car [rad] for a steering angle [rad]."""
+    return math.atan(math.tan(steer) / 2)
+
+
 def command_to_controls(speed_cmd, yaw_rate_cmd, speed, dt, limits=VehicleLimits()):
     """Inverts the node's mapping: returns (acceleration [m/s^2], steering angle [rad], REP-103 +left).
 
@@ -27,7 +32,7 @@ def command_to_controls(speed_cmd, yaw_rate_cmd, speed, dt, limits=VehicleLimits
     accel = max(-limits.max_accel, min(limits.max_accel, (speed_cmd - speed) / dt))
     if abs(speed) < limits.min_speed_for_steering:
         return accel, 0.0
-    max_sin_beta = math.sin(math.atan(math.tan(limits.max_steer) / 2))
+    max_sin_beta = math.sin(slip_angle(limits.max_steer))
     sin_beta = max(-max_sin_beta, min(max_sin_beta, yaw_rate_cmd * (limits.length / 2) / speed))
     steer = math.atan(2 * math.tan(math.asin(sin_beta)))
     return accel, steer
@@ -35,5 +40,4 @@ def command_to_controls(speed_cmd, yaw_rate_cmd, speed, dt, limits=VehicleLimits
 
 def controls_to_command(accel, steer, speed, dt, limits=VehicleLimits()):
     """The node's mapping, mirrored here for tests: (acceleration, steering angle) -> (speed, yaw rate)."""
-    beta = math.atan(math.tan(steer) / 2)
-    return speed + accel * dt, speed * math.sin(beta) / (limits.length / 2)
+    return speed + accel * dt, speed * math.sin(slip_angle(steer)) / (limits.length / 2)

@@ -10,6 +10,7 @@ import pytest
 
 from sim_bridge import birdseye
 from sim_bridge.backends import SpawnError, make_backend
+from sim_bridge.backends.sumo import sumo_angle
 from sim_bridge.backends.sumo_networks import NETWORKS, network_file
 from sim_bridge.config import BridgeConfig, ConfigError
 from sim_bridge.rewards import CarlaReward, rewarder
@@ -40,7 +41,7 @@ def park_vehicle_ahead(backend, distance, lateral=0.0, vid="parked"):
     c, s = math.cos(backend.yaw), math.sin(backend.yaw)
     cx, cy = backend.x + distance * c - lateral * s, backend.y + distance * s + lateral * c
     libsumo.vehicle.add(vid, libsumo.vehicle.getRouteID("ego"), typeID="car", departSpeed="0")
-    libsumo.vehicle.moveToXY(vid, "", -1, cx + 2.5 * c, cy + 2.5 * s, (90 - math.degrees(backend.yaw)) % 360, 2)
+    libsumo.vehicle.moveToXY(vid, "", -1, cx + 2.5 * c, cy + 2.5 * s, sumo_angle(backend.yaw), 2)
     libsumo.vehicle.setSpeedMode(vid, 0)
     libsumo.vehicle.setSpeed(vid, 0.0)
     libsumo.simulationStep()
@@ -97,7 +98,8 @@ def test_a_collision_costs_and_ends_the_episode(empty_highway):
     empty_highway.reset(4)
     park_vehicle_ahead(empty_highway, 12.0)
     crashed = [carla_reward_of(empty_highway, 0.0, 0.0) for _ in range(4)]
-    hit = next(i for i, s in enumerate(crashed) if s.terminated)
+    hit = next((i for i, s in enumerate(crashed) if s.terminated), None)
+    assert hit is not None, crashed
     assert crashed[hit].collision_impulse > 1000 and free[hit].collision_impulse == 0
     assert crashed[hit].reward < free[hit].reward - 0.1, (crashed[hit], free[hit])
     assert not any(s.terminated for s in free)
@@ -191,3 +193,51 @@ def test_networks_command_builds_every_network(tmp_path):
     assert proc.returncode == 0, proc.stderr
     for name in NETWORKS:
         assert (tmp_path / name / "net.xml").stat().st_size > 1000 and name in proc.stdout
+
+
+def test_the_configs_sumo_scenarios_are_the_built_networks():
+    from sim_bridge.config import SUMO_SCENARIOS
+    assert SUMO_SCENARIOS == tuple(NETWORKS)
+
+
+def test_a_tiny_density_is_a_sparse_road_not_a_crash():
+    b = sumo(scenario="urban-grid", density=0.0005)
+    try:
+        assert not b.reset(0).terminated
+    finally:
+        b.close()
+
+
+def test_the_middle_of_a_junction_is_on_the_road():
+    b = sumo(scenario="urban-grid", density=0.0)
+    try:
+        b.reset(0)
+        junction = max(b.junctions, key=lambda j: np.ptp(j[:, 0]) * np.ptp(j[:, 1]))
+        b.x, b.y = junction.mean(axis=0)
+        b.speed = 0.0
+        assert not b.step(0.0, 0.0).terminated
+        b.x, b.y = junction.mean(axis=0) + 40.0  # inside a block, between the streets
+        assert b.step(0.0, 0.0).terminated
+    finally:
+        b.close()
+
+
+FRAMES_DIGEST = """
+import hashlib, sys
+from sim_bridge.backends import make_backend
+from sim_bridge.config import BridgeConfig
+b = make_backend(BridgeConfig(backend="sumo", scenario="highway-ramp").validate())
+b.reset(8)
+digest = hashlib.sha256(b.camera().tobytes())
+for _ in range(5):
+    b.step(1.0, 0.01)
+    digest.update(b.camera().tobytes())
+print(digest.hexdigest())
+"""
+
+
+def test_same_seed_same_frames_in_another_process():
+    runs = [subprocess.run([sys.executable, "-c", FRAMES_DIGEST], capture_output=True, text=True, timeout=120)
+            for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr
+    assert runs[0].stdout == runs[1].stdout and len(runs[0].stdout.strip()) == 64

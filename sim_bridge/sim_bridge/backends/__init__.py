@@ -1,6 +1,9 @@
 """Simulator backends. Each offers reset(seed) -> EgoState, step(accel, steer) -> EgoState, camera() and close()."""
 from dataclasses import dataclass
 
+# The ego's mass for collision impulses [kg]: neither simulator reports contact forces.
+EGO_MASS_KG = 1500.0
+
 
 @dataclass
 class EgoState:

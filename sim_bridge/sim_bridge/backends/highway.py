@@ -6,8 +6,8 @@ import tempfile
 import numpy as np
 
 from ..frames import angle_to_ros, position_to_ros, wrap_angle
-from ..vehicle import VehicleLimits
-from . import EgoState
+from ..vehicle import VehicleLimits, slip_angle
+from . import EGO_MASS_KG, EgoState
 
 # pygame (used by highway-env's renderer) warns on every start without it. Never set SDL_VIDEODRIVER=dummy:
 # highway-env then disables drawing and every frame is black.
@@ -16,8 +16,6 @@ os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="sim_bridge_xdg
 import gymnasium as gym  # noqa: E402
 import highway_env  # noqa: E402,F401  (registers the environments)
 
-# No contact impulse in highway-env: a crash counts as stopping an assumed 1500 kg car from its speed [N s].
-EGO_MASS_KG = 1500.0
 
 
 class HighwayBackend:
@@ -81,7 +79,7 @@ class HighwayBackend:
         if last_position is not None:
             direction = np.array([math.cos(lane_heading), math.sin(lane_heading)])
             progress = float(np.dot(np.asarray(v.position) - last_position, direction))
-        beta = math.atan(math.tan(float(v.action.get("steering", 0.0))) / 2) if hasattr(v, "action") else 0.0
+        beta = slip_angle(float(v.action.get("steering", 0.0))) if hasattr(v, "action") else 0.0
         yaw_rate = -wrap_angle(v.heading - self._last_heading) / self.dt
         self._last_heading = v.heading
         x, y = position_to_ros(*v.position)
@@ -89,6 +87,7 @@ class HighwayBackend:
             x=x, y=y, yaw=angle_to_ros(v.heading), speed=float(v.speed),
             vx=float(v.speed * math.cos(beta)), vy=float(-v.speed * math.sin(beta)), yaw_rate=float(yaw_rate),
             reward=reward, terminated=terminated, truncated=truncated and not terminated,
+            # No contact impulse in highway-env: a crash counts as stopping the ego from its speed [N s].
             collision_impulse=EGO_MASS_KG * abs(float(v.speed)) if (terminated and v.crashed) else 0.0,
             lane_offset=-float(lateral), heading_error=angle_to_ros(v.heading - lane_heading), progress=progress,
             speed_limit=float(lane.speed_limit),

@@ -17,26 +17,27 @@ from pathlib import Path
 import libsumo
 import numpy as np
 
-from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, project_on_polyline
+from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, inside_polygon, project_on_polyline
 from ..frames import wrap_angle
-from ..vehicle import VehicleLimits
-from . import EgoState, SpawnError
-from .sumo_networks import NETWORKS, network_file, write_routes
+from ..vehicle import VehicleLimits, slip_angle
+from . import EGO_MASS_KG, EgoState, SpawnError
+from .sumo_networks import EGO_MAX_SPEED_M_S, EGO_WIDTH_M, NETWORKS, network_file, write_routes
 
 EGO = "ego"
-EGO_MASS_KG = 1500.0
-EGO_WIDTH_M = 1.8
-# SUMO's step [s]; a policy tick runs a whole number of them.
+# SUMO's step [s] (about: SUMO keeps whole milliseconds); a policy tick runs a whole number of them.
 SUMO_STEP_S = 0.1
+# The road map's resolution is twice the camera's, up to this [px/m] (a motorway at 8 px/m is about 100 MB).
+MAX_MAP_PPM = 8.0
+# SUMO's --seed is a 32-bit int; episode seeds (seed + episode) may run past it.
+SUMO_SEEDS = 2**31
 # The ego is off the road when its centre is this far beyond the border of the nearest lane [m].
 OFFROAD_MARGIN_M = 0.5
 SPAWN_TRIES = 40
 # The ego starts at this fraction of its lane's speed limit.
 START_SPEED_FRACTION = 0.8
-MAX_SPEED_M_S = 40.0
 
 
-def _sumo_angle(yaw):
+def sumo_angle(yaw):
     """SUMO's heading: degrees clockwise from north; REP-103 yaw: radians counter-clockwise from east."""
     return (90.0 - math.degrees(yaw)) % 360.0
 
@@ -74,6 +75,8 @@ class SumoBackend:
         self.net_file = network_file(config.scenario)
         self.workdir = Path(tempfile.mkdtemp(prefix="sim_bridge_sumo_"))
         self._load(["-n", str(self.net_file)])
+        # The ego integrates with SUMO's own (millisecond-rounded) step, so both move by the same time.
+        self.step_length = libsumo.simulation.getDeltaT()
         self._read_geometry()
         self.camera_ = BirdsEyeCamera(self.road_map, config.image_width, config.image_height,
                                       config.pixels_per_metre)
@@ -98,12 +101,13 @@ class SumoBackend:
                 shape=np.array(libsumo.lane.getShape(lane_id), float), width=libsumo.lane.getWidth(lane_id),
                 left="" if internal else ("solid" if index == count - 1 else "dashed"),
                 right="" if internal or index > 0 else "solid")
-        junctions = [libsumo.junction.getShape(j) for j in libsumo.junction.getIDList() if not j.startswith(":")]
+        shapes = [libsumo.junction.getShape(j) for j in libsumo.junction.getIDList() if not j.startswith(":")]
+        self.junctions = [np.array(shape, float) for shape in shapes if len(shape) >= 3]
         (x0, y0), (x1, y1) = libsumo.simulation.getNetBoundary()
         margin = 40.0
-        self.road_map = RoadMap(list(self.lanes.values()), [j for j in junctions if len(j) >= 3],
+        self.road_map = RoadMap(list(self.lanes.values()), self.junctions,
                                 ((x0 - margin, y0 - margin), (x1 + margin, y1 + margin)),
-                                map_ppm=2 * self.config.pixels_per_metre,
+                                map_ppm=min(MAX_MAP_PPM, 2 * self.config.pixels_per_metre),
                                 marking_width=max(0.3, 1.0 / self.config.pixels_per_metre))
         # Fringe nodes (one road in, one out): where grid traffic enters and leaves.
         self.fringe = []
@@ -119,10 +123,11 @@ class SumoBackend:
                             for i in range(first, last + 1)]
 
     def reset(self, seed):
-        rng = np.random.default_rng(seed)
+        # Its own stream: the conditions draw from [seed, step] keys, which numpy would pad to the same as [seed].
+        rng = np.random.default_rng([seed, 0, 2])
         routes = self.workdir / "routes.xml"
         write_routes(self.config.scenario, routes, self.config.density, self.fringe, rng)
-        self._load(["-n", str(self.net_file), "-r", str(routes), "--seed", str(seed)])
+        self._load(["-n", str(self.net_file), "-r", str(routes), "--seed", str(seed % SUMO_SEEDS)])
         for _ in range(round(self.network.warmup_s / self.step_length)):
             libsumo.simulationStep()
         self._sizes.clear()
@@ -169,7 +174,7 @@ class SumoBackend:
         """moveToXY takes the front bumper; our state is the centre of the car."""
         half = self.limits.length / 2
         libsumo.vehicle.moveToXY(EGO, "", -1, self.x + half * math.cos(self.yaw), self.y + half * math.sin(self.yaw),
-                                 _sumo_angle(self.yaw), 2)
+                                 sumo_angle(self.yaw), 2)
 
     def step(self, accel, steer):
         """Applies accel [m/s^2] and steering [rad, +left] for one policy period (several SUMO steps)."""
@@ -178,13 +183,13 @@ class SumoBackend:
         _, _, lane_heading, _ = self._lane_frame()
         start = (self.x, self.y)
         impulse = 0.0
+        beta = slip_angle(self.steer)
         for _ in range(self.substeps):
-            beta = math.atan(math.tan(self.steer) / 2)
             h = self.step_length
             self.x += self.speed * math.cos(self.yaw + beta) * h
             self.y += self.speed * math.sin(self.yaw + beta) * h
             self.yaw = wrap_angle(self.yaw + self.speed * math.sin(beta) / (self.limits.length / 2) * h)
-            self.speed = float(np.clip(self.speed + accel * h, 0.0, MAX_SPEED_M_S))
+            self.speed = float(np.clip(self.speed + accel * h, 0.0, EGO_MAX_SPEED_M_S))
             self._place_ego()
             libsumo.simulationStep()
             impulse = self._collision_impulse()
@@ -225,22 +230,25 @@ class SumoBackend:
         return 0.0
 
     def _lane_frame(self):
-        """(lane id, signed offset from its centre +left, its heading, its width) of the lane nearest the ego."""
-        try:
-            edge, _, index = libsumo.simulation.convertRoad(self.x, self.y, False, "passenger")
-        except libsumo.TraCIException:
-            return "", math.inf, self.yaw, 0.0
-        lane = self.lanes.get(f"{edge}_{index}")
-        if lane is None:
-            return "", math.inf, self.yaw, 0.0
+        """(lane id, signed offset from its centre +left, its heading, its width) of the lane nearest the ego.
+
+        convertRoad finds a lane however far the ego is from the road, so there is always one."""
+        edge, _, index = libsumo.simulation.convertRoad(self.x, self.y, False, "passenger")
+        lane_id = f"{edge}_{index}"
+        lane = self.lanes[lane_id]
         _, offset, heading = project_on_polyline(lane.shape, self.x, self.y)
-        return f"{edge}_{index}", offset, heading, lane.width
+        return lane_id, offset, heading, lane.width
+
+    def _on_road(self, offset, width):
+        """On the nearest lane (with the margin) or inside a junction's area, which the lanes do not all cover."""
+        if abs(offset) <= width / 2 + OFFROAD_MARGIN_M:
+            return True
+        return any(inside_polygon(j, self.x, self.y) for j in self.junctions)
 
     def _state(self, progress, impulse):
         lane_id, offset, lane_heading, width = self._lane_frame()
-        off_road = abs(offset) > width / 2 + OFFROAD_MARGIN_M
-        terminated = impulse > 0 or off_road
-        beta = math.atan(math.tan(self.steer) / 2)
+        terminated = impulse > 0 or not self._on_road(offset, width)
+        beta = slip_angle(self.steer)
         return EgoState(
             x=self.x, y=self.y, yaw=self.yaw, speed=self.speed,
             vx=self.speed * math.cos(beta), vy=self.speed * math.sin(beta),
@@ -248,9 +256,8 @@ class SumoBackend:
             reward=0.0, terminated=terminated,
             truncated=not terminated and self.step_count >= self.config.episode_steps,
             collision_impulse=impulse,
-            lane_offset=float(offset) if math.isfinite(offset) else 0.0,
-            heading_error=wrap_angle(self.yaw - lane_heading), progress=float(progress),
-            speed_limit=libsumo.lane.getMaxSpeed(lane_id) if lane_id else 0.0)
+            lane_offset=float(offset), heading_error=wrap_angle(self.yaw - lane_heading), progress=float(progress),
+            speed_limit=libsumo.lane.getMaxSpeed(lane_id))
 
     def camera(self):
         """The bird's-eye ego camera, (height, width, 3) uint8 RGB."""

@@ -9,15 +9,26 @@ written per episode, since its rates depend on the configured density.
 """
 import argparse
 import hashlib
+import importlib.metadata
+import inspect
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import sumo
 
+from ..vehicle import VehicleLimits
+
 SUMO_BIN = Path(sumo.__file__).parent / "bin"
+# The ego's footprint and top speed: SUMO's vType and the bridge's bicycle must agree (moveToXY takes the front
+# bumper, computed from the length).
+EGO_LENGTH_M, EGO_WIDTH_M, EGO_MAX_SPEED_M_S = VehicleLimits().length, 1.8, 40.0
+# Flows insert at most one car per second each: density scales the rates up to that cap.
+MAX_FLOW_PROBABILITY = 1.0
 
 
 @dataclass(frozen=True)
@@ -61,10 +72,16 @@ NETWORKS = {
 
 
 def cache_root():
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    # The builder's own text is in the key: editing a network here rebuilds it.
-    digest = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:10]
-    return base / "sf-rssm" / f"sumo-{sumo.__version__}-{digest}"
+    """$XDG_CACHE_HOME/sf-rssm/sumo-VERSION-DIGEST (~/.cache without it; the temp folder without a home)."""
+    try:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    except RuntimeError:
+        base = Path(tempfile.gettempdir()) / f"sf-rssm-{os.getuid()}"
+    # The networks' inputs are in the key: editing one here rebuilds it. (sumo.__version__ reads 0.0.0: the
+    # wheel's distribution is named eclipse-sumo.)
+    inputs = HIGHWAY_NODES + HIGHWAY_EDGES + inspect.getsource(_build_highway) + inspect.getsource(_build_grid)
+    digest = hashlib.sha256(inputs.encode()).hexdigest()[:10]
+    return base / "sf-rssm" / f"sumo-{importlib.metadata.version('eclipse-sumo')}-{digest}"
 
 
 def _run(tool, args, cwd):
@@ -104,14 +121,16 @@ def network_file(name, root=None):
         try:
             partial.rename(folder)
         except OSError:
+            shutil.rmtree(partial, ignore_errors=True)
             if not net.exists():
                 raise
     return net
 
 
-VEHICLE_TYPES = """    <vType id="car" vClass="passenger" length="5" width="1.8" accel="2.6" decel="4.5" sigma="0.5"
+VEHICLE_TYPES = f"""    <vType id="car" vClass="passenger" length="5" width="1.8" accel="2.6" decel="4.5" sigma="0.5"
            speedFactor="normc(1,0.1,0.2,2)"/>
-    <vType id="ego" vClass="passenger" length="5" width="1.8" maxSpeed="40" color="0,1,0"/>
+    <vType id="ego" vClass="passenger" length="{EGO_LENGTH_M}" width="{EGO_WIDTH_M}" maxSpeed="{EGO_MAX_SPEED_M_S}"
+           color="0,1,0"/>
 """
 
 
@@ -123,23 +142,25 @@ def write_routes(name, path, density, fringe_edges=(), rng=None):
     """
     rate = NETWORKS[name].flow_rate * density
     lines = ["<routes>", VEHICLE_TYPES.rstrip("\n")]
-    if rate == 0:
+
+    def flow(flow_id, where, per_second, lane):
+        probability = min(MAX_FLOW_PROBABILITY, per_second)
+        lines.append(f'    <flow id="{flow_id}" type="car" {where} begin="0" end="1e6" probability="{probability:.6g}" '
+                     f'departLane="{lane}" departSpeed="desired"/>')
+
+    if rate < 1e-6:
         pass  # an empty road (SUMO refuses flows of probability 0)
     elif name == "highway-ramp":
-        lines += [
-            '    <route id="motorway" edges="main_in accel main_out"/>',
-            '    <route id="from_ramp" edges="ramp accel main_out"/>',
-            *(f'    <flow id="motorway_{lane}" type="car" route="motorway" begin="0" end="1e6" '
-              f'probability="{min(1.0, rate):.4f}" departLane="{lane}" departSpeed="desired"/>' for lane in range(3)),
-            f'    <flow id="ramp" type="car" route="from_ramp" begin="0" end="1e6" '
-            f'probability="{min(1.0, rate / 2):.4f}" departLane="best" departSpeed="desired"/>',
-        ]
+        lines.append('    <route id="motorway" edges="main_in accel main_out"/>')
+        lines.append('    <route id="from_ramp" edges="ramp accel main_out"/>')
+        for lane in range(3):
+            flow(f"motorway_{lane}", 'route="motorway"', rate, lane)
+        flow("ramp", 'route="from_ramp"', rate / 2, "best")
     else:
         fringe = sorted(fringe_edges)
         for i in range(24):
             start, goal = rng.choice(len(fringe), size=2, replace=False)
-            lines.append(f'    <flow id="f{i}" type="car" from="{fringe[start][0]}" to="{fringe[goal][1]}" begin="0" '
-                         f'end="1e6" probability="{min(1.0, rate):.4f}" departLane="best" departSpeed="desired"/>')
+            flow(f"f{i}", f'from="{fringe[start][0]}" to="{fringe[goal][1]}"', rate, "best")
     lines.append("</routes>")
     Path(path).write_text("\n".join(lines) + "\n")
 
