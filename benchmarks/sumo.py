@@ -53,18 +53,19 @@ def main():
     for name in SETUPS:
         split = {k: statistics.median(s[k] for s in splits[name]) for k in splits[name][0]}
         rows.append(f"| {name} | {median[name]:.1f} | {', '.join(f'{x:.0f}' for x in rates[name])} | "
-                    f"{split['sim']:.2f} | {split['render']:.2f} | {split['publish']:.2f} | "
+                    f"{split['sim']:.2f} | {split['reset']:.2f} | {split['render']:.2f} | {split['publish']:.2f} | "
                     f"{split['wait_command']:.2f} | {split['wall']:.2f} |")
     sumo, highway = median["sumo highway-ramp"], median["highway-env highway-fast-v0"]
     body = "\n".join([
         f"{args.steps} lockstep steps per measurement, {args.rounds} rounds alternating the backends; scripted policy, "
         "64x64 rgb8 camera, default condition. Time split per step in ms (medians over rounds): sim = the backend's "
         "step (SUMO: the ego's bicycle, moveToXY and the SUMO steps of one 0.2 s tick, collision and lane checks); "
-        "render = the camera and the condition; publish = /clock, status, odometry and camera through rclpy; "
+        "reset = episode resets spread over the steps (SUMO warms up its traffic in each: 45 s of motorway, 90 s of "
+        "grid); render = the camera and the condition; publish = /clock, status, odometry and camera through rclpy; "
         "wait = until the node's command arrived.",
         "",
-        "| backend | steps/s (median) | per round | sim ms | render ms | publish ms | wait ms | wall ms |",
-        "|---|---|---|---|---|---|---|---|",
+        "| backend | steps/s (median) | per round | sim ms | reset ms | render ms | publish ms | wait ms | wall ms |",
+        "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         f"SUMO highway-ramp runs {sumo / highway:.2f}x the lockstep steps per second of highway-env.",

@@ -50,6 +50,8 @@ class RunStats:
     timeouts: int = 0
     stale_commands: int = 0
     sim_s: float = 0.0
+    # Episode resets (SUMO warms its traffic up in each), apart from the steps.
+    reset_s: float = 0.0
     render_s: float = 0.0
     publish_s: float = 0.0
     wait_s: float = 0.0
@@ -197,7 +199,7 @@ class Bridge(Node):
                     self.error = str(e)
                     self.get_logger().error(f"ending the run: {e}")
                     break
-                stats.sim_s += time.monotonic() - t0
+                stats.reset_s += time.monotonic() - t0
             else:
                 speed_cmd, yaw_rate_cmd = command if command is not None else (0.0, 0.0)
                 if command is None:
@@ -232,7 +234,8 @@ class Bridge(Node):
             "commands_missing": sum(1 for k in expected if self.commands_by_stamp[k] == 0),
             "commands_duplicate": sum(1 for k in expected if self.commands_by_stamp[k] > 1),
             "commands_unknown_stamp": sum(n for k, n in self.commands_by_stamp.items() if k not in expected_set),
-            "time_split_s": {"sim": stats.sim_s, "render": stats.render_s, "publish": stats.publish_s,
+            "time_split_s": {"sim": stats.sim_s, "reset": stats.reset_s, "render": stats.render_s,
+                             "publish": stats.publish_s,
                              "wait_command": stats.wait_s, "wall": stats.wall_s},
             "episodes": [vars(e) for e in stats.episodes],
             "config": {name: getattr(self.config, name) for name in self.config.field_names()},
