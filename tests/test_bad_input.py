@@ -73,10 +73,16 @@ def test_bad_images_and_nan_odometry_are_counted_and_never_commanded(domain_env,
         assert peer.spin_until(lambda: any(c.twist.linear.x == 0.0 for c in cmds), 5), "no stop command"
         assert peer.spin_until(
             lambda: diagnostics and values(diagnostics[-1])["watchdog"] == "stale", 4), "watchdog not reported"
-        # And the node keeps running: a good step afterwards is answered again.
-        good.append(publish_tick(9))
+        # And the node keeps running: good steps afterwards are answered again, and while they keep coming (a
+        # few a second, so a loaded machine cannot let the watchdog lapse between them) it reports ok.
+        for tick in range(9, 49):
+            good.append(publish_tick(tick))
+            peer.spin_for(0.15)
+            if values(diagnostics[-1])["watchdog"] == "ok":
+                break
+        assert values(diagnostics[-1])["watchdog"] == "ok", "the watchdog never recovered"
         assert peer.spin_until(lambda: len(actions) == len(good), 10)
-        assert peer.spin_until(lambda: values(diagnostics[-1])["watchdog"] == "ok", 4)
+        assert peer.spin_until(lambda: int(values(diagnostics[-1])["steps"]) == len(good), 4)
     finally:
         rc = node.stop()
         peer.close()
