@@ -69,7 +69,8 @@ def main():
         *rows,
         "",
         f"SUMO highway-ramp runs {sumo / highway:.2f}x the lockstep steps per second of highway-env. "
-        "urban-grid is slower mostly through its resets: the scripted lane keeper stops neither for red lights nor for queues, so its grid episodes end early in crashes, and every reset warms up 90 s of grid traffic.",
+        "urban-grid is slower mostly through its resets: the scripted lane keeper stops neither for red lights nor "
+        "for queues, so its grid episodes end early in crashes, and every reset warms up 90 s of grid traffic.",
     ])
     write_section("sumo", "python benchmarks/sumo.py " + " ".join(sys.argv[1:]), body, {
         "sumo_steps_per_s": f"{sumo:.1f}",
