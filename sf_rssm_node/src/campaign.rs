@@ -19,30 +19,53 @@ use tch::Device;
 
 use crate::train::checkpoint::{self, RunDir};
 use crate::train::metrics::{self, MetricsLog};
+use crate::train::parse_device;
 use crate::train::trainer::{train, TrainOptions};
 
-#[derive(Debug, Clone)]
+/// The options of `sf-rssm campaign`, as its command line takes them.
+#[derive(Debug, Clone, clap::Args)]
 pub struct CampaignOptions {
+    /// The campaign folder (created; an existing one is continued).
+    #[arg(long)]
     pub out: PathBuf,
+    #[arg(long, default_value_t = 3)]
     pub rounds: u32,
-    /// Environment steps collected per round.
+    /// Environment steps collected per round (random policy in round 0).
+    #[arg(long, default_value_t = 1000)]
     pub collect_steps: u64,
     /// Training updates per round.
+    #[arg(long, default_value_t = 200)]
     pub train_updates: u64,
-    /// Evaluation episodes per round.
+    /// Greedy evaluation episodes per round, on held-out seeds.
+    #[arg(long, default_value_t = 3)]
     pub eval_episodes: u32,
-    /// Bridge settings: a YAML file, then the backend, scenario, camera condition and episode length over it
-    /// (None: the file's or the bridge's default).
+    /// A YAML file of bridge settings (configs/bridge/*.yaml); the four flags below override it.
+    #[arg(long)]
     pub bridge_config: Option<PathBuf>,
+    /// The bridge's simulator: highway (highway-env, the bridge's default) or sumo.
+    #[arg(long)]
     pub backend: Option<String>,
+    /// The bridge's scenario (default: the backend's first, highway-fast-v0 or highway-ramp).
+    #[arg(long)]
     pub scenario: Option<String>,
+    /// The camera's weather (default: default; sim-bridge --help lists the six).
+    #[arg(long)]
     pub condition: Option<String>,
+    /// Ticks per episode (the bridge's default: 150).
+    #[arg(long)]
     pub episode_steps: Option<u32>,
+    /// World-model presets, as for train.
+    #[arg(long, value_delimiter = ',', default_value = "cpu")]
     pub configs: Vec<String>,
+    #[arg(long = "set")]
     pub overrides: Vec<String>,
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// The bridge executable (default: the project venv's `sim-bridge`).
+    /// The bridge executable: the venv's sim-bridge of this checkout unless given.
+    #[arg(long, default_value_os_t = default_bridge())]
     pub bridge: PathBuf,
+    /// cpu, cuda or cuda:N
+    #[arg(long, default_value = "cpu", value_parser = parse_device)]
     pub device: Device,
 }
 

@@ -7,12 +7,13 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use clap::{Parser, Subcommand};
-use sf_rssm_node::campaign::{campaign, default_bridge, format_rounds, CampaignOptions};
+use sf_rssm_node::campaign::{campaign, format_rounds, CampaignOptions};
 use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
 use sf_rssm_node::node::drive::{drive, DriveOptions, RecordSettings};
 use sf_rssm_node::node::echo::{echo, EchoOptions};
 use sf_rssm_node::policy::PolicyKind;
 use sf_rssm_node::train::evaluate::{evaluate, format_table, EvalOptions};
+use sf_rssm_node::train::parse_device;
 use sf_rssm_node::train::trainer::{train, TrainOptions};
 
 #[derive(Parser)]
@@ -117,49 +118,7 @@ enum Command {
         role: String,
     },
     /// Collect with the current policy while recording, train on all bags so far, evaluate; R rounds.
-    Campaign {
-        /// The campaign folder (created; an existing one is continued).
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value_t = 3)]
-        rounds: u32,
-        /// Environment steps collected per round (random policy in round 0).
-        #[arg(long, default_value_t = 1000)]
-        collect_steps: u64,
-        /// Training updates per round.
-        #[arg(long, default_value_t = 200)]
-        train_updates: u64,
-        /// Greedy evaluation episodes per round, on held-out seeds.
-        #[arg(long, default_value_t = 3)]
-        eval_episodes: u32,
-        /// A YAML file of bridge settings (configs/bridge/*.yaml); the four flags below override it.
-        #[arg(long)]
-        bridge_config: Option<PathBuf>,
-        /// The bridge's simulator: highway (highway-env, the bridge's default) or sumo.
-        #[arg(long)]
-        backend: Option<String>,
-        /// The bridge's scenario (default: the backend's first, highway-fast-v0 or highway-ramp).
-        #[arg(long)]
-        scenario: Option<String>,
-        /// The camera's weather (default: default; sim-bridge --help lists the six).
-        #[arg(long)]
-        condition: Option<String>,
-        /// Ticks per episode (the bridge's default: 150).
-        #[arg(long)]
-        episode_steps: Option<u32>,
-        /// World-model presets, as for train.
-        #[arg(long, value_delimiter = ',', default_value = "cpu")]
-        configs: Vec<String>,
-        #[arg(long = "set")]
-        overrides: Vec<String>,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// The bridge executable (default: .venv/bin/sim-bridge of this checkout).
-        #[arg(long)]
-        bridge: Option<PathBuf>,
-        #[arg(long, default_value = "cpu")]
-        device: String,
-    },
+    Campaign(CampaignOptions),
     /// Inspect, validate, repair and export recorded bags.
     #[command(subcommand)]
     Bag(BagCommand),
@@ -218,23 +177,6 @@ fn parse_size(text: &str) -> Result<(u32, u32)> {
         Some((w, h)) if (1..=4096).contains(&w) && (1..=4096).contains(&h) => Ok((w, h)),
         _ => bail!("--image-size {text:?} must look like 64x64"),
     }
-}
-
-fn parse_device(text: &str) -> Result<tch::Device> {
-    let device = match text {
-        "cpu" => tch::Device::Cpu,
-        "cuda" => tch::Device::Cuda(0),
-        other => match other.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
-            Some(n) => tch::Device::Cuda(n),
-            None => bail!("--device {text:?}: use cpu, cuda or cuda:N"),
-        },
-    };
-    if let tch::Device::Cuda(n) = device {
-        if !tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize {
-            bail!("--device {text}: no such CUDA device (this machine has {})", tch::Cuda::device_count());
-        }
-    }
-    Ok(device)
 }
 
 fn seconds(value: f64, flag: &str) -> Result<Duration> {
@@ -310,40 +252,7 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             );
         }
         Command::Bag(command) => return bag_command(command),
-        Command::Campaign {
-            out,
-            rounds,
-            collect_steps,
-            train_updates,
-            eval_episodes,
-            backend,
-            scenario,
-            condition,
-            bridge_config,
-            episode_steps,
-            configs,
-            overrides,
-            seed,
-            bridge,
-            device,
-        } => {
-            let options = CampaignOptions {
-                out,
-                rounds,
-                collect_steps,
-                train_updates,
-                eval_episodes,
-                backend,
-                scenario,
-                condition,
-                bridge_config,
-                episode_steps,
-                configs,
-                overrides,
-                seed,
-                bridge: bridge.unwrap_or_else(default_bridge),
-                device: parse_device(&device)?,
-            };
+        Command::Campaign(options) => {
             let results = campaign(&options, stop)?;
             print!("{}", format_rounds(&results));
             println!("wrote {}/rounds.csv and rounds.png", options.out.display());
