@@ -25,7 +25,7 @@ from . import messages
 from .backends import SpawnError
 from .conditions import Condition
 from .rewards import rewarder
-from .vehicle import VehicleLimits, command_to_controls
+from .vehicle import command_to_controls
 
 # Reliable, so a lockstep step is never lost on loopback; volatile, so a late node never sees stale ticks.
 CONTRACT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -103,7 +103,7 @@ class Bridge(Node):
         self.error = ""
         self.dump = StepDump() if config.dump_steps else None
         self.condition = Condition(config.condition)
-        self.reward = rewarder(config, VehicleLimits())
+        self.reward = rewarder(config, backend.limits)
 
     def _on_command(self, msg):
         key = messages.stamp_key(msg.header.stamp)
