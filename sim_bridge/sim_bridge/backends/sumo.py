@@ -180,7 +180,7 @@ class SumoBackend:
         """Applies accel [m/s^2] and steering [rad, +left] for one policy period (several SUMO steps)."""
         accel = float(np.clip(accel, -self.limits.max_accel, self.limits.max_accel))
         self.steer = float(np.clip(steer, -self.limits.max_steer, self.limits.max_steer))
-        _, _, lane_heading, _ = self._lane_frame()
+        lane_heading = self.lane_heading  # of the lane at the tick's start, found by the last _state
         start = (self.x, self.y)
         impulse = 0.0
         beta = slip_angle(self.steer)
@@ -247,6 +247,7 @@ class SumoBackend:
 
     def _state(self, progress, impulse):
         lane_id, offset, lane_heading, width = self._lane_frame()
+        self.lane_heading = lane_heading
         terminated = impulse > 0 or not self._on_road(offset, width)
         beta = slip_angle(self.steer)
         return EgoState(
