@@ -1,5 +1,10 @@
 # Every setting of the world model and its training, with DreamerV3 (2023) values where it has them.
 # Presets (the other files here) override parts of this; `--set a.b=value` overrides after them.
+action:
+  # The steering angle [rad] of a normalised steer of 1: the same for every policy, so bags stay comparable.
+  # 0.1 rad on highways (lane keeping needs about 0.01 rad, and the actor's std floor is 0.1 of the range);
+  # urban corners need more: the `urban` preset sets 0.6.
+  max_steer: 0.1
 model:
   image_size: 64
   action_dim: 2
@@ -49,6 +54,12 @@ train:
 behavior:
   # Actor-critic in imagination after every world-model update (off: world model only).
   enabled: true
+  # World-model updates before behaviour learning starts (0: from the first update).
+  start_after: 0
+  # reinforce (DreamerV3 2024) or dynamics (backpropagation through the imagined dynamics, DreamerV3 2023).
+  actor_grad: reinforce
+  # The actor's initial std; DreamerV3's 0.9 sigmoid(s + 2) + 0.1 at s = 0.
+  init_std: 0.8927
   horizon: 15
   gamma: 0.997
   lambda: 0.95

@@ -1,8 +1,12 @@
 //! `sf-rssm campaign`: collect with the current policy while recording, train on every bag so far, evaluate
 //! the greedy policy on held-out seeds; R rounds, resumable.
 //!
+//! Round 0 is the prefill: recorded bags given with `--prefill`, or a collection with `--prefill-policy`
+//! (random by default; the noisy lane keeper or the expert give the world model real driving to learn from),
+//! optionally followed by `--pretrain-updates` world-model-only updates before behaviour learning starts.
+//!
 //! ```text
-//! CAMPAIGN/bags/round_NNN/   the recordings of each collection
+//! CAMPAIGN/bags/round_NNN/   the recordings of each collection (round_000: the prefill)
 //! CAMPAIGN/run/              the training run (resumed every round; the node drives from it)
 //! CAMPAIGN/rounds.csv        one row per evaluated round; rounds.png, the learning curve
 //! CAMPAIGN/logs/             bridge and node output of every phase
@@ -17,6 +21,9 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Context as _, Result};
 use tch::Device;
 
+use crate::config::Config;
+use crate::data::bag::bag_files;
+use crate::policy::PolicyKind;
 use crate::train::checkpoint::{self, RunDir};
 use crate::train::metrics::{self, MetricsLog};
 use crate::train::parse_device;
@@ -36,6 +43,21 @@ pub struct CampaignOptions {
     /// Training updates per round.
     #[arg(long, default_value_t = 200)]
     pub train_updates: u64,
+    /// Replayed steps per environment step (DreamerV3's train ratio); replaces --train-updates when given.
+    #[arg(long)]
+    pub train_ratio: Option<f64>,
+    /// Recorded bags (files or folders) that make round 0 instead of its collection; they stay in replay.
+    #[arg(long, num_args = 1.., value_name = "BAGS")]
+    pub prefill: Vec<PathBuf>,
+    /// The policy that collects round 0 when no --prefill is given.
+    #[arg(long, value_enum, default_value = "random")]
+    pub prefill_policy: PolicyKind,
+    /// With --prefill-policy scripted: the largest per-episode action noise (see drive --action-noise).
+    #[arg(long, default_value_t = 0.0)]
+    pub prefill_noise: f64,
+    /// World-model-only updates on the prefill before behaviour learning starts (behavior.start_after).
+    #[arg(long, default_value_t = 0)]
+    pub pretrain_updates: u64,
     /// Greedy evaluation episodes per round, on held-out seeds.
     #[arg(long, default_value_t = 3)]
     pub eval_episodes: u32,
@@ -54,6 +76,9 @@ pub struct CampaignOptions {
     /// Ticks per episode (the bridge's default: 150).
     #[arg(long)]
     pub episode_steps: Option<u32>,
+    /// The bridge's reward: highway (highway-env's own, the bridge's default there) or carla.
+    #[arg(long)]
+    pub reward: Option<String>,
     /// World-model presets, as for train.
     #[arg(long, value_delimiter = ',', default_value = "cpu")]
     pub configs: Vec<String>,
@@ -72,14 +97,24 @@ pub struct CampaignOptions {
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RoundResult {
     pub round: u32,
+    /// What collected this round's data: `random`, `scripted+noise0.3`, `prefill:N files`, `learned`, ...
+    pub collector: String,
     pub env_steps: u64,
     pub train_steps: u64,
     pub model: String,
     pub episodes: usize,
+    /// The bridge's configured reward.
     pub return_mean: f64,
     pub return_std: f64,
     pub length_mean: f64,
+    /// Episodes that ended in a collision or off the road.
     pub crashes: usize,
+    /// The CARLA-style return, whatever reward the bridge trained with.
+    pub carla_return_mean: f64,
+    pub distance_mean_m: f64,
+    pub speed_mean: f64,
+    /// Wall-clock seconds of the campaign so far (collection, training and evaluation).
+    pub wall_s: f64,
 }
 
 /// The venv's `sim-bridge` beside this checkout's `target/release/sf-rssm`.
@@ -131,6 +166,7 @@ impl Phase<'_> {
             ("--scenario", o.scenario.clone()),
             ("--condition", o.condition.clone()),
             ("--episode-steps", o.episode_steps.map(|n| n.to_string())),
+            ("--reward", o.reward.clone()),
         ];
         for (flag, value) in settings {
             if let Some(value) = value {
@@ -177,27 +213,38 @@ fn read_rounds(path: &Path) -> Result<Vec<RoundResult>> {
         return Ok(Vec::new());
     }
     let text = std::fs::read_to_string(path)?;
-    text.lines().skip(1).filter(|l| !l.trim().is_empty()).map(parse_row).collect()
+    let mut lines = text.lines();
+    if lines.next() != Some(CSV_HEADER) {
+        bail!("{}: written by another version of sf-rssm (its header differs); move it away to start over", path.display());
+    }
+    lines.filter(|l| !l.trim().is_empty()).map(parse_row).collect()
 }
 
-const CSV_HEADER: &str = "round,env_steps,train_steps,model,episodes,return_mean,return_std,length_mean,crashes";
+const CSV_HEADER: &str = "round,collector,env_steps,train_steps,model,episodes,return_mean,return_std,length_mean,crashes,\
+carla_return_mean,distance_mean_m,speed_mean,wall_s";
 
 fn parse_row(line: &str) -> Result<RoundResult> {
     let f: Vec<&str> = line.split(',').collect();
     let bad = || anyhow!("rounds.csv: bad row {line:?}");
-    if f.len() != 9 {
+    if f.len() != 14 {
         return Err(bad());
     }
+    let number = |i: usize| f[i].parse::<f64>().map_err(|_| bad());
     Ok(RoundResult {
         round: f[0].parse().map_err(|_| bad())?,
-        env_steps: f[1].parse().map_err(|_| bad())?,
-        train_steps: f[2].parse().map_err(|_| bad())?,
-        model: f[3].to_string(),
-        episodes: f[4].parse().map_err(|_| bad())?,
-        return_mean: f[5].parse().map_err(|_| bad())?,
-        return_std: f[6].parse().map_err(|_| bad())?,
-        length_mean: f[7].parse().map_err(|_| bad())?,
-        crashes: f[8].parse().map_err(|_| bad())?,
+        collector: f[1].to_string(),
+        env_steps: f[2].parse().map_err(|_| bad())?,
+        train_steps: f[3].parse().map_err(|_| bad())?,
+        model: f[4].to_string(),
+        episodes: f[5].parse().map_err(|_| bad())?,
+        return_mean: number(6)?,
+        return_std: number(7)?,
+        length_mean: number(8)?,
+        crashes: f[9].parse().map_err(|_| bad())?,
+        carla_return_mean: number(10)?,
+        distance_mean_m: number(11)?,
+        speed_mean: number(12)?,
+        wall_s: number(13)?,
     })
 }
 
@@ -206,20 +253,47 @@ fn write_rounds(path: &Path, rounds: &[RoundResult]) -> Result<()> {
     for r in rounds {
         let _ = writeln!(
             text,
-            "{},{},{},{},{},{:.4},{:.4},{:.2},{}",
-            r.round, r.env_steps, r.train_steps, r.model, r.episodes, r.return_mean, r.return_std, r.length_mean, r.crashes
+            "{},{},{},{},{},{},{:.4},{:.4},{:.2},{},{:.4},{:.2},{:.3},{:.1}",
+            r.round,
+            r.collector,
+            r.env_steps,
+            r.train_steps,
+            r.model,
+            r.episodes,
+            r.return_mean,
+            r.return_std,
+            r.length_mean,
+            r.crashes,
+            r.carla_return_mean,
+            r.distance_mean_m,
+            r.speed_mean,
+            r.wall_s
         );
     }
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Episode returns and lengths from a bridge summary.
-fn evaluation(summary: &serde_json::Value) -> (Vec<f64>, Vec<f64>, usize) {
+/// One evaluation's episodes, from a bridge summary.
+struct Evaluation {
+    returns: Vec<f64>,
+    lengths: Vec<f64>,
+    crashes: usize,
+    carla_returns: Vec<f64>,
+    distances: Vec<f64>,
+    speeds: Vec<f64>,
+}
+
+fn evaluation(summary: &serde_json::Value) -> Evaluation {
     let episodes = summary["episodes"].as_array().cloned().unwrap_or_default();
-    let returns = episodes.iter().filter_map(|e| e["episode_return"].as_f64()).collect();
-    let lengths = episodes.iter().filter_map(|e| e["length"].as_f64()).collect();
-    let crashes = episodes.iter().filter(|e| e["terminated"].as_bool() == Some(true)).count();
-    (returns, lengths, crashes)
+    let field = |key: &str| episodes.iter().filter_map(|e| e[key].as_f64()).collect::<Vec<f64>>();
+    Evaluation {
+        returns: field("episode_return"),
+        lengths: field("length"),
+        crashes: episodes.iter().filter(|e| e["terminated"].as_bool() == Some(true)).count(),
+        carla_returns: field("carla_return"),
+        distances: field("distance_m"),
+        speeds: field("mean_speed"),
+    }
 }
 
 fn mean_std(x: &[f64]) -> (f64, f64) {
@@ -231,13 +305,53 @@ fn mean_std(x: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// The run's config: the saved one once training has started, else the one the options resolve to.
+fn run_config(options: &CampaignOptions, run: &RunDir) -> Result<Config> {
+    if run.config().exists() {
+        Config::from_yaml_file(&run.config())
+    } else {
+        Config::resolve(&options.configs, &options.overrides)
+    }
+}
+
+/// Copies the prefill bags into `dir` (hard links where the file system allows), keeping their names apart.
+fn copy_prefill(paths: &[PathBuf], dir: &Path) -> Result<usize> {
+    let files = bag_files(paths)?;
+    if files.is_empty() {
+        bail!("--prefill: no .mcap files in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    std::fs::create_dir_all(dir)?;
+    for (i, file) in files.iter().enumerate() {
+        let name = file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let target = dir.join(format!("prefill_{i:04}_{name}"));
+        if std::fs::hard_link(file, &target).is_err() {
+            std::fs::copy(file, &target).with_context(|| format!("copying {} to {}", file.display(), target.display()))?;
+        }
+    }
+    Ok(files.len())
+}
+
+/// How round 0 is made, as the CSV names it.
+fn prefill_collector(options: &CampaignOptions) -> String {
+    let policy = format!("{:?}", options.prefill_policy).to_lowercase();
+    match (options.prefill.is_empty(), options.prefill_noise > 0.0) {
+        (false, _) => "prefill-bags".into(),
+        (true, true) => format!("{policy}+noise{}", options.prefill_noise),
+        (true, false) => policy,
+    }
+}
+
 pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<RoundResult>> {
     if !options.bridge.exists() {
         bail!("the bridge {} does not exist: run scripts/setup.sh, or pass --bridge", options.bridge.display());
     }
+    if options.train_ratio.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
+        bail!("--train-ratio must be a positive number");
+    }
     std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
     let phase = Phase { options, stop };
     let run = RunDir(options.out.join("run"));
+    let max_steer = run_config(options, &run)?.action.max_steer.to_string();
     let csv = options.out.join("rounds.csv");
     let mut rounds = read_rounds(&csv)?;
     for round in 0..options.rounds {
@@ -245,38 +359,56 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
             eprintln!("[campaign] round {round} already evaluated, skipping");
             continue;
         }
+        let started = std::time::Instant::now();
         let bags = options.out.join("bags").join(format!("round_{round:03}"));
         let collected = bags.join("done");
+        let collector = if round == 0 { prefill_collector(options) } else { "learned".to_string() };
         if !collected.exists() {
             let _ = std::fs::remove_dir_all(&bags);
-            let seed = options.seed + 1000 * round as u64;
-            let mut node_args = vec!["--record".to_string(), bags.display().to_string(), "--seed".into(), seed.to_string()];
-            if round == 0 {
-                node_args.extend(["--policy".into(), "random".into()]);
+            if round == 0 && !options.prefill.is_empty() {
+                let files = copy_prefill(&options.prefill, &bags)?;
+                eprintln!("[campaign] round 0: prefill of {files} recorded bag files");
             } else {
-                node_args.extend(["--checkpoint".into(), run.0.display().to_string()]);
+                let seed = options.seed + 1000 * round as u64;
+                let mut node_args = vec!["--record".to_string(), bags.display().to_string(), "--seed".into(), seed.to_string()];
+                if round == 0 {
+                    let policy = format!("{:?}", options.prefill_policy).to_lowercase();
+                    node_args.extend(["--policy".into(), policy, "--max-steer".into(), max_steer.clone()]);
+                    node_args.extend(["--action-noise".into(), options.prefill_noise.to_string()]);
+                } else {
+                    node_args.extend(["--checkpoint".into(), run.0.display().to_string()]);
+                }
+                eprintln!("[campaign] round {round}: collecting {} steps ({collector})", options.collect_steps);
+                let bridge_args = ["--seed".to_string(), seed.to_string(), "--max-steps".into(), options.collect_steps.to_string()];
+                phase.drive(&format!("round{round:03}_collect"), &node_args, &bridge_args)?;
             }
-            eprintln!("[campaign] round {round}: collecting {} steps ({})", options.collect_steps, if round == 0 { "random" } else { "learned policy" });
-            let bridge_args = ["--seed".to_string(), seed.to_string(), "--max-steps".into(), options.collect_steps.to_string()];
-            phase.drive(&format!("round{round:03}_collect"), &node_args, &bridge_args)?;
             std::fs::write(&collected, "")?;
         }
-        let target = options.train_updates * (round as u64 + 1);
+        let target = options.pretrain_updates + options.train_updates * (round as u64 + 1);
         let done = checkpoint::load_progress(&run).map(|p| p.step).unwrap_or(0);
-        if done < target {
-            eprintln!("[campaign] round {round}: training to update {target}");
-            let mut overrides = options.overrides.clone();
-            overrides.push(format!("train.steps={target}"));
+        if options.train_ratio.is_some() || done < target {
             let resume = run.progress().exists();
+            let mut overrides = if resume { vec![] } else { options.overrides.clone() };
+            if !resume && options.pretrain_updates > 0 {
+                overrides.push(format!("behavior.start_after={}", options.pretrain_updates));
+            }
+            if options.train_ratio.is_none() {
+                overrides.push(format!("train.steps={target}"));
+            }
+            eprintln!("[campaign] round {round}: training to {}", match options.train_ratio {
+                Some(ratio) => format!("a train ratio of {ratio}"),
+                None => format!("update {target}"),
+            });
             let train_options = TrainOptions {
                 bags: Vec::new(), // every finished round's folder, filled in below
                 configs: if resume { vec![] } else { options.configs.clone() },
-                overrides: if resume { vec![format!("train.steps={target}")] } else { overrides },
+                overrides,
                 out: run.0.clone(),
                 resume,
                 device: options.device,
                 role: "ego".into(),
                 quiet: false,
+                train_ratio: options.train_ratio,
             };
             train_with_all_rounds(&train_options, options, stop)?;
         }
@@ -285,21 +417,29 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         let node_args = ["--checkpoint".to_string(), run.0.display().to_string(), "--greedy".into()];
         let bridge_args = ["--seed".to_string(), eval_seed.to_string(), "--max-episodes".into(), options.eval_episodes.to_string()];
         let summary = phase.drive(&format!("round{round:03}_eval"), &node_args, &bridge_args)?;
-        let (returns, lengths, crashes) = evaluation(&summary);
-        let (return_mean, return_std) = mean_std(&returns);
+        let eval = evaluation(&summary);
+        let (return_mean, return_std) = mean_std(&eval.returns);
         let progress = checkpoint::load_progress(&run)?;
         let result = RoundResult {
             round,
+            collector,
             env_steps: progress.env_steps,
             train_steps: progress.step,
             model: run.model_id(progress.step),
-            episodes: returns.len(),
+            episodes: eval.returns.len(),
             return_mean,
             return_std,
-            length_mean: mean_std(&lengths).0,
-            crashes,
+            length_mean: mean_std(&eval.lengths).0,
+            crashes: eval.crashes,
+            carla_return_mean: mean_std(&eval.carla_returns).0,
+            distance_mean_m: mean_std(&eval.distances).0,
+            speed_mean: mean_std(&eval.speeds).0,
+            wall_s: rounds.last().map_or(0.0, |r| r.wall_s) + started.elapsed().as_secs_f64(),
         };
-        eprintln!("[campaign] round {round}: return {return_mean:.2} +- {return_std:.2} over {} episodes, {crashes} crashes", result.episodes);
+        eprintln!(
+            "[campaign] round {round}: return {return_mean:.2} +- {return_std:.2} over {} episodes, {} crashes, {:.0} m per episode",
+            result.episodes, result.crashes, result.distance_mean_m
+        );
         rounds.push(result);
         write_rounds(&csv, &rounds)?;
         plot_rounds(&options.out, &rounds)?;
@@ -340,12 +480,26 @@ fn plot_rounds(out: &Path, rounds: &[RoundResult]) -> Result<()> {
 
 /// The summary table of a campaign, in markdown.
 pub fn format_rounds(rounds: &[RoundResult]) -> String {
-    let mut out = String::from("| round | env steps | updates | model | episodes | return | length | crashes |\n|---|---|---|---|---|---|---|---|\n");
+    let mut out = String::from(
+        "| round | collector | env steps | updates | model | episodes | return | length | crashes | distance m | speed m/s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
     for r in rounds {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} | {:.2} +- {:.2} | {:.1} | {} |",
-            r.round, r.env_steps, r.train_steps, r.model, r.episodes, r.return_mean, r.return_std, r.length_mean, r.crashes
+            "| {} | {} | {} | {} | {} | {} | {:.2} +- {:.2} | {:.1} | {} | {:.0} | {:.1} |",
+            r.round,
+            r.collector,
+            r.env_steps,
+            r.train_steps,
+            r.model,
+            r.episodes,
+            r.return_mean,
+            r.return_std,
+            r.length_mean,
+            r.crashes,
+            r.distance_mean_m,
+            r.speed_mean
         );
     }
     out

@@ -22,16 +22,44 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("no_curiosity", include_str!("../../configs/model/no_curiosity.yaml")),
     ("single_scale", include_str!("../../configs/model/single_scale.yaml")),
     ("fast_fast", include_str!("../../configs/model/fast_fast.yaml")),
+    ("urban", include_str!("../../configs/model/urban.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
+    /// Runs saved before the steering range was a setting drove with highway-env's full range.
+    #[serde(default = "ActionConfig::legacy")]
+    pub action: ActionConfig,
     pub model: ModelConfig,
     pub loss: LossConfig,
     pub curiosity: CuriosityConfig,
     pub train: TrainConfig,
     pub behavior: BehaviorConfig,
+}
+
+/// What the normalised action means physically: the same for every policy of a run and its bags.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionConfig {
+    /// The steering angle [rad] that a normalised steer of 1 commands.
+    pub max_steer: f64,
+}
+
+impl ActionConfig {
+    fn legacy() -> Self {
+        ActionConfig { max_steer: crate::vehicle::LEGACY_MAX_STEER }
+    }
+}
+
+/// How the actor's gradient is estimated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorGradient {
+    /// Score function on normalised advantages (DreamerV3 2024's choice).
+    Reinforce,
+    /// Backpropagation of the lambda-returns through the imagined dynamics (DreamerV3 2023's for continuous actions).
+    Dynamics,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -81,6 +109,14 @@ pub struct CuriosityConfig {
 #[serde(deny_unknown_fields)]
 pub struct BehaviorConfig {
     pub enabled: bool,
+    /// World-model updates before behaviour learning starts (pretraining on recorded driving).
+    #[serde(default)]
+    pub start_after: u64,
+    #[serde(default = "BehaviorConfig::reinforce")]
+    pub actor_grad: ActorGradient,
+    /// The actor's standard deviation before training, in (0.1, 1).
+    #[serde(default = "BehaviorConfig::dreamer_init_std")]
+    pub init_std: f64,
     pub horizon: i64,
     pub gamma: f64,
     pub lambda: f64,
@@ -106,6 +142,16 @@ pub struct TrainConfig {
     pub log_every: u64,
     pub checkpoint_every: u64,
     pub seed: u64,
+}
+
+impl BehaviorConfig {
+    fn reinforce() -> ActorGradient {
+        ActorGradient::Reinforce
+    }
+    /// DreamerV3's `0.9 sigmoid(s + 2) + 0.1` at `s = 0`.
+    fn dreamer_init_std() -> f64 {
+        0.9 / (1.0 + (-2.0f64).exp()) + 0.1
+    }
 }
 
 fn preset(name: &str) -> Option<&'static str> {
@@ -184,6 +230,12 @@ impl Config {
         }
         if m.reward_bins < 3 {
             bail!("model.reward_bins must be at least 3");
+        }
+        if !(self.action.max_steer > 0.0 && self.action.max_steer <= std::f64::consts::FRAC_PI_4) {
+            bail!("action.max_steer must be in (0, pi/4] rad (the car's physical limit), got {}", self.action.max_steer);
+        }
+        if !(self.behavior.init_std > 0.1 && self.behavior.init_std < 1.0) {
+            bail!("behavior.init_std must be in (0.1, 1) (the actor's std range), got {}", self.behavior.init_std);
         }
         if self.behavior.horizon < 2 {
             bail!("behavior.horizon must be at least 2");

@@ -15,6 +15,7 @@ use sf_rssm_node::policy::PolicyKind;
 use sf_rssm_node::train::evaluate::{evaluate, format_table, EvalOptions};
 use sf_rssm_node::train::parse_device;
 use sf_rssm_node::train::trainer::{train, TrainOptions};
+use sf_rssm_node::vehicle::DEFAULT_MAX_STEER;
 
 #[derive(Parser)]
 #[command(name = "sf-rssm", version, about = "ROS 2 driving node of the SF-RSSM world-model agent")]
@@ -68,6 +69,13 @@ enum Command {
         /// With --checkpoint: take the actor's mode (the default samples).
         #[arg(long)]
         greedy: bool,
+        /// The steering angle [rad] of a normalised steer of 1 (recorded in bags; a checkpoint uses its run's).
+        #[arg(long, default_value_t = DEFAULT_MAX_STEER)]
+        max_steer: f64,
+        /// With --policy scripted: each episode draws a noise level in [0, SIGMA] and a target speed, and adds
+        /// Gaussian noise of that level to every action (training data with corrections in it).
+        #[arg(long, value_name = "SIGMA", default_value_t = 0.0)]
+        action_noise: f64,
     },
     /// Train the world model offline from bags.
     Train {
@@ -92,6 +100,10 @@ enum Command {
         device: String,
         #[arg(long, default_value = "ego")]
         role: String,
+        /// Replayed steps per step in the bags (DreamerV3's train ratio): train to
+        /// ceil(ratio x steps / (batch x length)) updates instead of train.steps.
+        #[arg(long)]
+        train_ratio: Option<f64>,
     },
     /// Evaluate a trained world model open loop on held-out bags (image error by horizon, reward error, KL).
     EvalWm {
@@ -203,8 +215,16 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             flush_interval,
             checkpoint,
             greedy,
+            max_steer,
+            action_noise,
         } => {
             let (image_width, image_height) = parse_size(&image_size)?;
+            if !(max_steer > 0.0 && max_steer <= std::f64::consts::FRAC_PI_4) {
+                bail!("--max-steer must be in (0, pi/4] rad (the car's physical limit), got {max_steer}");
+            }
+            if !(action_noise.is_finite() && action_noise >= 0.0) {
+                bail!("--action-noise must be a non-negative number, got {action_noise}");
+            }
             let record = match record {
                 None => None,
                 Some(dir) => Some(RecordSettings {
@@ -231,6 +251,8 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
                 record,
                 checkpoint,
                 greedy,
+                max_steer,
+                action_noise,
             };
             let s = drive(options, stop)?;
             let ended: Vec<_> = s.episodes.iter().filter(|e| e.terminated || e.truncated).collect();
@@ -273,7 +295,10 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             print!("{}", format_table(&report));
             println!("wrote {}/eval.json, eval.md and openloop.png", options.out.display());
         }
-        Command::Train { bags, configs, overrides, out, resume, device, role } => {
+        Command::Train { bags, configs, overrides, out, resume, device, role, train_ratio } => {
+            if train_ratio.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
+                bail!("--train-ratio must be a positive number");
+            }
             let options = TrainOptions {
                 bags,
                 configs,
@@ -283,6 +308,7 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
                 device: parse_device(&device)?,
                 role,
                 quiet: false,
+                train_ratio,
             };
             let summary = train(&options, stop)?;
             println!(

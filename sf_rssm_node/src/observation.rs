@@ -79,6 +79,8 @@ pub struct SimStatus {
     pub condition: String,
     /// Seconds per tick, when the bridge says it.
     pub dt: Option<f64>,
+    /// The bridge's privileged expert action (acceleration [m/s^2], steering angle [rad, +left]), when it has one.
+    pub expert: Option<(f64, f64)>,
 }
 
 /// All inputs that share one stamp: what a policy acts on.
@@ -145,6 +147,7 @@ pub fn validate_status(array: &DiagnosticArray) -> Result<SimStatus, Reject> {
         backend: text("backend")?.to_string(),
         condition: text("condition")?.to_string(),
         dt: sim.get("dt").and_then(|v| v.trim().parse::<f64>().ok()).filter(|v| v.is_finite() && *v > 0.0),
+        expert: number("expert_accel").ok().zip(number("expert_steer").ok()),
     })
 }
 

@@ -276,10 +276,10 @@ fn no_actor_or_critic_gradient_reaches_the_world_model() {
     use sf_rssm_node::model::returns::ReturnNorm;
     let config = debug_config(&[]);
     let (vs, wm) = model(&config);
-    let behavior = Behavior::new(&vs.root(), &config.model);
+    let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
     let losses = wm.loss(&batch(), &config.loss);
     let mut state = BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default() };
-    let bl = behavior.losses(&wm, losses.observed.starts(), &config.behavior, &config.curiosity, &mut state, 1000.0);
+    let bl = behavior.losses(&wm, losses.observed.starts(), &all_continue(), &config.behavior, &config.curiosity, &mut state, 1000.0);
     let world: Vec<Tensor> = vs
         .variables()
         .into_iter()
@@ -296,4 +296,92 @@ fn no_actor_or_critic_gradient_reaches_the_world_model() {
     assert!(grad_norm(&vs, &bl.critic, "critic.") > 0.0, "the critic learns");
     assert_eq!(grad_norm(&vs, &bl.critic, "slow_critic."), 0.0, "the slow critic is an EMA, not trained");
     assert!(bl.terms.iter().any(|(n, v)| *n == "curiosity" && *v >= 0.0));
+}
+
+/// `1 - is_terminal` of every start of `batch()`: none is terminal.
+fn all_continue() -> Tensor {
+    Tensor::ones([B * T], (Kind::Float, Device::Cpu))
+}
+
+#[test]
+fn the_actor_starts_near_zero_with_the_configured_spread() {
+    use sf_rssm_node::model::behavior::Behavior;
+    for init_std in [0.3, 0.8927] {
+        let config = debug_config(&[]).with_overrides(&[format!("behavior.init_std={init_std}")]).unwrap();
+        let (vs, _) = model(&config);
+        let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
+        let features = Tensor::randn([256, 32 + 16], (Kind::Float, Device::Cpu)) * 3.0;
+        let (mean, std) = behavior.actor.distribution(&features);
+        let worst = mean.abs().max().double_value(&[]);
+        assert!(worst < 0.05, "initial |mean| {worst}: the first actions are about zero (straight, keep speed)");
+        let spread = (std - init_std).abs().max().double_value(&[]);
+        assert!(spread < 0.02, "initial std off by {spread} from {init_std}");
+    }
+}
+
+#[test]
+fn imagination_samples_are_scored_unclamped_and_commands_are_clamped() {
+    use sf_rssm_node::model::behavior::Behavior;
+    let config = debug_config(&[]).with_overrides(&["behavior.init_std=0.99".into()]).unwrap();
+    let (vs, _) = model(&config);
+    let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
+    let features = Tensor::zeros([4096, 32 + 16], (Kind::Float, Device::Cpu));
+    tch::manual_seed(3);
+    let raw = behavior.actor.sample(&features);
+    assert!(raw.abs().max().double_value(&[]) > 1.5, "a std of 0.99 draws beyond the range");
+    // The log-density of the raw draw is the Gaussian's; a clamped one would pile mass at +-1.
+    let (log_prob, _) = behavior.actor.log_prob_entropy(&features, &raw);
+    let (mean, std) = behavior.actor.distribution(&features);
+    let z = (&raw - &mean) / &std;
+    let expected = (z.square() * -0.5 - std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float);
+    assert_same(&log_prob, &expected, "log-prob of the raw sample");
+    let commanded = behavior.actor.act(&features, false);
+    assert!(commanded.abs().max().double_value(&[]) <= 1.0);
+}
+
+#[test]
+fn terminal_imagination_starts_carry_no_weight() {
+    use sf_rssm_node::model::behavior::imagination_weights;
+    let start_cont = Tensor::from_slice(&[1.0f32, 0.0]);
+    let conts = Tensor::from_slice(&[9.0f32, 1.0, 0.5, 1.0, 9.0, 1.0, 1.0, 1.0]).view([2, 4]);
+    let w = imagination_weights(&start_cont, &conts, 0.5);
+    let w: Vec<f32> = Vec::try_from(w.flatten(0, -1)).unwrap();
+    // Row 0: 1, 1 * 0.5 * 1, that * 0.5 * 0.5; row 1 starts terminal: all zero. Index 0 of conts is unused.
+    assert_eq!(w, vec![1.0, 0.5, 0.125, 0.0, 0.0, 0.0]);
+}
+
+#[test]
+fn dynamics_backpropagation_reaches_the_actor_and_no_world_model_parameter() {
+    use sf_rssm_node::model::behavior::{Behavior, BehaviorState};
+    use sf_rssm_node::model::returns::ReturnNorm;
+    use sf_rssm_node::train::trainer::{is_behavior, set_world_model_trainable};
+    let config = debug_config(&[]).with_overrides(&["behavior.actor_grad=dynamics".into()]).unwrap();
+    let (vs, wm) = model(&config);
+    let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
+    // A reward head that is not zero, so the returns depend on the actions.
+    tch::no_grad(|| {
+        for (name, mut t) in vs.variables() {
+            if name.starts_with("reward.out") {
+                let _ = t.copy_(&(t.randn_like() * 0.1));
+            }
+        }
+    });
+    let losses = wm.loss(&batch(), &config.loss);
+    let mut state = BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default() };
+    set_world_model_trainable(&vs, false);
+    let bl = behavior.losses(&wm, losses.observed.starts(), &all_continue(), &config.behavior, &config.curiosity, &mut state, 1000.0);
+    bl.actor.backward();
+    set_world_model_trainable(&vs, true);
+    let mut actor_grad = 0.0;
+    for (name, t) in vs.variables() {
+        let g = t.grad();
+        let norm = if g.defined() { g.abs().sum(Kind::Float).double_value(&[]) } else { 0.0 };
+        if name.starts_with("actor.") {
+            actor_grad += norm;
+        } else if !is_behavior(&name) {
+            assert_eq!(norm, 0.0, "{name} got a behaviour gradient");
+            assert!(t.requires_grad(), "{name} is trainable again");
+        }
+    }
+    assert!(actor_grad > 0.0, "the returns' gradient reaches the actor through the dynamics");
 }

@@ -146,6 +146,19 @@ impl Bag {
         }
     }
 
+    /// The recorder's `sf_rssm` metadata record (version, policy, checkpoint, max_steer, ...); empty when the
+    /// file has no summary to find it by (cut off) or no such record (another recorder).
+    pub fn recording_metadata(&self) -> std::collections::BTreeMap<String, String> {
+        let mut recording = std::collections::BTreeMap::new();
+        let Ok(summary) = self.summary() else { return recording };
+        for index in summary.metadata_indexes.iter().filter(|i| i.name == "sf_rssm") {
+            if let Ok(m) = mcap::read::metadata(self.bytes(), index) {
+                recording.extend(m.metadata);
+            }
+        }
+        recording
+    }
+
     /// Every message in file order. A cut-off file yields its complete chunks, then a `Truncated` error.
     pub fn messages(&self) -> Result<Messages<'_>, BagError> {
         let options = mcap::read::Options::IgnoreEndMagic.into();

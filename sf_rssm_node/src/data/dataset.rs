@@ -79,6 +79,9 @@ pub struct Dataset {
     pub steps: Steps,
     pub info: Vec<StepInfo>,
     pub stats: LoadStats,
+    /// Each file's steering range from its recording metadata (None: a cut-off file, or one recorded before
+    /// the range was a setting, when highway-env's pi/4 was used).
+    pub max_steer: Vec<(PathBuf, Option<f64>)>,
     /// Set at a file boundary: the next step starts a new episode.
     boundary: bool,
 }
@@ -127,6 +130,9 @@ pub enum DatasetError {
     NoFiles(String),
     #[error("{have} steps in the bags, fewer than one sequence of {length}")]
     TooShort { have: usize, length: usize },
+    #[error("{}: recorded with a steering range of {recorded} rad, the run uses {wanted} (action.max_steer); record \
+             with `sf-rssm drive --max-steer {wanted}` or train with --set action.max_steer={recorded}", file.display())]
+    SteeringRange { file: PathBuf, recorded: f64, wanted: f64 },
 }
 
 impl Dataset {
@@ -168,6 +174,8 @@ impl Dataset {
         let mut reserved = false;
         for file in &files {
             let bag = Bag::open(file)?;
+            let max_steer = bag.recording_metadata().get(super::MAX_STEER_KEY).and_then(|v| v.parse::<f64>().ok());
+            dataset.max_steer.push((file.clone(), max_steer));
             if !reserved {
                 // Reserve the images once from the summaries' camera counts: growing by doubling would
                 // briefly hold up to three times the pixels.
@@ -222,6 +230,22 @@ impl Dataset {
         }
         progress.finish_and_clear();
         Ok(dataset)
+    }
+
+    /// Checks that every bag's actions were normalised by `max_steer` [rad]: actions of another range mean
+    /// other steering angles, and training on them would teach the wrong car.
+    pub fn check_max_steer(&self, max_steer: f64) -> Result<(), DatasetError> {
+        for (file, recorded) in &self.max_steer {
+            let recorded_or_legacy = match (recorded, Bag::open(file).map(|b| b.is_complete())) {
+                (Some(v), _) => *v,
+                (None, Ok(true)) => crate::vehicle::LEGACY_MAX_STEER,
+                (None, _) => continue, // cut off: its metadata cannot be found; trust the folder
+            };
+            if (recorded_or_legacy - max_steer).abs() > 1e-9 {
+                return Err(DatasetError::SteeringRange { file: file.clone(), recorded: recorded_or_legacy, wanted: max_steer });
+            }
+        }
+        Ok(())
     }
 
     /// Appends aligned steps, starting a new episode where the status says so.

@@ -49,12 +49,7 @@ pub fn info(path: &Path, role: &str) -> Result<BagInfo, BagError> {
         })
         .collect();
     topics.sort_by(|a, b| a.topic.cmp(&b.topic));
-    let mut recording = BTreeMap::new();
-    for index in summary.metadata_indexes.iter().filter(|i| i.name == "sf_rssm") {
-        if let Ok(m) = mcap::read::metadata(bag.bytes(), index) {
-            recording.extend(m.metadata);
-        }
-    }
+    let recording = bag.recording_metadata();
     let dataset = Dataset::load(&[path.to_path_buf()], role, None).map_err(|e| match e {
         super::dataset::DatasetError::Bag(b) => b,
         other => BagError::Io { path: path.to_path_buf(), source: std::io::Error::other(other.to_string()) },

@@ -9,3 +9,6 @@ pub mod inspect;
 pub mod npy;
 pub mod recover;
 pub mod writer;
+
+/// The recording metadata key of the steering range [rad] the bag's normalised actions were scaled by.
+pub const MAX_STEER_KEY: &str = "max_steer";

@@ -1,10 +1,11 @@
 //! Behaviour learning in imagination: actor, critic with its slow EMA copy, and their losses.
 //!
 //! Imagination starts from every posterior state of the batch (detached), rolls `horizon` steps with the fast
-//! branch's prior (the slow branch's prior ticks every k imagined steps), under no-grad: the world model is
-//! frozen here, so no actor or critic gradient can reach it. The actor learns by REINFORCE on normalised
-//! advantages with an entropy bonus; the critic regresses the lambda-returns (two-hot) and is regularised
-//! toward its slow copy. Curiosity (Eq. 15-16) is added to the predicted reward inside the returns only.
+//! branch's prior (the slow branch's prior ticks every k imagined steps), under no-grad for REINFORCE: the world
+//! model is never updated here, so no actor or critic gradient can change it. The actor learns by REINFORCE on
+//! normalised advantages, or by backpropagating the normalised lambda-returns through the imagined dynamics
+//! (`behavior.actor_grad`), with an entropy bonus; the critic regresses the lambda-returns (two-hot) and is
+//! regularised toward its slow copy. Curiosity (Eq. 15-16) is added to the predicted reward inside the returns only.
 use tch::nn;
 use tch::{Kind, Tensor};
 
@@ -12,30 +13,55 @@ use super::dists::{bins, twohot_mean, twohot_nll};
 use super::nets::Mlp;
 use super::returns::{curiosity, lambda_returns, CuriosityMaxima, ReturnNorm};
 use super::world_model::WorldModel;
-use crate::config::{BehaviorConfig, CuriosityConfig, ModelConfig};
+use crate::config::{ActorGradient, BehaviorConfig, CuriosityConfig, ModelConfig};
 
-/// A squashed-mean Gaussian policy over `[steer, throttle_brake]`: mean tanh, std 0.9 sigmoid(s + 2) + 0.1.
+/// The weight of each imagined step: the probability of still being in the episode, discounted.
+/// `weight_0 = start_cont`, `weight_t = start_cont prod_{i=1..t} gamma c_i` (DreamerV3's cumprod of discount
+/// times continuation, the start's continuation from the data). `conts` `[n, H + 1]` -> `[n, H]`.
+pub fn imagination_weights(start_cont: &Tensor, conts: &Tensor, gamma: f64) -> Tensor {
+    let horizon = conts.size()[1] - 1;
+    let first = start_cont.view([-1, 1]).to_kind(Kind::Float);
+    let later = conts.narrow(1, 1, horizon - 1) * gamma;
+    Tensor::cat(&[&first, &later], 1).cumprod(1, Kind::Float)
+}
+
+/// A squashed-mean Gaussian policy over `[steer, throttle_brake]`: mean tanh, std `0.9 sigmoid(s + offset) + 0.1`.
+///
+/// The output layer starts at 0.01 of tch's init (DreamerV3's small `outscale`), so the initial mean is about
+/// zero (wheels straight, keep speed) and the initial std is `behavior.init_std`, whatever the network's width.
 pub struct Actor {
     net: Mlp,
     action_dim: i64,
+    std_offset: f64,
 }
 
 impl Actor {
-    pub fn new(p: nn::Path, features: i64, config: &ModelConfig) -> Self {
-        Actor { net: Mlp::new(p, features, config.hidden, config.head_layers, 2 * config.action_dim, false), action_dim: config.action_dim }
+    pub fn new(p: nn::Path, features: i64, config: &ModelConfig, init_std: f64) -> Self {
+        let unit = (init_std - 0.1) / 0.9;
+        Actor {
+            net: Mlp::new(p, features, config.hidden, config.head_layers, 2 * config.action_dim, 0.01),
+            action_dim: config.action_dim,
+            std_offset: (unit / (1.0 - unit)).ln(),
+        }
     }
 
     /// Mean and standard deviation `[n, action_dim]` each.
     pub fn distribution(&self, features: &Tensor) -> (Tensor, Tensor) {
         let out = features.apply(&self.net);
         let parts = out.split(self.action_dim, -1);
-        (parts[0].tanh(), (&parts[1] + 2.0).sigmoid() * 0.9 + 0.1)
+        (parts[0].tanh(), (&parts[1] + self.std_offset).sigmoid() * 0.9 + 0.1)
     }
 
-    /// A sampled action (greedy: the mean), clipped to [-1, 1].
-    pub fn act(&self, features: &Tensor, greedy: bool) -> Tensor {
+    /// A reparameterised sample, unclamped: imagination feeds it to the model (which bounds actions itself)
+    /// and scores its log-density as drawn.
+    pub fn sample(&self, features: &Tensor) -> Tensor {
         let (mean, std) = self.distribution(features);
-        let action = if greedy { mean } else { &mean + std * mean.randn_like() };
+        &mean + std * mean.randn_like()
+    }
+
+    /// The action to command: a sample (greedy: the mean), clamped to [-1, 1].
+    pub fn act(&self, features: &Tensor, greedy: bool) -> Tensor {
+        let action = if greedy { self.distribution(features).0 } else { self.sample(features) };
         action.clamp(-1.0, 1.0)
     }
 
@@ -58,7 +84,7 @@ pub struct Critic {
 
 impl Critic {
     pub fn new(p: nn::Path, features: i64, config: &ModelConfig) -> Self {
-        Critic { net: Mlp::new(p, features, config.hidden, config.head_layers, config.reward_bins, true), bins: bins(config.reward_bins, -20.0, 20.0) }
+        Critic { net: Mlp::new(p, features, config.hidden, config.head_layers, config.reward_bins, 0.0), bins: bins(config.reward_bins, -20.0, 20.0) }
     }
 
     pub fn value(&self, features: &Tensor) -> Tensor {
@@ -91,48 +117,58 @@ pub struct BehaviorState {
 }
 
 impl Behavior {
-    pub fn new(p: &nn::Path, config: &ModelConfig) -> Self {
+    pub fn new(p: &nn::Path, config: &ModelConfig, behavior: &BehaviorConfig) -> Self {
         let features = config.deter + config.stoch * config.classes;
         Behavior {
-            actor: Actor::new(p / "actor", features, config),
+            actor: Actor::new(p / "actor", features, config, behavior.init_std),
             critic: Critic::new(p / "critic", features, config),
             slow_critic: Critic::new(p / "slow_critic", features, config),
         }
     }
 
-    /// Imagines from every posterior state and returns the actor and critic losses (world model untouched).
+    /// Imagines from every posterior state and returns the actor and critic losses. `start_cont` `[n]` is
+    /// `1 - is_terminal` of each start: a terminal start has no future and carries no weight. The world model
+    /// is never updated here; with `reinforce` it runs under no-grad, with `dynamics` gradients pass through
+    /// it to the actions only (the caller trains nothing else with them).
     #[allow(clippy::too_many_arguments)]
     pub fn losses(
         &self,
         world: &WorldModel,
         starts: super::rssm::State,
+        start_cont: &Tensor,
         config: &BehaviorConfig,
         curiosity_config: &CuriosityConfig,
         state: &mut BehaviorState,
         env_steps: f64,
     ) -> BehaviorLosses {
         let horizon = config.horizon;
-        let (features, actions, rewards, conts, intrinsic) = tch::no_grad(|| {
+        let dynamics = config.actor_grad == ActorGradient::Dynamics;
+        let rollout = || {
             let mut s = starts;
             let mut features = vec![s.fast.features()];
-            let mut fast_h = vec![s.fast.h.shallow_clone()];
-            let mut slow_h = s.slow.as_ref().map(|b| vec![b.h.shallow_clone()]);
+            let mut fast_h = vec![s.fast.h.detach()];
+            let mut slow_h = s.slow.as_ref().map(|b| vec![b.h.detach()]);
             let mut actions = Vec::new();
             for _ in 0..horizon {
-                let action = self.actor.act(&s.fast.features(), false);
+                // The actor reads sg(features): its own gradient comes only through the actions it takes.
+                let action = self.actor.sample(&s.fast.features().detach());
                 s = world.rssm.imagine_step(&s, &action, true);
                 actions.push(action);
                 features.push(s.fast.features());
-                fast_h.push(s.fast.h.shallow_clone());
+                fast_h.push(s.fast.h.detach());
                 if let (Some(list), Some(b)) = (slow_h.as_mut(), s.slow.as_ref()) {
-                    list.push(b.h.shallow_clone());
+                    list.push(b.h.detach());
                 }
             }
             let features = Tensor::stack(&features, 1); // [n, H + 1, feat]
             let rewards = world.reward_mean(&features);
             let conts = features.apply(&world.cont).squeeze_dim(-1).sigmoid();
-            let intrinsic = match (&slow_h, curiosity_config.enabled) {
-                (Some(slow), true) => Some(curiosity(
+            (features, Tensor::stack(&actions, 1), rewards, conts, fast_h, slow_h)
+        };
+        let (features, actions, rewards, conts, fast_h, slow_h) = if dynamics { rollout() } else { tch::no_grad(rollout) };
+        let intrinsic = match (&slow_h, curiosity_config.enabled) {
+            (Some(slow), true) => Some(tch::no_grad(|| {
+                curiosity(
                     &Tensor::stack(&fast_h, 1),
                     &Tensor::stack(slow, 1),
                     &rewards,
@@ -140,30 +176,31 @@ impl Behavior {
                     curiosity_config.scale,
                     curiosity_config.decay,
                     env_steps,
-                )),
-                _ => None,
-            };
-            (features, Tensor::stack(&actions, 1), rewards, conts, intrinsic)
-        });
+                )
+            })),
+            _ => None,
+        };
         let total_reward = match &intrinsic {
             Some(r_i) => &rewards + r_i,
             None => rewards.shallow_clone(),
         };
-        let values = tch::no_grad(|| self.critic.value(&features));
+        // With dynamics the values of later states are part of the differentiable target.
+        let values = if dynamics { self.critic.value(&features) } else { tch::no_grad(|| self.critic.value(&features)) };
         let returns = lambda_returns(&total_reward, &conts, &values, config.gamma, config.lambda); // [n, H]
         let scale = state.returns.update(&returns);
-        // Weights: the probability of still being in the episode, cumulative over the imagined steps.
-        let weights = tch::no_grad(|| {
-            let c = conts.narrow(1, 0, horizon) * config.gamma;
-            let ones = c.narrow(1, 0, 1).ones_like();
-            Tensor::cat(&[&ones, &c.narrow(1, 1, horizon - 1)], 1).cumprod(1, Kind::Float)
-        });
-        let start_features = features.narrow(1, 0, horizon);
-        let advantage = ((&returns - values.narrow(1, 0, horizon)) / scale).detach();
-        let (log_prob, entropy) = self.actor.log_prob_entropy(&start_features, &actions);
-        let actor = -((log_prob * &advantage + entropy.shallow_clone() * config.entropy) * &weights).mean(Kind::Float);
+        let weights = tch::no_grad(|| imagination_weights(start_cont, &conts, config.gamma));
+        let start_features = features.narrow(1, 0, horizon).detach();
+        let baseline = values.narrow(1, 0, horizon).detach();
+        let (log_prob, entropy) = self.actor.log_prob_entropy(&start_features, &actions.detach());
+        let objective = if dynamics {
+            (&returns - &baseline) / scale
+        } else {
+            log_prob * ((&returns - &baseline) / scale).detach()
+        };
+        let actor = -((objective + entropy.shallow_clone() * config.entropy) * &weights).mean(Kind::Float);
+        let returns = returns.detach();
         let slow_values = tch::no_grad(|| self.slow_critic.value(&start_features));
-        let critic = ((self.critic.nll(&start_features, &returns.detach())
+        let critic = ((self.critic.nll(&start_features, &returns)
             + self.critic.nll(&start_features, &slow_values) * config.slow_critic_weight)
             * &weights)
             .mean(Kind::Float);
@@ -174,6 +211,7 @@ impl Behavior {
             ("imagined_reward", rewards.mean(Kind::Float).double_value(&[])),
             ("return_scale", scale),
             ("actor_entropy", entropy.mean(Kind::Float).double_value(&[])),
+            ("actor_std", self.actor.distribution(&start_features.select(1, 0)).1.mean(Kind::Float).double_value(&[])),
         ];
         if let Some(r_i) = &intrinsic {
             terms.push(("curiosity", r_i.mean(Kind::Float).double_value(&[])));

@@ -34,8 +34,9 @@ impl Module for NormLinear {
     }
 }
 
-/// `layers` NormLinear blocks of width `units`, then a plain Linear to `outputs` (zero-initialised on request,
-/// as DreamerV3 does for the reward and critic heads).
+/// `layers` NormLinear blocks of width `units`, then a plain Linear to `outputs` whose initial weights are
+/// scaled by `out_scale` (DreamerV3's `outscale`: 0 zero-initialises the reward and critic heads, 0.01 starts the
+/// actor near its zero mean; a scaled layer's bias starts at zero).
 #[derive(Debug)]
 pub struct Mlp {
     blocks: Vec<NormLinear>,
@@ -43,15 +44,24 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    pub fn new(p: nn::Path, inputs: i64, units: i64, layers: usize, outputs: i64, zero_out: bool) -> Self {
+    pub fn new(p: nn::Path, inputs: i64, units: i64, layers: usize, outputs: i64, out_scale: f64) -> Self {
         let blocks = (0..layers).map(|i| NormLinear::new(&p / format!("layer{i}"), if i == 0 { inputs } else { units }, units)).collect();
         let last = if layers == 0 { inputs } else { units };
-        let config = if zero_out {
+        let config = if out_scale == 0.0 {
             nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true }
         } else {
             nn::LinearConfig::default()
         };
-        Mlp { blocks, out: nn::linear(&p / "out", last, outputs, config) }
+        let mut out = nn::linear(&p / "out", last, outputs, config);
+        if out_scale != 0.0 && out_scale != 1.0 {
+            tch::no_grad(|| {
+                let _ = out.ws.g_mul_scalar_(out_scale);
+                if let Some(bs) = out.bs.as_mut() {
+                    let _ = bs.zero_();
+                }
+            });
+        }
+        Mlp { blocks, out }
     }
 }
 

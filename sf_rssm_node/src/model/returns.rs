@@ -18,19 +18,20 @@ pub fn lambda_returns(rewards: &Tensor, conts: &Tensor, values: &Tensor, gamma: 
     Tensor::stack(&out, 1)
 }
 
-/// The scale of returns: EMAs (decay 0.99) of their 5th and 95th percentiles; advantages are divided by
-/// `max(1, hi - lo)`, so small returns are not blown up.
+/// The scale of returns: EMAs (decay 0.99) of their 5th and 95th percentiles, started at zero as DreamerV3's
+/// are (so the scale grows from 1 over the first hundred updates instead of jumping to the first batch's
+/// spread, which an untrained critic makes arbitrary); advantages are divided by `max(1, hi - lo)`, so small
+/// returns are not blown up.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ReturnNorm {
     pub lo: f64,
     pub hi: f64,
     pub decay: f64,
-    pub initialised: bool,
 }
 
 impl ReturnNorm {
     pub fn new(decay: f64) -> Self {
-        ReturnNorm { lo: 0.0, hi: 0.0, decay, initialised: false }
+        ReturnNorm { lo: 0.0, hi: 0.0, decay }
     }
 
     /// Folds in a batch of returns and gives the current scale.
@@ -38,12 +39,8 @@ impl ReturnNorm {
         let flat = returns.detach().flatten(0, -1).to_kind(Kind::Float);
         let lo = flat.quantile_scalar(0.05, None, false, "linear").double_value(&[]);
         let hi = flat.quantile_scalar(0.95, None, false, "linear").double_value(&[]);
-        if self.initialised {
-            self.lo = self.decay * self.lo + (1.0 - self.decay) * lo;
-            self.hi = self.decay * self.hi + (1.0 - self.decay) * hi;
-        } else {
-            (self.lo, self.hi, self.initialised) = (lo, hi, true);
-        }
+        self.lo = self.decay * self.lo + (1.0 - self.decay) * lo;
+        self.hi = self.decay * self.hi + (1.0 - self.decay) * hi;
         self.scale()
     }
 
@@ -97,12 +94,16 @@ mod tests {
         let mut norm = ReturnNorm::new(0.99);
         let small = Tensor::linspace(0.0, 0.5, 101, (Kind::Float, tch::Device::Cpu));
         assert_eq!(norm.update(&small), 1.0, "a spread below 1 is not blown up");
+        // Zero-initialised EMAs: one wide batch moves the percentiles 1% of the way (scale still 1), and
+        // the scale approaches the spread (95th - 5th percentile of 0..100 = 90) as batches keep coming.
         let mut norm = ReturnNorm::new(0.99);
         let wide = Tensor::linspace(0.0, 100.0, 101, (Kind::Float, tch::Device::Cpu));
-        assert!((norm.update(&wide) - 90.0).abs() < 1e-3, "95th - 5th percentile of 0..100");
-        // Then an EMA: one batch of zeros moves the scale by 1%.
-        norm.update(&Tensor::zeros([10], (Kind::Float, tch::Device::Cpu)));
-        assert!((norm.scale() - 0.99 * 90.0).abs() < 1e-3, "{}", norm.scale());
+        assert_eq!(norm.update(&wide), 1.0, "the first batch does not set the scale");
+        assert!((norm.hi - 0.95).abs() < 1e-4 && (norm.lo - 0.05).abs() < 1e-4, "{norm:?}");
+        for _ in 0..999 {
+            norm.update(&wide);
+        }
+        assert!((norm.scale() - 90.0 * (1.0 - 0.99f64.powi(1000))).abs() < 1e-2, "{}", norm.scale());
     }
 
     #[test]

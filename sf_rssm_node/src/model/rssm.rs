@@ -85,8 +85,8 @@ impl Branch {
             unimix,
             input: NormLinear::new(&p / "input", stoch * classes + action_inputs, hidden),
             gates: NormLinear::new(&p / "gru", deter + hidden, 3 * deter),
-            prior: Mlp::new(&p / "prior", deter, hidden, 1, stoch * classes, false),
-            posterior: Mlp::new(&p / "posterior", deter + embed, hidden, 1, stoch * classes, false),
+            prior: Mlp::new(&p / "prior", deter, hidden, 1, stoch * classes, 1.0),
+            posterior: Mlp::new(&p / "posterior", deter + embed, hidden, 1, stoch * classes, 1.0),
             init: p.zeros("init", &[deter]),
         }
     }

@@ -99,8 +99,8 @@ impl WorldModel {
         WorldModel {
             config: config.clone(),
             decoder: ConvDecoder::new(p / "decoder", features, config.depth, config.image_size),
-            reward: Mlp::new(p / "reward", features, config.hidden, config.head_layers, config.reward_bins, true),
-            cont: Mlp::new(p / "cont", features, config.hidden, config.head_layers, 1, false),
+            reward: Mlp::new(p / "reward", features, config.hidden, config.head_layers, config.reward_bins, 0.0),
+            cont: Mlp::new(p / "cont", features, config.hidden, config.head_layers, 1, 1.0),
             rssm: SfRssm { fast, slow, k: config.slow_k, action_dim: config.action_dim },
             encoder,
             bins: bins(config.reward_bins, -20.0, 20.0),

@@ -30,6 +30,7 @@ use super::topics::{Topics, CONTRACT_QOS, LISTEN_ANY_QOS};
 use super::watchdog::{Watchdog, WatchdogState};
 use crate::observation::{validate_image, validate_odometry, validate_status, Reject};
 use crate::policy::{make_policy, LearnedPolicy, Policy, PolicyKind};
+use crate::data::MAX_STEER_KEY;
 use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
 const CLOCK: Token = Token(0);
@@ -61,6 +62,10 @@ pub struct DriveOptions {
     pub checkpoint: Option<PathBuf>,
     /// With a checkpoint: the actor's mode instead of a sample.
     pub greedy: bool,
+    /// The steering angle [rad] of a normalised steer of 1; a checkpoint brings its run's own.
+    pub max_steer: f64,
+    /// The scripted lane keeper's largest per-episode action noise (0: none).
+    pub action_noise: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -127,11 +132,13 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
     let policy: Box<dyn Policy> = match &options.checkpoint {
         Some(run) => {
             let learned = LearnedPolicy::load(run, options.greedy)?;
-            // The camera size comes from the model's config, never from a flag that could disagree.
+            // The camera size and the steering range come from the model's config, never from a flag that
+            // could disagree.
             (options.image_width, options.image_height) = (learned.image_size(), learned.image_size());
+            options.max_steer = learned.max_steer();
             Box::new(learned)
         }
-        None => make_policy(options.policy, options.seed),
+        None => make_policy(options.policy, options.seed, VehicleLimits::with_max_steer(options.max_steer), options.action_noise),
     };
     let mut node = ros::create_node("sf_rssm")?;
     let mut inputs = Inputs {
@@ -162,6 +169,8 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
                 ("checkpoint".to_string(), policy.model_id()),
                 ("role".to_string(), options.role.clone()),
                 ("ros_domain_id".to_string(), ros::domain_id()?.to_string()),
+                (MAX_STEER_KEY.to_string(), options.max_steer.to_string()),
+                ("action_noise".to_string(), options.action_noise.to_string()),
             ]);
             let recorder = Recorder::start(RecorderOptions {
                 dir: settings.dir.clone(),
@@ -179,7 +188,7 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
         policy,
         topics: topics.clone(),
         recorder,
-        limits: VehicleLimits::default(),
+        limits: VehicleLimits::with_max_steer(options.max_steer),
         assembler: StepAssembler::default(),
         watchdog: Watchdog::new(options.stale_after),
         stats: NodeStats::default(),

@@ -81,6 +81,11 @@ impl LearnedPolicy {
         self.brain.config.model.image_size as u32
     }
 
+    /// The steering range the run was trained with [rad].
+    pub fn max_steer(&self) -> f64 {
+        self.brain.config.action.max_steer
+    }
+
     /// Starts a background load when the run has a newer checkpoint; swaps one in when it is ready.
     fn poll_reload(&mut self) {
         if let Some(rx) = &self.reloading {

@@ -101,6 +101,12 @@ pub fn load_progress(run: &RunDir) -> Result<Progress> {
 
 /// Loads weights into a model built from `config`, with a clear error when the file does not fit it.
 pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<()> {
+    load_weights_except(vs, path, |_| false).map(|_| ())
+}
+
+/// Like [`load_weights`], but variables that `may_be_missing` accepts may be absent from the file: they keep
+/// their initial values and their names are returned.
+pub fn load_weights_except(vs: &mut VarStore, path: &Path, may_be_missing: impl Fn(&str) -> bool) -> Result<Vec<String>> {
     if !path.is_file() {
         bail!("{}: no such checkpoint", path.display());
     }
@@ -108,18 +114,20 @@ pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<()> {
     let saved: std::collections::HashMap<String, tch::Tensor> = saved.into_iter().collect();
     let mut vars: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
-    let missing: Vec<&String> = vars.iter().map(|(n, _)| n).filter(|n| !saved.contains_key(*n)).collect();
+    let (allowed, missing): (Vec<&String>, Vec<&String>) =
+        vars.iter().map(|(n, _)| n).filter(|n| !saved.contains_key(*n)).partition(|n| may_be_missing(n));
     if !missing.is_empty() {
         bail!("{}: checkpoint does not match the config: {} parameters missing (first: {})", path.display(), missing.len(), missing[0]);
     }
+    let kept: Vec<String> = allowed.into_iter().cloned().collect();
     for (name, var) in vars.iter_mut() {
-        let value = &saved[name.as_str()];
+        let Some(value) = saved.get(name.as_str()) else { continue };
         if value.size() != var.size() {
             bail!("{}: checkpoint does not match the config: {name} is {:?} in the file, {:?} in the model", path.display(), value.size(), var.size());
         }
         tch::no_grad(|| var.copy_(value));
     }
-    Ok(())
+    Ok(kept)
 }
 
 /// A trained world model read back from a run folder (or a snapshot file inside one), on `device`.
@@ -141,7 +149,7 @@ pub fn load_run(path: &Path, device: Device) -> Result<LoadedModel> {
     let config = Config::from_yaml_file(&run.config())?;
     let mut vs = VarStore::new(device);
     let model = WorldModel::new(&vs.root(), &config.model);
-    let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model));
+    let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model, &config.behavior));
     load_weights(&mut vs, &weights)?;
     let progress = load_progress(&run)?;
     Ok(LoadedModel { id: run.model_id(progress.step), config, vs, model, behavior, progress })

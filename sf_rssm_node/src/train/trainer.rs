@@ -20,8 +20,18 @@ use crate::model::returns::ReturnNorm;
 use crate::model::world_model::{SequenceBatch, WorldModel};
 
 /// Actor, critic and slow critic variables: trained by their own optimisers, never by the world model's.
-fn is_behavior(name: &str) -> bool {
+pub fn is_behavior(name: &str) -> bool {
     name.starts_with("actor.") || name.starts_with("critic.") || name.starts_with("slow_critic.")
+}
+
+/// Makes the world model's variables (not) require gradients. Behaviour learning freezes them, so that
+/// backpropagation through the imagined dynamics reaches the actions and no world-model parameter.
+pub fn set_world_model_trainable(vs: &VarStore, trainable: bool) {
+    for (name, var) in vs.variables() {
+        if !is_behavior(&name) {
+            let _ = var.set_requires_grad(trainable);
+        }
+    }
 }
 
 /// The curves drawn into `losses.png`.
@@ -41,6 +51,10 @@ pub struct TrainOptions {
     pub device: Device,
     pub role: String,
     pub quiet: bool,
+    /// Replayed steps per environment step (DreamerV3's train ratio): when given, train until
+    /// `updates x batch x length >= ratio x steps in the bags` instead of `train.steps`, after the
+    /// `behavior.start_after` pretraining updates.
+    pub train_ratio: Option<f64>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -82,13 +96,14 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         (Config::resolve(&options.configs, &options.overrides)?, 0)
     };
     let dataset = Dataset::load(&options.bags, &options.role, Some((config.model.image_size as u32, config.model.image_size as u32)))?;
+    dataset.check_max_steer(config.action.max_steer)?;
     if dataset.len() < config.train.length {
         bail!("the bags hold {} aligned steps, fewer than one sequence of {}", dataset.len(), config.train.length);
     }
     tch::manual_seed(config.train.seed as i64);
     let mut vs = VarStore::new(options.device);
     let model = WorldModel::new(&vs.root(), &config.model);
-    let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model));
+    let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model, &config.behavior));
     let b = &config.behavior;
     let mut adam = Adam::over(&vs, |n| !is_behavior(n), config.train.lr, config.train.eps, config.train.clip);
     let mut actor_adam = Adam::over(&vs, |n| n.starts_with("actor."), b.actor_lr, b.eps, b.clip);
@@ -99,11 +114,14 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         Behavior::update_slow_critic(&vs, 1.0);
     }
     if options.resume {
-        checkpoint::load_weights(&mut vs, &run.model())?;
+        // A world-model-only run resumed with behaviour switched on has no actor or critic yet: they start fresh.
+        let fresh = checkpoint::load_weights_except(&mut vs, &run.model(), is_behavior)?;
         adam.load(&run.optimizer("world_model"))?;
-        if behavior.is_some() {
+        if behavior.is_some() && fresh.is_empty() {
             actor_adam.load(&run.optimizer("actor"))?;
             critic_adam.load(&run.optimizer("critic"))?;
+        } else if behavior.is_some() {
+            eprintln!("[sf-rssm train] {} has no actor or critic yet: behaviour learning starts from scratch", run.0.display());
         }
         let progress = checkpoint::load_progress(&run)?;
         if let Some(state) = progress.behavior {
@@ -116,7 +134,14 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     std::fs::create_dir_all(&run.0).with_context(|| format!("creating {}", run.0.display()))?;
     let mut log = MetricsLog::open(&run.metrics())?;
     let bags: Vec<String> = options.bags.iter().map(|b| b.display().to_string()).collect();
-    let total = config.train.steps;
+    let total = match options.train_ratio {
+        Some(ratio) => {
+            let replayed_per_update = (config.train.batch * config.train.length) as f64;
+            let pretraining = if config.behavior.enabled { config.behavior.start_after } else { 0 };
+            pretraining + (ratio * dataset.len() as f64 / replayed_per_update).ceil() as u64
+        }
+        None => config.train.steps,
+    };
     let bar = if options.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
     bar.set_style(ProgressStyle::with_template("train {bar:30} {pos}/{len} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
     bar.set_position(start_step);
@@ -149,12 +174,15 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         }
         let grad_norm = adam.step(&losses.total);
         let mut behavior_terms = Vec::new();
-        if let Some(behavior) = &behavior {
+        if let Some(behavior) = behavior.as_ref().filter(|_| step >= b.start_after) {
             let starts = losses.observed.starts();
+            let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
             let env_steps = dataset.len() as f64;
-            let bl = behavior.losses(&model, starts, b, &config.curiosity, &mut behavior_state, env_steps);
+            set_world_model_trainable(&vs, false);
+            let bl = behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
             actor_adam.step(&bl.actor);
             critic_adam.step(&bl.critic);
+            set_world_model_trainable(&vs, true);
             Behavior::update_slow_critic(&vs, b.slow_critic_rate);
             behavior_terms = bl.terms;
         }
