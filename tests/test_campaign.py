@@ -1,5 +1,6 @@
 """The learned driver end to end: a debug campaign on highway-env, curiosity on the wire, the model's
 prediction, and hot reload of a newer checkpoint without a missed step."""
+import json
 import math
 import subprocess
 
@@ -16,6 +17,12 @@ def values(array):
     return {kv.key: kv.value for kv in array.status[0].values}
 
 
+def rounds_csv(out):
+    lines = (out / "rounds.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    return lines, [dict(zip(header, line.split(","))) for line in lines[1:]]
+
+
 @pytest.fixture(scope="module")
 def campaign_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("campaign")
@@ -29,10 +36,12 @@ def campaign_dir(tmp_path_factory):
 
 def test_a_debug_campaign_of_two_rounds_runs_through_and_resumes(campaign_dir):
     out, args, env, proc = campaign_dir
-    rows = (out / "rounds.csv").read_text().splitlines()
-    assert rows[0].startswith("round,env_steps,train_steps") and len(rows) == 3, rows
-    assert [r.split(",")[2] for r in rows[1:]] == ["20", "40"], "updates accumulate over rounds"
-    assert [r.split(",")[1] for r in rows[1:]] == ["120", "240"], "training sees every round's bags"
+    rows, table = rounds_csv(out)
+    assert len(table) == 2, rows
+    assert [r["train_steps"] for r in table] == ["20", "40"], "updates accumulate over rounds"
+    assert [r["env_steps"] for r in table] == ["120", "240"], "training sees every round's bags"
+    assert [r["collector"] for r in table] == ["random", "learned"]
+    assert float(table[1]["wall_s"]) > float(table[0]["wall_s"]) > 0
     assert (out / "rounds.png").read_bytes()[:4] == b"\x89PNG"
     assert sorted(p.name for p in (out / "bags").iterdir()) == ["round_000", "round_001"]
     assert "| round | env steps |" in proc.stdout
@@ -99,7 +108,30 @@ def test_a_newer_checkpoint_is_picked_up_without_a_missed_step(campaign_dir, tmp
         bridge.stop()
         node.stop()
         peer.close()
-    import json
     summary = json.loads(bridge.summary_path.read_text())
     assert summary["timeouts"] == 0 and summary["commands_missing"] == 0, summary
     assert "switched to model run@45 (was run@40)" in node.output()
+
+
+def test_a_campaign_prefilled_with_lane_keeper_bags_pretrains_then_learns_behaviour(fixture_run, tmp_path):
+    """The design's "replay recorded bags to train": recorded lane-keeper bags make round 0, the world model
+    pretrains on them before behaviour learning starts, and they stay in replay for the next round."""
+    bags, _ = fixture_run
+    out = tmp_path / "prefilled"
+    args = [NODE_BIN, "campaign", "--out", out, "--rounds", "2", "--prefill", bags / "bags", "--pretrain-updates", "15",
+            "--collect-steps", "100", "--train-updates", "10", "--eval-episodes", "2", "--episode-steps", "50",
+            "--reward", "carla", "--configs", "debug"]
+    proc = subprocess.run([str(a) for a in args], env=next_domain_env(), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "round 0: prefill of 1 recorded bag files" in proc.stderr
+    _, table = rounds_csv(out)
+    assert [r["collector"] for r in table] == ["prefill-bags", "learned"]
+    assert [r["train_steps"] for r in table] == ["25", "35"], "15 pretraining updates, then 10 a round"
+    assert int(table[0]["env_steps"]) >= 190 and int(table[1]["env_steps"]) >= int(table[0]["env_steps"]) + 90
+    assert all(float(r["distance_mean_m"]) > 0 and float(r["speed_mean"]) > 0 for r in table)
+    assert sorted(p.name for p in (out / "bags" / "round_000").glob("*.mcap"))[0].startswith("prefill_0000_")
+    rows = [json.loads(line) for line in (out / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert not any("actor_loss" in r for r in rows if r["step"] <= 15), "no behaviour learning while pretraining"
+    assert all("actor_loss" in r for r in rows if r["step"] > 15)
+    config = (out / "run" / "config.yaml").read_text()
+    assert "start_after: 15" in config and "max_steer: 0.1" in config

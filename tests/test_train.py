@@ -97,3 +97,32 @@ def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_pa
     proc = subprocess.run([NODE_BIN, "eval-wm", "--checkpoint", run, "--bags", out / "bags", "--horizon", "100"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1 and "no episode in the bags is 105 steps long" in proc.stderr
+
+
+def test_a_world_model_only_run_resumes_with_behaviour_switched_on(fixture_run, tmp_path):
+    out, _ = fixture_run
+    run = tmp_path / "pretrained"
+    proc = train("--bags", out / "bags", "--configs", "debug", "--set", "behavior.enabled=false",
+                 "--set", "train.steps=10", "--out", run)
+    assert proc.returncode == 0, proc.stderr
+    assert not any("actor_loss" in r for r in metrics(run))
+    proc = train("--bags", out / "bags", "--set", "behavior.enabled=true", "--set", "train.steps=20", "--resume", run)
+    assert proc.returncode == 0, proc.stderr
+    assert "no actor or critic yet: behaviour learning starts from scratch" in proc.stderr
+    assert all("actor_loss" in r for r in metrics(run) if r["step"] > 10)
+    # Resumed once more, the actor and its optimiser now come from the run.
+    proc = train("--bags", out / "bags", "--set", "train.steps=25", "--resume", run)
+    assert proc.returncode == 0 and "from scratch" not in proc.stderr, proc.stderr
+
+
+def test_a_train_ratio_sets_the_update_count_and_bags_of_another_steering_range_are_refused(fixture_run, tmp_path):
+    out, _ = fixture_run
+    # Debug batches are 4 x 16 = 64 replayed steps: a ratio of 2 over about 200 steps is ceil(400 / 64) = 7 updates.
+    run = tmp_path / "ratio"
+    proc = subprocess.run([NODE_BIN, "train", "--bags", out / "bags", "--configs", "debug", "--train-ratio", "2",
+                           "--set", "train.log_every=1", "--out", run], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    steps = json.loads((run / "progress.json").read_text())["env_steps"]
+    assert json.loads((run / "progress.json").read_text())["step"] == -(-2 * steps // 64)
+    proc = train("--bags", out / "bags", "--configs", "debug", "--set", "action.max_steer=0.3", "--out", tmp_path / "x")
+    assert proc.returncode == 1 and "recorded with a steering range of 0.1 rad, the run uses 0.3" in proc.stderr, proc.stderr

@@ -4,4 +4,6 @@ train: {batch: 8, length: 32, lr: 3.0e-4, steps: 5000, log_every: 10, checkpoint
 # A CPU budget is hundreds to thousands of updates, not DreamerV3's 10^5-10^6: the actor and critic take larger
 # steps (3e-4, ten times DreamerV3's), and the actor starts with a smaller spread (0.3 of the action range) so the
 # cars it collects with stay on the road long enough to show the world model what driving looks like.
-behavior: {actor_lr: 3.0e-4, critic_lr: 3.0e-4, init_std: 0.3}
+# Behaviour cloning of demonstration bags in replay (weight 1) bootstraps the actor from recorded driving: a few
+# hundred imagined-return updates cannot find lane keeping from pixels alone.
+behavior: {actor_lr: 3.0e-4, critic_lr: 3.0e-4, init_std: 0.3, bc_weight: 1.0}

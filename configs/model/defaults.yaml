@@ -58,6 +58,9 @@ behavior:
   start_after: 0
   # reinforce (DreamerV3 2024) or dynamics (backpropagation through the imagined dynamics, DreamerV3 2023).
   actor_grad: reinforce
+  # Behaviour cloning of demonstration steps in replay (bags recorded by the lane keeper or the expert), added to
+  # the actor loss with this weight. 0 is DreamerV3's actor alone.
+  bc_weight: 0.0
   # The actor's initial std; DreamerV3's 0.9 sigmoid(s + 2) + 0.1 at s = 0.
   init_std: 0.8927
   horizon: 15

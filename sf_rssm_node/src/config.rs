@@ -114,6 +114,9 @@ pub struct BehaviorConfig {
     pub start_after: u64,
     #[serde(default = "BehaviorConfig::reinforce")]
     pub actor_grad: ActorGradient,
+    /// Weight of behaviour cloning on demonstration steps in replay (0: DreamerV3's actor alone).
+    #[serde(default)]
+    pub bc_weight: f64,
     /// The actor's standard deviation before training, in (0.1, 1).
     #[serde(default = "BehaviorConfig::dreamer_init_std")]
     pub init_std: f64,

@@ -47,6 +47,9 @@ pub struct Steps {
     pub is_first: Vec<bool>,
     pub is_last: Vec<bool>,
     pub is_terminal: Vec<bool>,
+    /// Recorded by a demonstrator (the lane keeper or the expert, per the bag's `policy` metadata): the
+    /// actions behaviour cloning may learn from.
+    pub is_demo: Vec<bool>,
 }
 
 impl Steps {
@@ -58,6 +61,7 @@ impl Steps {
             is_first: Vec::with_capacity(steps),
             is_last: Vec::with_capacity(steps),
             is_terminal: Vec::with_capacity(steps),
+            is_demo: Vec::with_capacity(steps),
         }
     }
 
@@ -68,7 +72,8 @@ impl Steps {
         self.rewards.extend_from_slice(&other.rewards[range.clone()]);
         self.is_first.extend_from_slice(&other.is_first[range.clone()]);
         self.is_last.extend_from_slice(&other.is_last[range.clone()]);
-        self.is_terminal.extend_from_slice(&other.is_terminal[range]);
+        self.is_terminal.extend_from_slice(&other.is_terminal[range.clone()]);
+        self.is_demo.extend_from_slice(&other.is_demo[range]);
     }
 }
 
@@ -84,7 +89,12 @@ pub struct Dataset {
     pub max_steer: Vec<(PathBuf, Option<f64>)>,
     /// Set at a file boundary: the next step starts a new episode.
     boundary: bool,
+    /// Whether the file being loaded was recorded by a demonstrator.
+    loading_demo: bool,
 }
+
+/// The recording policies whose actions are demonstrations of driving.
+pub const DEMONSTRATORS: &[&str] = &["scripted", "expert"];
 
 /// Camera messages in the summaries of the complete files among `files` (cut-off files count zero).
 fn camera_messages(files: &[PathBuf], camera_topic: &str) -> usize {
@@ -174,8 +184,10 @@ impl Dataset {
         let mut reserved = false;
         for file in &files {
             let bag = Bag::open(file)?;
-            let max_steer = bag.recording_metadata().get(super::MAX_STEER_KEY).and_then(|v| v.parse::<f64>().ok());
+            let recording = bag.recording_metadata();
+            let max_steer = recording.get(super::MAX_STEER_KEY).and_then(|v| v.parse::<f64>().ok());
             dataset.max_steer.push((file.clone(), max_steer));
+            dataset.loading_demo = recording.get("policy").is_some_and(|p| DEMONSTRATORS.contains(&p.as_str()));
             if !reserved {
                 // Reserve the images once from the summaries' camera counts: growing by doubling would
                 // briefly hold up to three times the pixels.
@@ -276,6 +288,7 @@ impl Dataset {
             steps.is_first.push(new_episode);
             steps.is_last.push(status.terminated || status.truncated);
             steps.is_terminal.push(status.terminated);
+            steps.is_demo.push(self.loading_demo);
             self.info.push(StepInfo {
                 stamp_ns: step.stamp_ns,
                 episode: status.episode,

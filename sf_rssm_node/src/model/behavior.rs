@@ -219,6 +219,16 @@ impl Behavior {
         BehaviorLosses { actor, critic, terms }
     }
 
+    /// Behaviour cloning on recorded demonstrations: the negative log-density of each demonstrated action
+    /// under the actor at the posterior features of the step it was taken at (step t pairs o_t with a_t),
+    /// averaged over the demonstration steps (`is_demo` `[n]`; 0 when there are none). The features are
+    /// detached: cloning shapes the actor, never the world model.
+    pub fn cloning_loss(&self, features: &Tensor, actions: &Tensor, is_demo: &Tensor) -> Tensor {
+        let (log_prob, _) = self.actor.log_prob_entropy(&features.detach(), actions);
+        let demo = is_demo.to_kind(Kind::Float);
+        -(log_prob * &demo).sum(Kind::Float) / demo.sum(Kind::Float).clamp_min(1.0)
+    }
+
     /// Moves the slow critic `rate` of the way toward the critic (an EMA of the weights).
     pub fn update_slow_critic(vs: &nn::VarStore, rate: f64) {
         let vars = vs.variables();

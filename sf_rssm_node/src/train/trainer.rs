@@ -17,7 +17,7 @@ use crate::config::Config;
 use crate::data::dataset::{Batch, Dataset};
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
-use crate::model::world_model::{SequenceBatch, WorldModel};
+use crate::model::world_model::{fast_features, SequenceBatch, WorldModel};
 
 /// Actor, critic and slow critic variables: trained by their own optimisers, never by the world model's.
 pub fn is_behavior(name: &str) -> bool {
@@ -37,7 +37,7 @@ pub fn set_world_model_trainable(vs: &VarStore, trainable: bool) {
 /// The curves drawn into `losses.png`.
 pub const PLOTTED: &[&str] = &[
     "loss", "image", "reward", "cont", "dyn_fast", "rep_fast", "dyn_slow", "cross", "slow_image", "h_fast_norm", "grad_norm",
-    "updates_per_s", "actor_loss", "critic_loss", "imagined_return", "curiosity", "return_scale", "actor_entropy",
+    "updates_per_s", "actor_loss", "critic_loss", "imagined_return", "curiosity", "return_scale", "actor_entropy", "cloning_loss",
 ];
 
 #[derive(Debug, Clone)]
@@ -179,7 +179,14 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
             let env_steps = dataset.len() as f64;
             set_world_model_trainable(&vs, false);
-            let bl = behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
+            let mut bl = behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
+            if b.bc_weight > 0.0 {
+                let demo = Tensor::from_slice(&batch.steps.is_demo).to_device(options.device);
+                let features = fast_features(&losses.observed).flatten(0, 1);
+                let cloning = behavior.cloning_loss(&features, &tensors.actions.flatten(0, 1), &demo);
+                bl.terms.push(("cloning_loss", cloning.double_value(&[])));
+                bl.actor = bl.actor + cloning * b.bc_weight;
+            }
             actor_adam.step(&bl.actor);
             critic_adam.step(&bl.critic);
             set_world_model_trainable(&vs, true);
