@@ -3,7 +3,7 @@
 action:
   # The steering angle [rad] of a normalised steer of 1: the same for every policy, so bags stay comparable.
   # 0.1 rad on highways (lane keeping needs about 0.01 rad, and the actor's std floor is 0.1 of the range);
-  # urban corners need more: the `urban` preset sets 0.6.
+  # urban corners need more: the `wide_steer` preset (urban grid, racetrack) sets 0.6.
   max_steer: 0.1
 model:
   image_size: 64

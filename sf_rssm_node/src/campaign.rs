@@ -52,7 +52,7 @@ pub struct CampaignOptions {
     /// The policy that collects round 0 when no --prefill is given.
     #[arg(long, value_enum, default_value = "random")]
     pub prefill_policy: PolicyKind,
-    /// With --prefill-policy scripted: the largest per-episode action noise (see drive --action-noise).
+    /// The largest per-episode action noise of round 0's collection (see drive --action-noise).
     #[arg(long, default_value_t = 0.0)]
     pub prefill_noise: f64,
     /// World-model-only updates on the prefill before behaviour learning starts (behavior.start_after).

@@ -22,7 +22,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("no_curiosity", include_str!("../../configs/model/no_curiosity.yaml")),
     ("single_scale", include_str!("../../configs/model/single_scale.yaml")),
     ("fast_fast", include_str!("../../configs/model/fast_fast.yaml")),
-    ("urban", include_str!("../../configs/model/urban.yaml")),
+    ("wide_steer", include_str!("../../configs/model/wide_steer.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

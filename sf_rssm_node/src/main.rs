@@ -72,8 +72,8 @@ enum Command {
         /// The steering angle [rad] of a normalised steer of 1 (recorded in bags; a checkpoint uses its run's).
         #[arg(long, default_value_t = DEFAULT_MAX_STEER)]
         max_steer: f64,
-        /// With --policy scripted: each episode draws a noise level in [0, SIGMA] and a target speed, and adds
-        /// Gaussian noise of that level to every action (training data with corrections in it).
+        /// Record training data: each episode draws a noise level in [0, SIGMA] (and the lane keeper a target
+        /// speed), and every action gets Gaussian noise of that level (the executed action is recorded).
         #[arg(long, value_name = "SIGMA", default_value_t = 0.0)]
         action_noise: f64,
     },

@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from . import messages
 from .backends import SpawnError
 from .conditions import Condition
-from .rewards import rewarder
+from .rewards import CarlaReward, rewarder
 from .vehicle import command_to_controls
 
 # Reliable, so a lockstep step is never lost on loopback; volatile, so a late node never sees stale ticks.
@@ -32,6 +32,9 @@ CONTRACT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability
                           durability=DurabilityPolicy.VOLATILE)
 # After discovery reports a match on our side, give the peer's side as long to match us.
 MATCH_SETTLE_S = 0.5
+# Every episode is also scored with the CARLA-style reward at its default weights, whatever the bridge's reward,
+# so one run can be compared under both.
+CARLA_DEFAULTS = CarlaReward()
 
 
 @dataclass
@@ -42,6 +45,27 @@ class EpisodeRecord:
     episode_return: float = 0.0
     terminated: bool = False
     truncated: bool = False
+    # Over the episode's steps: metres driven along the lane, the mean speed [m/s] and the CARLA-style return.
+    distance_m: float = 0.0
+    mean_speed: float = 0.0
+    carla_return: float = 0.0
+    # How it ended: in a collision, or off the road (terminated without one).
+    crashed: bool = False
+    offroad: bool = False
+
+    def add_step(self, state, steer):
+        """Counts one applied step; `state` is the tick it led to, `steer` the applied steering in [-1, 1]."""
+        self.length += 1
+        self.episode_return += state.reward
+        self.distance_m += state.progress
+        self.mean_speed += (state.speed - self.mean_speed) / self.length
+        self.carla_return += CARLA_DEFAULTS(state.progress, state.collision_impulse, steer)
+
+    def end(self, state):
+        """Records how the episode's last tick ended it."""
+        self.terminated, self.truncated = state.terminated, state.truncated
+        self.crashed = state.collision_impulse > 0
+        self.offroad = state.terminated and not self.crashed
 
 
 @dataclass
@@ -183,7 +207,7 @@ class Bridge(Node):
                     f"no command for tick {stats.ticks - 1} within {cfg.command_timeout_s} s: braking "
                     f"({stats.timeouts} timeouts so far)", throttle_duration_sec=5.0)
             if state.terminated or state.truncated:
-                record.terminated, record.truncated = state.terminated, state.truncated
+                record.end(state)
                 stats.episodes.append(record)
                 self.get_logger().info(
                     f"episode {episode} ended after {record.length} steps "
@@ -213,8 +237,7 @@ class Bridge(Node):
                 state = self.reward(backend.step(accel, steer), steer)
                 stats.sim_s += time.monotonic() - t0
                 step += 1
-                record.length = step
-                record.episode_return += state.reward
+                record.add_step(state, steer / backend.limits.max_steer)
             t0 = time.monotonic()
             frame = self._camera(record.seed, step)
             stats.render_s += time.monotonic() - t0

@@ -11,6 +11,8 @@ from .frames import yaw_to_quaternion
 GROUND_TRUTH_VARIANCE = 1e-6
 STATUS_KEYS = ("episode", "step", "reward", "terminated", "truncated", "collision_impulse", "lane_offset",
                "heading_error", "progress", "speed_limit", "backend", "condition", "dt")
+# Appended after the required keys only when the backend has them (the highway-env expert's next action).
+OPTIONAL_STATUS_KEYS = ("expert_accel", "expert_steer")
 
 
 def stamp_of(tick, dt):
@@ -58,8 +60,10 @@ def status_msg(state, stamp, episode, step, backend, condition, dt):
         "speed_limit": repr(state.speed_limit),
         "backend": backend, "condition": condition, "dt": repr(dt),
     }
+    values.update((k, repr(getattr(state, k))) for k in OPTIONAL_STATUS_KEYS if getattr(state, k) is not None)
     status = DiagnosticStatus(level=DiagnosticStatus.OK, name="sim", message="running", hardware_id=backend,
-                              values=[KeyValue(key=k, value=values[k]) for k in STATUS_KEYS])
+                              values=[KeyValue(key=k, value=values[k]) for k in STATUS_KEYS + OPTIONAL_STATUS_KEYS
+                                      if k in values])
     msg = DiagnosticArray(status=[status])
     msg.header.stamp = stamp
     return msg

@@ -72,13 +72,13 @@ impl Policy for Expert {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::observation::tests::{status_array, GOOD_STATUS};
     use crate::observation::{validate_status, CameraFrame, EgoOdometry};
     use msgs::builtin_interfaces::Time;
 
-    fn step(extra: &[(&str, &str)], speed: f64) -> Step {
+    pub fn step(extra: &[(&str, &str)], speed: f64) -> Step {
         let pairs: Vec<(&str, &str)> = GOOD_STATUS.iter().chain(extra).copied().collect();
         Step {
             stamp: Time::default(),

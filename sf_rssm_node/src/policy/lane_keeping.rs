@@ -1,7 +1,7 @@
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use super::{gaussian, Policy};
+use super::Policy;
 use crate::observation::Step;
 use crate::vehicle::{Action, VehicleLimits};
 
@@ -11,9 +11,8 @@ use crate::vehicle::{Action, VehicleLimits};
 /// time constant `heading_time_constant`; the yaw rate for it becomes a steering angle through the small-angle
 /// bicycle `yaw_rate = v * delta / length`. Longitudinal: proportional on speed.
 ///
-/// As a recorder of training data (`--action-noise SIGMA`), each episode draws a noise level in [0, SIGMA] and a
-/// target speed in [18, 26] m/s, and every action gets Gaussian noise of that level on both axes: the bags then
-/// hold the executed, noisy actions and the corrections that follow them, not one action per situation.
+/// As a recorder of training data (`--action-noise SIGMA`, see [`super::Noisy`]) each episode also draws its
+/// target speed in [18, 26] m/s, so the bags hold more than one speed.
 #[derive(Debug, Clone)]
 pub struct LaneKeeping {
     pub target_speed: f64,
@@ -21,9 +20,8 @@ pub struct LaneKeeping {
     pub offset_gain: f64,
     pub heading_time_constant: f64,
     pub limits: VehicleLimits,
-    /// The largest per-episode noise level (0: the plain, deterministic lane keeper).
-    pub action_noise: f64,
-    episode_noise: f64,
+    /// Draw a target speed per episode (else hold 22 m/s).
+    pub random_speed: bool,
     rng: StdRng,
 }
 
@@ -31,15 +29,14 @@ pub struct LaneKeeping {
 const CRUISE_SPEED: f64 = 22.0;
 
 impl LaneKeeping {
-    pub fn new(limits: VehicleLimits, action_noise: f64, seed: u64) -> Self {
+    pub fn new(limits: VehicleLimits, random_speed: bool, seed: u64) -> Self {
         LaneKeeping {
             target_speed: CRUISE_SPEED,
             speed_gain: 0.2,
             offset_gain: 1.0,
             heading_time_constant: 0.6,
             limits,
-            action_noise,
-            episode_noise: 0.0,
+            random_speed,
             rng: StdRng::seed_from_u64(seed),
         }
     }
@@ -47,7 +44,7 @@ impl LaneKeeping {
 
 impl Default for LaneKeeping {
     fn default() -> Self {
-        Self::new(VehicleLimits::default(), 0.0, 0)
+        Self::new(VehicleLimits::default(), false, 0)
     }
 }
 
@@ -57,8 +54,7 @@ impl Policy for LaneKeeping {
     }
 
     fn reset(&mut self) {
-        if self.action_noise > 0.0 {
-            self.episode_noise = self.rng.random_range(0.0..=self.action_noise);
+        if self.random_speed {
             self.target_speed = self.rng.random_range(18.0..=26.0);
         }
     }
@@ -69,12 +65,7 @@ impl Policy for LaneKeeping {
         let yaw_rate = (wanted_heading_error - step.status.heading_error) / self.heading_time_constant;
         let steering_angle = yaw_rate * self.limits.length / speed;
         let throttle = self.speed_gain * (self.target_speed - step.odometry.speed);
-        let clean = Action::new((steering_angle / self.limits.max_steer) as f32, throttle as f32);
-        if self.episode_noise == 0.0 {
-            return clean;
-        }
-        let noise = self.episode_noise as f32;
-        Action::new(clean.steer + noise * gaussian(&mut self.rng), clean.throttle_brake + noise * gaussian(&mut self.rng))
+        Action::new((steering_angle / self.limits.max_steer) as f32, throttle as f32)
     }
 }
 
@@ -112,32 +103,21 @@ mod tests {
     }
 
     #[test]
-    fn noisy_lane_keeper_varies_per_episode_and_stays_in_range() {
-        let mut noisy = LaneKeeping::new(VehicleLimits::default(), 0.5, 7);
-        let centred = step(0.0, 0.0, 22.0);
-        let mut levels = Vec::new();
-        for _ in 0..20 {
-            noisy.reset();
-            let actions: Vec<Action> = (0..200).map(|_| noisy.act(&centred)).collect();
-            let mean = actions.iter().map(|a| a.steer as f64).sum::<f64>() / 200.0;
-            let spread = (actions.iter().map(|a| (a.steer as f64 - mean).powi(2)).sum::<f64>() / 200.0).sqrt();
-            assert!(spread <= 0.5 * 1.25 && actions.iter().all(|a| a.steer.abs() <= 1.0), "{spread}");
-            levels.push(spread);
-            assert!((18.0..=26.0).contains(&noisy.target_speed));
-        }
-        let (lo, hi) = levels.iter().fold((f64::MAX, 0.0f64), |(lo, hi), &v| (lo.min(v), hi.max(v)));
-        assert!(lo < 0.15 && hi > 0.35, "per-episode levels span [0, 0.5]: {lo} .. {hi}");
-        // Without noise it is the deterministic lane keeper.
+    fn a_recording_lane_keeper_draws_its_speed_per_episode() {
+        let mut keeper = LaneKeeping::new(VehicleLimits::default(), true, 7);
+        let speeds: Vec<f64> = (0..20).map(|_| { keeper.reset(); keeper.target_speed }).collect();
+        assert!(speeds.iter().all(|v| (18.0..=26.0).contains(v)));
+        assert!(speeds.iter().cloned().fold(0.0, f64::max) - speeds.iter().cloned().fold(99.0, f64::min) > 4.0, "{speeds:?}");
         let mut plain = LaneKeeping::default();
         plain.reset();
-        assert_eq!(plain.act(&centred), Action::new(0.0, 0.0));
+        assert_eq!(plain.target_speed, 22.0);
     }
 
     #[test]
     fn steering_is_normalised_by_the_runs_range() {
         // The same physical correction is ten times the normalised steer at a tenth of the range.
-        let wide = LaneKeeping::new(VehicleLimits::with_max_steer(0.5), 0.0, 0).act(&step(0.3, 0.0, 22.0));
-        let narrow = LaneKeeping::new(VehicleLimits::with_max_steer(0.05), 0.0, 0).act(&step(0.3, 0.0, 22.0));
+        let wide = LaneKeeping::new(VehicleLimits::with_max_steer(0.5), false, 0).act(&step(0.3, 0.0, 22.0));
+        let narrow = LaneKeeping::new(VehicleLimits::with_max_steer(0.05), false, 0).act(&step(0.3, 0.0, 22.0));
         assert!((narrow.steer - 10.0 * wide.steer).abs() < 1e-5, "{wide:?} {narrow:?}");
     }
 

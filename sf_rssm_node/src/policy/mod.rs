@@ -12,7 +12,8 @@ pub use lane_keeping::LaneKeeping;
 pub use learned::LearnedPolicy;
 pub use random::RandomPolicy;
 
-use rand::Rng;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 
 use crate::observation::{CameraFrame, Step};
 use crate::vehicle::{Action, VehicleLimits};
@@ -63,20 +64,83 @@ pub enum PolicyKind {
 /// The speed the `cruise` baseline holds [m/s].
 pub const CRUISE_BASELINE_SPEED: f64 = 15.0;
 
-/// A policy of `kind`; `action_noise` is the lane keeper's largest per-episode noise level (0: none).
+/// A policy of `kind`; with `action_noise` > 0 it records training data: its actions get [`Noisy`]'s noise,
+/// and the lane keeper draws its speed per episode.
 pub fn make_policy(kind: PolicyKind, seed: u64, limits: VehicleLimits, action_noise: f64) -> Box<dyn Policy> {
-    match kind {
+    let recording = action_noise > 0.0;
+    let policy: Box<dyn Policy> = match kind {
         PolicyKind::Random => Box::new(RandomPolicy::new(seed)),
-        PolicyKind::Scripted => Box::new(LaneKeeping::new(limits, action_noise, seed)),
+        PolicyKind::Scripted => Box::new(LaneKeeping::new(limits, recording, seed)),
         PolicyKind::Zero => Box::new(ZeroAction),
         PolicyKind::Cruise => Box::new(Cruise { speed: CRUISE_BASELINE_SPEED }),
         PolicyKind::Expert => Box::new(Expert::new(limits)),
+    };
+    if recording {
+        Box::new(Noisy::new(policy, action_noise, seed))
+    } else {
+        policy
     }
 }
 
-/// A standard normal draw (Box-Muller), for action noise.
-pub(crate) fn gaussian(rng: &mut impl Rng) -> f32 {
-    let u: f64 = rng.random_range(f64::EPSILON..1.0);
-    let v: f64 = rng.random_range(0.0..1.0);
-    ((-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()) as f32
+/// A demonstrator with exploration noise, for recording training data (`drive --action-noise SIGMA`): each
+/// episode draws a noise level in [0, SIGMA], and every action gets Gaussian noise of that level on both axes.
+/// The node publishes and records the noisy action it executed, so the bags hold the mistakes and the
+/// corrections that follow them, not one action per situation. It keeps the inner policy's name, so the bags
+/// still say who demonstrated.
+pub struct Noisy {
+    inner: Box<dyn Policy>,
+    max_level: f64,
+    level: f32,
+    rng: StdRng,
+}
+
+impl Noisy {
+    pub fn new(inner: Box<dyn Policy>, max_level: f64, seed: u64) -> Self {
+        Noisy { inner, max_level, level: 0.0, rng: StdRng::seed_from_u64(seed ^ 0x6e6f_6973) }
+    }
+
+    fn gaussian(&mut self) -> f32 {
+        // Box-Muller.
+        let u: f64 = self.rng.random_range(f64::EPSILON..1.0);
+        let v: f64 = self.rng.random_range(0.0..1.0);
+        ((-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()) as f32
+    }
+}
+
+impl Policy for Noisy {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn reset(&mut self) {
+        self.level = self.rng.random_range(0.0..=self.max_level) as f32;
+        self.inner.reset();
+    }
+
+    fn act(&mut self, step: &Step) -> Action {
+        let clean = self.inner.act(step);
+        let (steer, throttle) = (self.gaussian(), self.gaussian());
+        Action::new(clean.steer + self.level * steer, clean.throttle_brake + self.level * throttle)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noise_levels_vary_per_episode_and_actions_stay_in_range() {
+        let mut noisy = Noisy::new(Box::new(ZeroAction), 0.5, 7);
+        let step = crate::policy::baselines::tests::step(&[], 20.0);
+        let mut spreads = Vec::new();
+        for _ in 0..20 {
+            noisy.reset();
+            let steer: Vec<f64> = (0..400).map(|_| noisy.act(&step).steer as f64).collect();
+            assert!(steer.iter().all(|s| s.abs() <= 1.0));
+            spreads.push((steer.iter().map(|s| s * s).sum::<f64>() / 400.0).sqrt());
+        }
+        let (lo, hi) = spreads.iter().fold((f64::MAX, 0.0f64), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+        assert!(lo < 0.15 && hi > 0.35 && hi < 0.6, "per-episode levels span [0, 0.5]: {lo} .. {hi}");
+        assert_eq!(noisy.name(), "zero", "the bags name the demonstrator");
+    }
 }

@@ -27,6 +27,10 @@ class EgoState:
     progress: float
     # The current lane's speed limit [m/s].
     speed_limit: float
+    # A privileged expert's decision for the next tick from the true state (highway-env only; None elsewhere):
+    # acceleration [m/s^2] and steering angle [rad, +left], within the vehicle's limits.
+    expert_accel: float | None = None
+    expert_steer: float | None = None
 
 
 class SpawnError(RuntimeError):

@@ -1,7 +1,9 @@
-"""highway-env backend: a continuous-action ego on highway-v0 / highway-fast-v0 / merge-v0, top-down camera."""
+"""highway-env backend: a continuous-action ego on highway-v0 / highway-fast-v0 / merge-v0 / racetrack-v0, top-down
+camera, and a privileged IDM/MOBIL expert that proposes each next action from the true state."""
 import math
 import os
 import tempfile
+import warnings
 
 import numpy as np
 
@@ -15,7 +17,7 @@ os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="sim_bridge_xdg
 
 import gymnasium as gym  # noqa: E402
 import highway_env  # noqa: E402,F401  (registers the environments)
-
+from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
 
 
 class HighwayBackend:
@@ -27,8 +29,9 @@ class HighwayBackend:
         self.dt = 1.0 / config.policy_hz
         sim_hz = 15 if config.scenario == "highway-v0" else 5
         sim_hz = max(sim_hz, int(math.ceil(config.policy_hz)))
-        self.env = gym.make(config.scenario, render_mode="rgb_array", config={
-            "action": {"type": "ContinuousAction",
+        env_config = {
+            # Both controls everywhere: the racetrack's own action steers only, at a fixed speed.
+            "action": {"type": "ContinuousAction", "longitudinal": True, "lateral": True,
                        "acceleration_range": (-self.limits.max_accel, self.limits.max_accel),
                        "steering_range": (-self.limits.max_steer, self.limits.max_steer)},
             "observation": {"type": "Kinematics"},
@@ -43,12 +46,21 @@ class HighwayBackend:
             "screen_height": config.image_height,
             "scaling": config.pixels_per_metre,
             "offroad_terminal": True,
-        })
+        }
+        if config.scenario == "racetrack-v0":
+            # Connected lanes are what racetrack-v1 adds (hence its deprecation warning is muted): without them
+            # IDM drivers, the expert too, miss a car just across one of the short segments' ends and run into it.
+            env_config.update({"other_vehicles": config.vehicles, "controlled_vehicles": 1,
+                               "terminate_off_road": True, "neighbour_vehicles_connected_lanes": True})
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", ".*racetrack-v0 is out of date", DeprecationWarning)
+            self.env = gym.make(config.scenario, render_mode="rgb_array", config=env_config)
         self.action_repeat = max(1, round(sim_hz / config.policy_hz))
 
     def reset(self, seed):
         self.env.reset(seed=seed)
         self._last_heading = self._vehicle.heading
+        self._expert = self._make_expert()
         return self._state(reward=0.0, terminated=False, truncated=False, last_position=None)
 
     def step(self, accel, steer):
@@ -56,6 +68,8 @@ class HighwayBackend:
         action = np.array([accel / self.limits.max_accel, -steer / self.limits.max_steer], dtype=np.float32)
         last_position = np.array(self._vehicle.position, dtype=float)
         _, reward, terminated, truncated, _ = self.env.step(np.clip(action, -1.0, 1.0))
+        # The shadow is never stepped, so its MOBIL decision timer is advanced here.
+        self._expert.timer += self.dt
         return self._state(float(reward), bool(terminated), bool(truncated), last_position)
 
     def camera(self):
@@ -70,6 +84,36 @@ class HighwayBackend:
     def _vehicle(self):
         return self.env.unwrapped.vehicle
 
+    def _make_expert(self):
+        """The episode's shadow of the ego: an IDM/MOBIL driver that is synced to the ego and asked to act, never
+        stepped, so its lane-change plan lives on between ticks. IDMVehicle.create_from reads a ControlledVehicle's
+        target lane and speed, which the ego (a plain kinematic Vehicle) lacks, so it is built from the same fields;
+        it wants to drive at the speed limit (IDM caps its wish at the current lane's)."""
+        ego = self._vehicle
+        return IDMVehicle(ego.road, np.array(ego.position, dtype=float), heading=ego.heading, speed=ego.speed,
+                          target_lane_index=ego.lane_index, target_speed=ego.lane.speed_limit)
+
+    def _expert_action(self):
+        """The shadow's decision in the ego's current state: (accel [m/s^2], steer [rad, +left]), within limits."""
+        ego, expert = self._vehicle, self._expert
+        expert.position = np.array(ego.position, dtype=float)
+        expert.heading, expert.speed = ego.heading, ego.speed
+        expert.lane_index, expert.lane = ego.lane_index, ego.lane
+        # Standing in for the ego among the vehicles, or its car-following would brake for the ego itself.
+        vehicles = ego.road.vehicles
+        i = vehicles.index(ego)
+        vehicles[i] = expert
+        try:
+            expert.act()
+        finally:
+            vehicles[i] = ego
+        # highway-env's IDM brakes on through zero into reverse; the node's command (a speed setpoint, never below
+        # 0) cannot ask for that, so the expert stops instead.
+        min_accel = min(self.limits.max_accel, max(-self.limits.max_accel, -ego.speed / self.dt))
+        accel = np.clip(expert.action["acceleration"], min_accel, self.limits.max_accel)
+        steer = np.clip(-expert.action["steering"], -self.limits.max_steer, self.limits.max_steer)
+        return float(accel), float(steer)
+
     def _state(self, reward, terminated, truncated, last_position):
         v = self._vehicle
         lane = self.env.unwrapped.road.network.get_lane(v.lane_index)
@@ -83,6 +127,7 @@ class HighwayBackend:
         yaw_rate = -wrap_angle(v.heading - self._last_heading) / self.dt
         self._last_heading = v.heading
         x, y = position_to_ros(*v.position)
+        expert_accel, expert_steer = self._expert_action()
         return EgoState(
             x=x, y=y, yaw=angle_to_ros(v.heading), speed=float(v.speed),
             vx=float(v.speed * math.cos(beta)), vy=float(-v.speed * math.sin(beta)), yaw_rate=float(yaw_rate),
@@ -90,7 +135,7 @@ class HighwayBackend:
             # No contact impulse in highway-env: a crash counts as stopping the ego from its speed [N s].
             collision_impulse=EGO_MASS_KG * abs(float(v.speed)) if (terminated and v.crashed) else 0.0,
             lane_offset=-float(lateral), heading_error=angle_to_ros(v.heading - lane_heading), progress=progress,
-            speed_limit=float(lane.speed_limit),
+            speed_limit=float(lane.speed_limit), expert_accel=expert_accel, expert_steer=expert_steer,
         )
 
     def close(self):
