@@ -22,6 +22,9 @@ model:
   slow: true
   slow_k: 4
   slow_transition: gru
+  # The ego's speed, lane offset and heading error (odometry and /sim/status) in the embedding beside the camera,
+  # with a head that reconstructs them. Off: the camera alone, as in the paper.
+  measurements: false
 loss:
   # Weights inside each KL pair (DreamerV3 2023: dyn 0.5, rep 0.1; 2024 uses dyn 1.0).
   dyn: 0.5
@@ -36,6 +39,8 @@ loss:
   cont: 1.0
   # Reconstruction from the slow branch's features at its ticks (what gives the slow state content).
   slow_image: 1.0
+  # Reconstruction of the measurements (symlog squared error), with model.measurements.
+  measurements: 1.0
 curiosity:
   # Eq. 15-16, used by behaviour learning: r_i = scale exp(-decay t) ||h_slow - h_fast|| (r_e_max / r_i_max).
   enabled: true

@@ -29,6 +29,7 @@ fn main() {
         rewards: Tensor::rand([b, t], (Kind::Float, Device::Cpu)),
         is_first,
         is_terminal: Tensor::zeros([b, t], (Kind::Bool, Device::Cpu)),
+        measurements: Tensor::randn([b, t, 3], (Kind::Float, Device::Cpu)),
     };
     let mut step = || {
         let losses = model.loss(&batch, &config.loss);

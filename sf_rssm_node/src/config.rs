@@ -79,6 +79,9 @@ pub struct ModelConfig {
     pub slow: bool,
     pub slow_k: i64,
     pub slow_transition: Transition,
+    /// The ego's measurements (speed, lane offset, heading error) in the embedding beside the camera.
+    #[serde(default)]
+    pub measurements: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -95,6 +98,15 @@ pub struct LossConfig {
     pub reward: f64,
     pub cont: f64,
     pub slow_image: f64,
+    /// Reconstruction of the measurements (with `model.measurements`).
+    #[serde(default = "LossConfig::one")]
+    pub measurements: f64,
+}
+
+impl LossConfig {
+    fn one() -> f64 {
+        1.0
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

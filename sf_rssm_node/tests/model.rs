@@ -135,6 +135,7 @@ fn batch() -> SequenceBatch {
         rewards: Tensor::rand([B, T], (Kind::Float, Device::Cpu)),
         is_first,
         is_terminal: Tensor::zeros([B, T], (Kind::Bool, Device::Cpu)),
+        measurements: Tensor::randn([B, T, 3], (Kind::Float, Device::Cpu)),
     }
 }
 
@@ -406,4 +407,18 @@ fn cloning_learns_only_from_demonstration_steps() {
     let (mean, _) = behavior.actor.distribution(&features);
     let steer: Vec<f32> = Vec::try_from(mean.select(1, 0)).unwrap();
     assert!(steer[..4].iter().all(|s| (s - 0.5).abs() < 0.1), "cloned the demonstrations: {steer:?}");
+}
+
+#[test]
+fn measurements_reach_the_posterior_and_are_reconstructed() {
+    let config = debug_config(&[]).with_overrides(&["model.measurements=true".into()]).unwrap();
+    let (_vs, wm) = model(&config);
+    let b = batch();
+    let moved = SequenceBatch { measurements: &b.measurements + 3.0, ..batch() };
+    let (one, two) = tch::no_grad(|| (wm.observe_batch(&b, false), wm.observe_batch(&moved, false)));
+    let differ = (&one.fast_posterior - &two.fast_posterior).abs().max().double_value(&[]);
+    assert!(differ > 1e-3, "the posterior sees the measurements");
+    let losses = wm.loss(&b, &config.loss);
+    let term = losses.terms.iter().find(|(n, _)| *n == "measurements").expect("a measurement loss").1.double_value(&[]);
+    assert!(term > 0.0 && term.is_finite());
 }

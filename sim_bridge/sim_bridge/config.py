@@ -4,7 +4,8 @@ from dataclasses import dataclass, field, fields
 
 from .conditions import CONDITIONS
 
-HIGHWAY_SCENARIOS = ("highway-v0", "highway-fast-v0", "merge-v0", "racetrack-v0")
+# The first of each backend is its default.
+HIGHWAY_SCENARIOS = ("highway-fast-v0", "highway-v0", "merge-v0", "racetrack-v0")
 # The SUMO networks (sumo_networks.NETWORKS, not imported here so that validating never loads libsumo).
 SUMO_SCENARIOS = ("highway-ramp", "urban-grid")
 SCENARIOS = {"highway": HIGHWAY_SCENARIOS, "sumo": SUMO_SCENARIOS}

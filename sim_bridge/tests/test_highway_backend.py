@@ -80,7 +80,7 @@ def test_cli_reports_bad_configuration_in_one_line_and_exit_2():
     assert proc.returncode == 2
     assert proc.stderr.strip() == "sim-bridge: error: --image-size '64by64' must look like 64x64"
     proc = subprocess.run([str(BRIDGE_BIN), "--scenario", "nope"], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "available: highway-v0, highway-fast-v0, merge-v0" in proc.stderr
+    assert proc.returncode == 2 and "available: highway-fast-v0, highway-v0, merge-v0" in proc.stderr
 
 
 def test_lockstep_without_a_node_fails_clearly(tmp_path):

@@ -47,6 +47,8 @@ pub struct Steps {
     pub is_first: Vec<bool>,
     pub is_last: Vec<bool>,
     pub is_terminal: Vec<bool>,
+    /// Speed [m/s], lane offset [m], heading error [rad]: the world model's measurements.
+    pub measurements: Vec<[f32; 3]>,
     /// Recorded by a demonstrator (the lane keeper or the expert, per the bag's `policy` metadata): the
     /// actions behaviour cloning may learn from.
     pub is_demo: Vec<bool>,
@@ -62,6 +64,7 @@ impl Steps {
             is_last: Vec::with_capacity(steps),
             is_terminal: Vec::with_capacity(steps),
             is_demo: Vec::with_capacity(steps),
+            measurements: Vec::with_capacity(steps),
         }
     }
 
@@ -73,7 +76,8 @@ impl Steps {
         self.is_first.extend_from_slice(&other.is_first[range.clone()]);
         self.is_last.extend_from_slice(&other.is_last[range.clone()]);
         self.is_terminal.extend_from_slice(&other.is_terminal[range.clone()]);
-        self.is_demo.extend_from_slice(&other.is_demo[range]);
+        self.is_demo.extend_from_slice(&other.is_demo[range.clone()]);
+        self.measurements.extend_from_slice(&other.measurements[range]);
     }
 }
 
@@ -289,6 +293,7 @@ impl Dataset {
             steps.is_last.push(status.terminated || status.truncated);
             steps.is_terminal.push(status.terminated);
             steps.is_demo.push(self.loading_demo);
+            steps.measurements.push([step.odometry.speed as f32, status.lane_offset as f32, status.heading_error as f32]);
             self.info.push(StepInfo {
                 stamp_ns: step.stamp_ns,
                 episode: status.episode,

@@ -6,17 +6,28 @@
 //! loss (Eq. 13) is taken at every step against the held slow state, with the stop-gradient on the slow side
 //! (the slow branch gives soft targets): `mean_d (h_fast - sg h_slow)^2 + KL(z_fast || sg z_slow)`; both
 //! branches have the same sizes, so no projection is needed.
+//!
+//! With `model.measurements`, each step's embedding also carries the ego's measurements (speed, lane offset,
+//! heading error: odometry and the lane geometry of `/sim/status`, as a car's lane detection would give), symlog
+//! squashed through a small MLP, and a head reconstructs them (symlog squared error, `loss.measurements`), as
+//! DreamerV3 does for vector observations beside images.
 use tch::nn;
 use tch::{Kind, Tensor};
 
-use super::dists::{bins, categorical_kl, free_bits, twohot_mean, twohot_nll};
+use super::dists::{bins, categorical_kl, free_bits, symlog, twohot_mean, twohot_nll};
 use super::nets::{ConvDecoder, ConvEncoder, Mlp};
 use super::rssm::{Branch, BranchSizes, BranchState, SfRssm, State};
 use crate::config::{LossConfig, ModelConfig};
 
+/// How many measurements a step carries: speed [m/s], lane offset [m, +left], heading error [rad, +ccw].
+pub const MEASUREMENTS: i64 = 3;
+
 pub struct WorldModel {
     pub config: ModelConfig,
     pub encoder: ConvEncoder,
+    /// symlog(measurements) -> embedding part, and features -> symlog(measurements); with `model.measurements`.
+    measurement_encoder: Option<Mlp>,
+    measurement_decoder: Option<Mlp>,
     pub rssm: SfRssm,
     pub decoder: ConvDecoder,
     pub reward: Mlp,
@@ -33,6 +44,23 @@ pub struct SequenceBatch {
     pub rewards: Tensor,
     pub is_first: Tensor,
     pub is_terminal: Tensor,
+    /// `[b, t, MEASUREMENTS]` float.
+    pub measurements: Tensor,
+}
+
+impl SequenceBatch {
+    /// Steps `start..start + length` of every sequence.
+    pub fn narrow(&self, start: i64, length: i64) -> SequenceBatch {
+        let n = |x: &Tensor| x.narrow(1, start, length);
+        SequenceBatch {
+            images: n(&self.images),
+            actions: n(&self.actions),
+            rewards: n(&self.rewards),
+            is_first: n(&self.is_first),
+            is_terminal: n(&self.is_terminal),
+            measurements: n(&self.measurements),
+        }
+    }
 }
 
 /// Per-step states and distributions of an observed sequence, stacked on axis 1.
@@ -89,15 +117,21 @@ impl WorldModel {
             stoch: config.stoch,
             classes: config.classes,
             action_inputs,
-            embed: encoder.output_size,
+            embed: encoder.output_size + if config.measurements { config.hidden } else { 0 },
         };
         let fast = Branch::new(p / "fast", sizes(config.action_dim), config.transition, config.unimix);
         let slow = config
             .slow
             .then(|| Branch::new(p / "slow", sizes(config.slow_k * config.action_dim), config.slow_transition, config.unimix));
         let features = config.deter + config.stoch * config.classes;
+        let measurement_encoder =
+            config.measurements.then(|| Mlp::new(p / "measurement_encoder", MEASUREMENTS, config.hidden, 1, config.hidden, 1.0));
+        let measurement_decoder =
+            config.measurements.then(|| Mlp::new(p / "measurement_decoder", features, config.hidden, config.head_layers, MEASUREMENTS, 1.0));
         WorldModel {
             config: config.clone(),
+            measurement_encoder,
+            measurement_decoder,
             decoder: ConvDecoder::new(p / "decoder", features, config.depth, config.image_size),
             reward: Mlp::new(p / "reward", features, config.hidden, config.head_layers, config.reward_bins, 0.0),
             cont: Mlp::new(p / "cont", features, config.hidden, config.head_layers, 1, 1.0),
@@ -107,10 +141,34 @@ impl WorldModel {
         }
     }
 
-    /// Runs the posterior over a sequence from `start` (or the initial state); step t pairs o_t with a_{t-1}.
+    /// The embedding of observations `[n, h, w, 3]` uint8 (and `[n, MEASUREMENTS]` when the model takes them).
+    pub fn embed(&self, images: &Tensor, measurements: &Tensor) -> Tensor {
+        let pixels = self.encoder.encode(images);
+        match &self.measurement_encoder {
+            Some(mlp) => Tensor::cat(&[pixels, symlog(measurements).apply(mlp)], -1),
+            None => pixels,
+        }
+    }
+
+    /// Runs the posterior over a batch's sequences from the initial state.
+    pub fn observe_batch(&self, batch: &SequenceBatch, sample: bool) -> Observed {
+        let (b, t) = (batch.images.size()[0], batch.images.size()[1]);
+        let embed = self.embed(&batch.images.flatten(0, 1), &batch.measurements.flatten(0, 1)).view([b, t, -1]);
+        self.observe_embedded(&embed, &batch.actions, &batch.is_first, None, sample)
+    }
+
+    /// Runs the posterior over image sequences from `start` (or the initial state), for a model without
+    /// measurements; step t pairs o_t with a_{t-1}.
     pub fn observe(&self, images: &Tensor, actions: &Tensor, is_first: &Tensor, start: Option<State>, sample: bool) -> Observed {
+        assert!(self.measurement_encoder.is_none(), "a model with measurements observes through observe_batch");
         let (b, t) = (images.size()[0], images.size()[1]);
         let embed = self.encoder.encode(&images.flatten(0, 1)).view([b, t, -1]); // [b, t, e]
+        self.observe_embedded(&embed, actions, is_first, start, sample)
+    }
+
+    /// Runs the posterior over embedded sequences `[b, t, e]`.
+    pub fn observe_embedded(&self, embed: &Tensor, actions: &Tensor, is_first: &Tensor, start: Option<State>, sample: bool) -> Observed {
+        let (b, t) = (embed.size()[0], embed.size()[1]);
         let initial = self.rssm.initial(b);
         let mut state = start.unwrap_or_else(|| self.rssm.initial(b));
         let mut collect: Vec<Vec<Tensor>> = (0..12).map(|_| Vec::new()).collect();
@@ -169,7 +227,7 @@ impl WorldModel {
 
     /// Eq. 14: image, reward and continue losses, plus L_fast + L_slow + L_cross in place of DreamerV3's KL.
     pub fn loss(&self, batch: &SequenceBatch, weights: &LossConfig) -> Losses {
-        let obs = self.observe(&batch.images, &batch.actions, &batch.is_first, None, true);
+        let obs = self.observe_batch(batch, true);
         let target = batch.images.to_kind(Kind::Float) / 255.0; // [b, t, h, w, 3]
         let fast_features = Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1).flatten(0, 1); // [b t, feat]
         let image_error = |features: &Tensor| -> Tensor {
@@ -186,6 +244,12 @@ impl WorldModel {
         let fast_kl = weights.dynamics * &dyn_fast + weights.rep * &rep_fast;
         let mut total = weights.image * &image + weights.reward * &reward + weights.cont * &cont + weights.fast * &fast_kl;
         let mut terms = vec![("image", image), ("reward", reward), ("cont", cont), ("dyn_fast", dyn_fast), ("rep_fast", rep_fast)];
+        if let Some(head) = &self.measurement_decoder {
+            let error = (fast_features.apply(head) - symlog(&batch.measurements.flatten(0, 1))).square();
+            let measurements = error.sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float);
+            total = total + weights.measurements * &measurements;
+            terms.push(("measurements", measurements));
+        }
         terms.push(("h_fast_norm", obs.fast_h.norm_scalaropt_dim(2, [-1].as_slice(), false).mean(Kind::Float)));
         if let Some(slow) = &obs.slow {
             let ticks = slow.tick.to_kind(Kind::Float); // [b, t]

@@ -154,7 +154,8 @@ impl Policy for LearnedPolicy {
                 state: initial.shallow_clone(),
                 prev_action: Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
             });
-            let embed = model.encoder.encode(&self.frame_tensor(&step.camera));
+            let measured = [step.odometry.speed as f32, step.status.lane_offset as f32, step.status.heading_error as f32];
+            let embed = model.embed(&self.frame_tensor(&step.camera), &Tensor::from_slice(&measured).view([1, 3]));
             let is_first = Tensor::from_slice(&[first]);
             let (mid, prior, _) = model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;

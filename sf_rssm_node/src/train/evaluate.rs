@@ -66,10 +66,10 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
     let (c, h) = (options.context as i64, options.horizon as i64);
     let report = tch::no_grad(|| -> Result<EvalReport> {
         // KL over the whole window with the posterior.
-        let full = model.observe(&batch.images, &batch.actions, &batch.is_first, None, false);
+        let full = model.observe_batch(&batch, false);
         let kl = categorical_kl(&full.fast_posterior, &full.fast_prior).mean(Kind::Float).double_value(&[]);
         // Open loop: posterior over the context, then the prior with the recorded actions.
-        let context = model.observe(&batch.images.narrow(1, 0, c), &batch.actions.narrow(1, 0, c), &batch.is_first.narrow(1, 0, c), None, false);
+        let context = model.observe_batch(&batch.narrow(0, c), false);
         let mut state = context.last;
         let mut predicted_frames = Vec::new();
         let mut rewards = Vec::new();

@@ -17,7 +17,7 @@ use crate::config::Config;
 use crate::data::dataset::{Batch, Dataset};
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
-use crate::model::world_model::{fast_features, SequenceBatch, WorldModel};
+use crate::model::world_model::{fast_features, SequenceBatch, WorldModel, MEASUREMENTS};
 
 /// Actor, critic and slow critic variables: trained by their own optimisers, never by the world model's.
 pub fn is_behavior(name: &str) -> bool {
@@ -36,7 +36,7 @@ pub fn set_world_model_trainable(vs: &VarStore, trainable: bool) {
 
 /// The curves drawn into `losses.png`.
 pub const PLOTTED: &[&str] = &[
-    "loss", "image", "reward", "cont", "dyn_fast", "rep_fast", "dyn_slow", "cross", "slow_image", "h_fast_norm", "grad_norm",
+    "loss", "image", "measurements", "reward", "cont", "dyn_fast", "rep_fast", "dyn_slow", "cross", "slow_image", "h_fast_norm", "grad_norm",
     "updates_per_s", "actor_loss", "critic_loss", "imagined_return", "curiosity", "return_scale", "actor_entropy", "cloning_loss",
 ];
 
@@ -70,12 +70,14 @@ pub fn to_tensors(batch: &Batch, height: u32, width: u32, device: Device) -> Seq
     let (b, t) = (batch.batch as i64, batch.length as i64);
     let s = &batch.steps;
     let actions: Vec<f32> = s.actions.iter().flatten().copied().collect();
+    let measurements: Vec<f32> = s.measurements.iter().flatten().copied().collect();
     SequenceBatch {
         images: Tensor::from_slice(&s.images).view([b, t, height as i64, width as i64, 3]).to_device(device),
         actions: Tensor::from_slice(&actions).view([b, t, 2]).to_device(device),
         rewards: Tensor::from_slice(&s.rewards).view([b, t]).to_device(device),
         is_first: Tensor::from_slice(&s.is_first).view([b, t]).to_device(device),
         is_terminal: Tensor::from_slice(&s.is_terminal).view([b, t]).to_device(device),
+        measurements: Tensor::from_slice(&measurements).view([b, t, MEASUREMENTS]).to_device(device),
     }
 }
 

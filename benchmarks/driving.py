@@ -1,0 +1,188 @@
+"""The driving benchmark: can the learned driver drive, and better than drivers that do nothing clever?
+
+    .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
+        [--variants full,single_scale] [--seeds 5] [--episodes 10] [--prefill-steps 1000] [--pretrain-updates 200]
+        [--rounds 2] [--collect-steps 1000] [--train-updates 300] [--work runs/bench-driving]
+
+Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
+still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
+per km beside it. Baselines drive the same evaluation seeds as each learned seed's last round: random, zero (keep
+speed, wheels straight), cruise (15 m/s straight), the lane keeper (scripted) and, on highway-env, the privileged
+expert (IDM and MOBIL on the true state). Each learned variant is one `sf-rssm campaign` per seed: round 0 records
+the noisy lane keeper (`--prefill-policy scripted --prefill-noise 0.3`), the world model pretrains on it, then
+behaviour learning and the rounds after collect with the learned actor (`cpu` preset plus the variant).
+
+Means come with a 95% bootstrap interval over the pooled evaluation episodes (seeds x episodes). Every campaign and
+result is kept under --work (results.json), so an interrupted run resumes. One learning-curve PNG per scenario (CARLA
+return against env steps and against wall-clock hours) goes to benchmarks/results/.
+"""
+import argparse
+import csv
+import json
+import random
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from report import write_section  # noqa: E402
+from sim_bridge.launch import NODE_BIN, local_env, run_lockstep  # noqa: E402
+
+EPISODE_STEPS = 150
+BASELINES = ["random", "zero", "cruise", "scripted", "expert"]
+
+
+def scenario_flags(name):
+    """`sumo:highway-ramp` -> bridge flags for SUMO; a plain name is a highway-env scenario."""
+    backend, _, scenario = name.rpartition(":")
+    return ["--backend", backend or "highway", "--scenario", scenario]
+
+
+def eval_seed(seed, rounds):
+    """The first evaluation seed of a campaign's last round (campaign.rs: 1_000_000 + seed + 100 round)."""
+    return 1_000_000 + seed + 100 * (rounds - 1)
+
+
+def campaign_episodes(out, presets, scenario, seed, a, env):
+    args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
+            "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--configs", presets, "--seed", seed,
+            "--prefill-policy", "scripted", "--prefill-noise", "0.3", "--pretrain-updates", a.pretrain_updates,
+            "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario)]
+    proc = subprocess.run([str(x) for x in args], env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"campaign {out} failed:\n{proc.stderr[-3000:]}")
+    summary = json.loads((Path(out) / "logs" / f"round{a.rounds - 1:03}_eval_bridge.json").read_text())
+    return summary["episodes"]
+
+
+def baseline_episodes(work, policy, scenario, seed, a, env):
+    bridge_args = [*scenario_flags(scenario), "--reward", "carla", "--seed", str(eval_seed(seed, a.rounds)),
+                   "--max-episodes", str(a.episodes), "--episode-steps", str(EPISODE_STEPS)]
+    run = run_lockstep(env, work, policy, bridge_args, node_args=["--seed", str(seed)], timeout=1800,
+                       name=f"{scenario.replace(':', '_')}_{policy}{seed}")
+    return run.bridge["episodes"]
+
+
+def bootstrap_ci(values, rounds=2000, seed=0):
+    rng = random.Random(seed)
+    means = sorted(statistics.fmean(rng.choices(values, k=len(values))) for _ in range(rounds))
+    return means[int(0.025 * rounds)], means[int(0.975 * rounds) - 1]
+
+
+def summarise(episodes):
+    returns = [e["carla_return"] for e in episodes]
+    lo, hi = bootstrap_ci(returns)
+    km = sum(e["distance_m"] for e in episodes) / 1000
+    return {
+        "return": statistics.fmean(returns), "ci": (lo, hi),
+        "crash_free": sum(not e["terminated"] for e in episodes) / len(episodes),
+        "speed": statistics.fmean(e["mean_speed"] for e in episodes),
+        "distance": statistics.fmean(e["distance_m"] for e in episodes),
+        "collisions_per_km": sum(e["crashed"] for e in episodes) / km if km > 0 else float("nan"),
+        "offroad": sum(e["offroad"] for e in episodes), "episodes": len(episodes),
+    }
+
+
+def plot_curves(work, scenario, variants, seeds, png):
+    """Mean over seeds of each variant's per-round CARLA return, against env steps and against hours."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (by_steps, by_hours) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for variant in variants:
+        rows = []
+        for seed in range(seeds):
+            path = work / f"{scenario.replace(':', '_')}_{variant}_{seed}" / "rounds.csv"
+            if path.exists():
+                rows.append(list(csv.DictReader(path.open())))
+        if not rows:
+            continue
+        n = min(len(r) for r in rows)
+        mean = lambda key: [statistics.fmean(float(r[i][key]) for r in rows) for i in range(n)]  # noqa: E731
+        by_steps.plot(mean("env_steps"), mean("carla_return_mean"), marker="o", label=variant)
+        by_hours.plot([s / 3600 for s in mean("wall_s")], mean("carla_return_mean"), marker="o", label=variant)
+    by_steps.set(xlabel="env steps in replay", ylabel="greedy CARLA return", title=scenario)
+    by_hours.set(xlabel="wall-clock hours per campaign", title=scenario)
+    by_steps.legend()
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenarios", default="highway-fast-v0,racetrack-v0,sumo:highway-ramp")
+    p.add_argument("--variants", default="full,single_scale")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--pretrain-updates", type=int, default=200)
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--collect-steps", type=int, default=1000)
+    p.add_argument("--train-updates", type=int, default=300)
+    p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-driving")
+    a = p.parse_args()
+    scenarios, variants = a.scenarios.split(","), a.variants.split(",")
+    budget = f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}"
+    work = a.work / budget
+    work.mkdir(parents=True, exist_ok=True)
+    done_file = work / "results.json"
+    done = json.loads(done_file.read_text()) if done_file.exists() else {"hours": {}, "episodes": {}}
+    sections, figures = [], {}
+    for si, scenario in enumerate(scenarios):
+        sumo = scenario.startswith("sumo:")
+        policies = [*variants, *(b for b in BASELINES if not (sumo and b == "expert"))]
+        pooled = {name: [] for name in policies}
+        for seed in range(a.seeds):
+            env = local_env(170 + seed)
+            for name in policies:
+                key = f"{scenario}/{name}/{seed}"
+                if key not in done["episodes"]:
+                    start = time.monotonic()
+                    tag = f"{scenario.replace(':', '_')}_{name}_{seed}"
+                    if name in variants:
+                        episodes = campaign_episodes(work / tag, f"cpu,{name}", scenario, seed, a, env)
+                    else:
+                        episodes = baseline_episodes(work, name, scenario, seed, a, env)
+                    done["episodes"][key] = episodes
+                    done["hours"][key] = (time.monotonic() - start) / 3600
+                    done_file.write_text(json.dumps(done, indent=1))
+                pooled[name].extend(done["episodes"][key])
+                print(scenario, name, seed, f"{statistics.fmean(e['carla_return'] for e in done['episodes'][key]):.1f}",
+                      flush=True)
+        stats = {name: summarise(eps) for name, eps in pooled.items()}
+        png = ROOT / "benchmarks" / "results" / f"driving_{scenario.replace(':', '_')}.png"
+        plot_curves(work, scenario, variants, a.seeds, png)
+        learned_hours = sum(h for k, h in done["hours"].items() if k.startswith(f"{scenario}/{variants[0]}/"))
+        rows = [f"| {n} | {s['return']:.1f} [{s['ci'][0]:.1f}, {s['ci'][1]:.1f}] | {100 * s['crash_free']:.0f}% | "
+                f"{s['speed']:.1f} | {s['distance']:.0f} | {s['collisions_per_km']:.2f} | {s['offroad']} |"
+                for n, s in stats.items()]
+        sections += [f"### {scenario}", "",
+                     f"{a.seeds} seeds x {a.episodes} held-out episodes of {EPISODE_STEPS} ticks; learned campaigns: "
+                     f"{a.collect_steps} noisy lane-keeper steps, {a.pretrain_updates} world-model updates, then "
+                     f"{a.rounds} rounds of {a.train_updates} updates ({a.rounds - 1} more collections of "
+                     f"{a.collect_steps} learned steps), so {a.rounds * a.collect_steps} env steps and "
+                     f"{a.pretrain_updates + a.rounds * a.train_updates} updates per campaign; "
+                     f"{learned_hours:.2f} hours for the {a.seeds} `{variants[0]}` campaigns. "
+                     f"Learning curves: `benchmarks/results/{png.name}`.", "",
+                     "| policy | CARLA return [95% CI] | crash-free | speed m/s | distance m | collisions/km | off road |",
+                     "|---|---|---|---|---|---|---|", *rows, ""]
+        if si == 0:
+            full, single = stats[variants[0]], stats.get("single_scale")
+            figures["return_sf_over_lane_keeper"] = f"{full['return'] / stats['scripted']['return']:.3f}"
+            if "expert" in stats:
+                figures["return_sf_over_expert"] = f"{full['return'] / stats['expert']['return']:.3f}"
+            if single and variants[0] != "single_scale":
+                figures["return_sf_over_single"] = f"{full['return'] / single['return']:.3f}"
+            figures["crash_free_sf"] = f"{full['crash_free']:.3f}"
+    total = sum(done["hours"].values())
+    body = "\n".join([f"Ran {total:.2f} hours in all (resumed runs add up). The figures are from {scenarios[0]}.", "",
+                      *sections])
+    write_section("driving", "python benchmarks/driving.py " + " ".join(sys.argv[1:]), body, figures)
+
+
+if __name__ == "__main__":
+    main()
