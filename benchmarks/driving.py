@@ -1,16 +1,17 @@
 """The driving benchmark: can the learned driver drive, and better than drivers that do nothing clever?
 
     .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
-        [--variants full,single_scale] [--seeds 5] [--episodes 10] [--prefill-steps 1000] [--pretrain-updates 200]
-        [--rounds 2] [--collect-steps 1000] [--train-updates 300] [--work runs/bench-driving]
+        [--variants full,single_scale] [--seeds 5] [--episodes 10] [--pretrain-updates 300]
+        [--rounds 1] [--collect-steps 1500] [--train-updates 300] [--work runs/bench-driving]
 
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
 still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
 per km beside it. Baselines drive the same evaluation seeds as each learned seed's last round: random, zero (keep
 speed, wheels straight), cruise (15 m/s straight), the lane keeper (scripted) and, on highway-env, the privileged
 expert (IDM and MOBIL on the true state). Each learned variant is one `sf-rssm campaign` per seed: round 0 records
-the noisy lane keeper (`--prefill-policy scripted --prefill-noise 0.3`), the world model pretrains on it, then
-behaviour learning and the rounds after collect with the learned actor (`cpu` preset plus the variant).
+the noisy expert (`--prefill-policy expert --prefill-noise 0.2`; on SUMO, which has no expert, the noisy lane
+keeper), the world model pretrains on it, then behaviour learning, and any later rounds collect with the learned
+actor (`cpu` preset plus the variant; curved scenarios add `wide_steer`, and their baselines use its range too).
 
 Means come with a 95% bootstrap interval over the pooled evaluation episodes (seeds x episodes). Every campaign and
 result is kept under --work (results.json), so an interrupted run resumes. One learning-curve PNG per scenario (CARLA
@@ -33,6 +34,9 @@ from sim_bridge.launch import NODE_BIN, local_env, run_lockstep  # noqa: E402
 
 EPISODE_STEPS = 150
 BASELINES = ["random", "zero", "cruise", "scripted", "expert"]
+# Scenarios whose curves need the wide steering range (configs/model/wide_steer.yaml).
+WIDE_STEER = {"racetrack-v0": 0.6, "sumo:urban-grid": 0.6}
+DEFAULT_MAX_STEER = 0.1
 
 
 def scenario_flags(name):
@@ -46,10 +50,12 @@ def eval_seed(seed, rounds):
     return 1_000_000 + seed + 100 * (rounds - 1)
 
 
-def campaign_episodes(out, presets, scenario, seed, a, env):
+def campaign_episodes(out, variant, scenario, seed, a, env):
+    presets = f"cpu,{'wide_steer,' if scenario in WIDE_STEER else ''}{variant}"
+    prefill = ["scripted", "0.3"] if scenario.startswith("sumo:") else ["expert", "0.2"]
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
             "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--configs", presets, "--seed", seed,
-            "--prefill-policy", "scripted", "--prefill-noise", "0.3", "--pretrain-updates", a.pretrain_updates,
+            "--prefill-policy", prefill[0], "--prefill-noise", prefill[1], "--pretrain-updates", a.pretrain_updates,
             "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario)]
     proc = subprocess.run([str(x) for x in args], env=env, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -61,7 +67,8 @@ def campaign_episodes(out, presets, scenario, seed, a, env):
 def baseline_episodes(work, policy, scenario, seed, a, env):
     bridge_args = [*scenario_flags(scenario), "--reward", "carla", "--seed", str(eval_seed(seed, a.rounds)),
                    "--max-episodes", str(a.episodes), "--episode-steps", str(EPISODE_STEPS)]
-    run = run_lockstep(env, work, policy, bridge_args, node_args=["--seed", str(seed)], timeout=1800,
+    max_steer = str(WIDE_STEER.get(scenario, DEFAULT_MAX_STEER))
+    run = run_lockstep(env, work, policy, bridge_args, node_args=["--seed", str(seed), "--max-steer", max_steer], timeout=1800,
                        name=f"{scenario.replace(':', '_')}_{policy}{seed}")
     return run.bridge["episodes"]
 
@@ -119,9 +126,9 @@ def main():
     p.add_argument("--variants", default="full,single_scale")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--pretrain-updates", type=int, default=200)
-    p.add_argument("--rounds", type=int, default=2)
-    p.add_argument("--collect-steps", type=int, default=1000)
+    p.add_argument("--pretrain-updates", type=int, default=300)
+    p.add_argument("--rounds", type=int, default=1)
+    p.add_argument("--collect-steps", type=int, default=1500)
     p.add_argument("--train-updates", type=int, default=300)
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-driving")
     a = p.parse_args()
@@ -144,7 +151,7 @@ def main():
                     start = time.monotonic()
                     tag = f"{scenario.replace(':', '_')}_{name}_{seed}"
                     if name in variants:
-                        episodes = campaign_episodes(work / tag, f"cpu,{name}", scenario, seed, a, env)
+                        episodes = campaign_episodes(work / tag, name, scenario, seed, a, env)
                     else:
                         episodes = baseline_episodes(work, name, scenario, seed, a, env)
                     done["episodes"][key] = episodes
@@ -162,7 +169,7 @@ def main():
                 for n, s in stats.items()]
         sections += [f"### {scenario}", "",
                      f"{a.seeds} seeds x {a.episodes} held-out episodes of {EPISODE_STEPS} ticks; learned campaigns: "
-                     f"{a.collect_steps} noisy lane-keeper steps, {a.pretrain_updates} world-model updates, then "
+                     f"{a.collect_steps} noisy demonstration steps, {a.pretrain_updates} world-model updates, then "
                      f"{a.rounds} rounds of {a.train_updates} updates ({a.rounds - 1} more collections of "
                      f"{a.collect_steps} learned steps), so {a.rounds * a.collect_steps} env steps and "
                      f"{a.pretrain_updates + a.rounds * a.train_updates} updates per campaign; "

@@ -44,7 +44,7 @@ def test_a_debug_campaign_of_two_rounds_runs_through_and_resumes(campaign_dir):
     assert float(table[1]["wall_s"]) > float(table[0]["wall_s"]) > 0
     assert (out / "rounds.png").read_bytes()[:4] == b"\x89PNG"
     assert sorted(p.name for p in (out / "bags").iterdir()) == ["round_000", "round_001"]
-    assert "| round | env steps |" in proc.stdout
+    assert "| round | collector | env_steps |" in proc.stdout
     again = subprocess.run([str(a) for a in args], env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and again.stderr.count("already evaluated, skipping") == 2, again.stderr
     assert (out / "rounds.csv").read_text().splitlines() == rows

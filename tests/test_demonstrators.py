@@ -25,7 +25,7 @@ def test_the_expert_drives_where_the_zero_action_crashes(tmp_path):
 
 def test_a_noisy_demonstrator_records_the_actions_it_executed_and_its_settings(tmp_path):
     env = next_domain_env()
-    run = run_lockstep(env, tmp_path, "scripted", [*HIGHWAY, "--seed", "3", "--max-steps", "240"],
+    run = run_lockstep(env, tmp_path, "scripted", [*HIGHWAY, "--episode-steps", "60", "--seed", "3", "--max-steps", "240"],
                        node_args=["--record", str(tmp_path / "bags"), "--action-noise", "0.4", "--max-steer", "0.1",
                                   "--seed", "3"], timeout=300)
     (bag,) = run.node["bags"]

@@ -248,27 +248,32 @@ fn parse_row(line: &str) -> Result<RoundResult> {
     })
 }
 
+impl RoundResult {
+    /// The row's fields in `CSV_HEADER`'s order, as the CSV and the summary table show them.
+    fn fields(&self) -> [String; 14] {
+        [
+            self.round.to_string(),
+            self.collector.clone(),
+            self.env_steps.to_string(),
+            self.train_steps.to_string(),
+            self.model.clone(),
+            self.episodes.to_string(),
+            format!("{:.4}", self.return_mean),
+            format!("{:.4}", self.return_std),
+            format!("{:.2}", self.length_mean),
+            self.crashes.to_string(),
+            format!("{:.4}", self.carla_return_mean),
+            format!("{:.2}", self.distance_mean_m),
+            format!("{:.3}", self.speed_mean),
+            format!("{:.1}", self.wall_s),
+        ]
+    }
+}
+
 fn write_rounds(path: &Path, rounds: &[RoundResult]) -> Result<()> {
     let mut text = format!("{CSV_HEADER}\n");
     for r in rounds {
-        let _ = writeln!(
-            text,
-            "{},{},{},{},{},{},{:.4},{:.4},{:.2},{},{:.4},{:.2},{:.3},{:.1}",
-            r.round,
-            r.collector,
-            r.env_steps,
-            r.train_steps,
-            r.model,
-            r.episodes,
-            r.return_mean,
-            r.return_std,
-            r.length_mean,
-            r.crashes,
-            r.carla_return_mean,
-            r.distance_mean_m,
-            r.speed_mean,
-            r.wall_s
-        );
+        let _ = writeln!(text, "{}", r.fields().join(","));
     }
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
@@ -478,29 +483,12 @@ fn plot_rounds(out: &Path, rounds: &[RoundResult]) -> Result<()> {
     metrics::plot(&series, &out.join("rounds.png"), &["eval_return", "eval_length", "env_steps"])
 }
 
-/// The summary table of a campaign, in markdown.
+/// The summary table of a campaign, in markdown: the CSV's columns.
 pub fn format_rounds(rounds: &[RoundResult]) -> String {
-    let mut out = String::from(
-        "| round | collector | env steps | updates | model | episodes | return | length | crashes | distance m | speed m/s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
+    let columns: Vec<&str> = CSV_HEADER.split(',').collect();
+    let mut out = format!("| {} |\n|{}\n", columns.join(" | "), "---|".repeat(columns.len()));
     for r in rounds {
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {} | {} | {} | {:.2} +- {:.2} | {:.1} | {} | {:.0} | {:.1} |",
-            r.round,
-            r.collector,
-            r.env_steps,
-            r.train_steps,
-            r.model,
-            r.episodes,
-            r.return_mean,
-            r.return_std,
-            r.length_mean,
-            r.crashes,
-            r.distance_mean_m,
-            r.speed_mean
-        );
+        let _ = writeln!(out, "| {} |", r.fields().join(" | "));
     }
     out
 }

@@ -392,17 +392,17 @@ fn cloning_learns_only_from_demonstration_steps() {
     use sf_rssm_node::model::behavior::Behavior;
     use sf_rssm_node::train::adam::Adam;
     let config = debug_config(&[]);
-    let (vs, _) = model(&config);
+    let (vs, wm) = model(&config);
     let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
     let features = Tensor::randn([8, 32 + 16], (Kind::Float, Device::Cpu));
     // The demonstrator steers left at half range; the other steps (not demonstrations) steer hard right.
     let actions = Tensor::from_slice(&[0.5f32, 0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.0, -1.0, 0.0, -1.0, 0.0, -1.0, 0.0, -1.0, 0.0]).view([8, 2]);
     let is_demo = Tensor::from_slice(&[true, true, true, true, false, false, false, false]);
     let none = Tensor::zeros([8], (Kind::Bool, Device::Cpu));
-    assert_eq!(behavior.cloning_loss(&features, &actions, &none).double_value(&[]), 0.0, "no demonstrations, no loss");
+    assert_eq!(behavior.cloning_loss(&wm, &features, &actions, &none).double_value(&[]), 0.0, "no demonstrations, no loss");
     let mut adam = Adam::over(&vs, |n| n.starts_with("actor."), 1e-2, 1e-5, 100.0);
     for _ in 0..100 {
-        adam.step(&behavior.cloning_loss(&features, &actions, &is_demo));
+        adam.step(&behavior.cloning_loss(&wm, &features, &actions, &is_demo));
     }
     let (mean, _) = behavior.actor.distribution(&features);
     let steer: Vec<f32> = Vec::try_from(mean.select(1, 0)).unwrap();

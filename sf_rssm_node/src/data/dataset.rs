@@ -47,6 +47,9 @@ pub struct Steps {
     pub is_first: Vec<bool>,
     pub is_last: Vec<bool>,
     pub is_terminal: Vec<bool>,
+    /// The bridge's privileged expert action at this step (acceleration [m/s^2], steering [rad]); NaN where the
+    /// status had none.
+    pub expert: Vec<[f32; 2]>,
     /// Speed [m/s], lane offset [m], heading error [rad]: the world model's measurements.
     pub measurements: Vec<[f32; 3]>,
     /// Recorded by a demonstrator (the lane keeper or the expert, per the bag's `policy` metadata): the
@@ -65,6 +68,7 @@ impl Steps {
             is_terminal: Vec::with_capacity(steps),
             is_demo: Vec::with_capacity(steps),
             measurements: Vec::with_capacity(steps),
+            expert: Vec::with_capacity(steps),
         }
     }
 
@@ -77,7 +81,8 @@ impl Steps {
         self.is_last.extend_from_slice(&other.is_last[range.clone()]);
         self.is_terminal.extend_from_slice(&other.is_terminal[range.clone()]);
         self.is_demo.extend_from_slice(&other.is_demo[range.clone()]);
-        self.measurements.extend_from_slice(&other.measurements[range]);
+        self.measurements.extend_from_slice(&other.measurements[range.clone()]);
+        self.expert.extend_from_slice(&other.expert[range]);
     }
 }
 
@@ -293,6 +298,7 @@ impl Dataset {
             steps.is_last.push(status.terminated || status.truncated);
             steps.is_terminal.push(status.terminated);
             steps.is_demo.push(self.loading_demo);
+            steps.expert.push(status.expert.map_or([f32::NAN; 2], |(accel, steer)| [accel as f32, steer as f32]));
             steps.measurements.push([step.odometry.speed as f32, status.lane_offset as f32, status.heading_error as f32]);
             self.info.push(StepInfo {
                 stamp_ns: step.stamp_ns,

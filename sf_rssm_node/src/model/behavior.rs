@@ -119,8 +119,9 @@ pub struct BehaviorState {
 impl Behavior {
     pub fn new(p: &nn::Path, config: &ModelConfig, behavior: &BehaviorConfig) -> Self {
         let features = config.deter + config.stoch * config.classes;
+        let actor_inputs = features + if config.measurements { super::world_model::MEASUREMENTS } else { 0 };
         Behavior {
-            actor: Actor::new(p / "actor", features, config, behavior.init_std),
+            actor: Actor::new(p / "actor", actor_inputs, config, behavior.init_std),
             critic: Critic::new(p / "critic", features, config),
             slow_critic: Critic::new(p / "slow_critic", features, config),
         }
@@ -151,7 +152,7 @@ impl Behavior {
             let mut actions = Vec::new();
             for _ in 0..horizon {
                 // The actor reads sg(features): its own gradient comes only through the actions it takes.
-                let action = self.actor.sample(&s.fast.features().detach());
+                let action = self.actor.sample(&world.actor_input(&s.fast.features().detach()));
                 s = world.rssm.imagine_step(&s, &action, true);
                 actions.push(action);
                 features.push(s.fast.features());
@@ -191,7 +192,8 @@ impl Behavior {
         let weights = tch::no_grad(|| imagination_weights(start_cont, &conts, config.gamma));
         let start_features = features.narrow(1, 0, horizon).detach();
         let baseline = values.narrow(1, 0, horizon).detach();
-        let (log_prob, entropy) = self.actor.log_prob_entropy(&start_features, &actions.detach());
+        let actor_input = world.actor_input(&start_features);
+        let (log_prob, entropy) = self.actor.log_prob_entropy(&actor_input, &actions.detach());
         let objective = if dynamics {
             (&returns - &baseline) / scale
         } else {
@@ -211,7 +213,7 @@ impl Behavior {
             ("imagined_reward", rewards.mean(Kind::Float).double_value(&[])),
             ("return_scale", scale),
             ("actor_entropy", entropy.mean(Kind::Float).double_value(&[])),
-            ("actor_std", self.actor.distribution(&start_features.select(1, 0)).1.mean(Kind::Float).double_value(&[])),
+            ("actor_std", self.actor.distribution(&actor_input.select(1, 0)).1.mean(Kind::Float).double_value(&[])),
         ];
         if let Some(r_i) = &intrinsic {
             terms.push(("curiosity", r_i.mean(Kind::Float).double_value(&[])));
@@ -223,8 +225,8 @@ impl Behavior {
     /// under the actor at the posterior features of the step it was taken at (step t pairs o_t with a_t),
     /// averaged over the demonstration steps (`is_demo` `[n]`; 0 when there are none). The features are
     /// detached: cloning shapes the actor, never the world model.
-    pub fn cloning_loss(&self, features: &Tensor, actions: &Tensor, is_demo: &Tensor) -> Tensor {
-        let (log_prob, _) = self.actor.log_prob_entropy(&features.detach(), actions);
+    pub fn cloning_loss(&self, world: &WorldModel, features: &Tensor, actions: &Tensor, is_demo: &Tensor) -> Tensor {
+        let (log_prob, _) = self.actor.log_prob_entropy(&world.actor_input(&features.detach()), actions);
         let demo = is_demo.to_kind(Kind::Float);
         -(log_prob * &demo).sum(Kind::Float) / demo.sum(Kind::Float).clamp_min(1.0)
     }

@@ -21,6 +21,10 @@ use crate::config::{LossConfig, ModelConfig};
 
 /// How many measurements a step carries: speed [m/s], lane offset [m, +left], heading error [rad, +ccw].
 pub const MEASUREMENTS: i64 = 3;
+/// Each measurement's typical size, divided out before symlog so all three weigh alike in the reconstruction
+/// loss: 10 m/s, a metre, and 0.05 rad (lane keeping lives in hundredths of a radian, which would otherwise be
+/// lost under the speed's error).
+const MEASUREMENT_SCALES: [f32; 3] = [10.0, 1.0, 0.05];
 
 pub struct WorldModel {
     pub config: ModelConfig,
@@ -145,7 +149,7 @@ impl WorldModel {
     pub fn embed(&self, images: &Tensor, measurements: &Tensor) -> Tensor {
         let pixels = self.encoder.encode(images);
         match &self.measurement_encoder {
-            Some(mlp) => Tensor::cat(&[pixels, symlog(measurements).apply(mlp)], -1),
+            Some(mlp) => Tensor::cat(&[pixels, scaled_measurements(measurements).apply(mlp)], -1),
             None => pixels,
         }
     }
@@ -216,6 +220,17 @@ impl WorldModel {
         }
     }
 
+    /// What the actor reads at features `[n, feat]`: the features, and with measurements also the model's own
+    /// reconstruction of them (detached), so the few numbers that lane keeping turns on are one linear read away
+    /// rather than spread over hundreds of latent features. It is the same function of the state in imagination,
+    /// in training and on the road.
+    pub fn actor_input(&self, features: &Tensor) -> Tensor {
+        match &self.measurement_decoder {
+            Some(head) => Tensor::cat(&[features.shallow_clone(), features.apply(head).detach()], -1),
+            None => features.shallow_clone(),
+        }
+    }
+
     /// Predicted image in [0, 1] units from features `[n, feat]`.
     pub fn decode(&self, features: &Tensor) -> Tensor {
         self.decoder.decode(features)
@@ -245,7 +260,7 @@ impl WorldModel {
         let mut total = weights.image * &image + weights.reward * &reward + weights.cont * &cont + weights.fast * &fast_kl;
         let mut terms = vec![("image", image), ("reward", reward), ("cont", cont), ("dyn_fast", dyn_fast), ("rep_fast", rep_fast)];
         if let Some(head) = &self.measurement_decoder {
-            let error = (fast_features.apply(head) - symlog(&batch.measurements.flatten(0, 1))).square();
+            let error = (fast_features.apply(head) - scaled_measurements(&batch.measurements.flatten(0, 1))).square();
             let measurements = error.sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float);
             total = total + weights.measurements * &measurements;
             terms.push(("measurements", measurements));
@@ -273,6 +288,12 @@ impl WorldModel {
         terms.insert(0, ("loss", total.shallow_clone()));
         Losses { total, terms: terms.into_iter().map(|(n, v)| (n, v.detach())).collect(), observed: obs }
     }
+}
+
+/// `symlog(m / scale)` of measurements `[..., MEASUREMENTS]`.
+fn scaled_measurements(measurements: &Tensor) -> Tensor {
+    let scales = Tensor::from_slice(&MEASUREMENT_SCALES).to_device(measurements.device());
+    symlog(&(measurements / scales))
 }
 
 /// DreamerV3's KL pair per step `[b, t]`: dyn = max(free, KL[sg(post) || prior]), rep = max(free, KL[post || sg(prior)]).

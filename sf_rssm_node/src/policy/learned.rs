@@ -159,7 +159,7 @@ impl Policy for LearnedPolicy {
             let is_first = Tensor::from_slice(&[first]);
             let (mid, prior, _) = model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
-            let action = actor.act(&mid.fast.features(), self.greedy); // [1, 2]
+            let action = actor.act(&model.actor_input(&mid.fast.features()), self.greedy); // [1, 2]
             self.pending = Some(Pending { mid, embed, prior });
             self.carry = Some(Carry { state: carry.state, prev_action: action.shallow_clone() });
             action

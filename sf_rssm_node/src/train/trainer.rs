@@ -17,6 +17,7 @@ use crate::config::Config;
 use crate::data::dataset::{Batch, Dataset};
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
+use crate::vehicle::VehicleLimits;
 use crate::model::world_model::{fast_features, SequenceBatch, WorldModel, MEASUREMENTS};
 
 /// Actor, critic and slow critic variables: trained by their own optimisers, never by the world model's.
@@ -79,6 +80,27 @@ pub fn to_tensors(batch: &Batch, height: u32, width: u32, device: Device) -> Seq
         is_terminal: Tensor::from_slice(&s.is_terminal).view([b, t]).to_device(device),
         measurements: Tensor::from_slice(&measurements).view([b, t, MEASUREMENTS]).to_device(device),
     }
+}
+
+/// What behaviour cloning imitates at each step of a batch, flattened: the privileged expert's action where the
+/// bridge's status carried one (a teacher that labels every state the car visits, the learned driver's own too,
+/// as in DAgger and CARLA's "learning by cheating"), else the executed action of a demonstrator's bag; and whether
+/// the step has a target at all.
+pub fn cloning_targets(batch: &Batch, max_steer: f64) -> (Vec<f32>, Vec<bool>) {
+    let limits = VehicleLimits::with_max_steer(max_steer);
+    let s = &batch.steps;
+    let mut targets = Vec::with_capacity(2 * s.actions.len());
+    let mut labelled = Vec::with_capacity(s.actions.len());
+    for ((action, [accel, steer]), demo) in s.actions.iter().zip(&s.expert).zip(&s.is_demo) {
+        let target = if accel.is_finite() && steer.is_finite() {
+            limits.normalise(*accel as f64, *steer as f64).axes()
+        } else {
+            *action
+        };
+        targets.extend(target);
+        labelled.push(*demo || accel.is_finite());
+    }
+    (targets, labelled)
 }
 
 pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
@@ -176,24 +198,40 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         }
         let grad_norm = adam.step(&losses.total);
         let mut behavior_terms = Vec::new();
-        if let Some(behavior) = behavior.as_ref().filter(|_| step >= b.start_after) {
-            let starts = losses.observed.starts();
-            let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
-            let env_steps = dataset.len() as f64;
+        if let Some(behavior) = &behavior {
+            // Imagination starts after `start_after` pretraining updates; cloning the demonstrations in replay
+            // needs no trained dynamics, so it runs from the first update.
+            let imagine = step >= b.start_after;
             set_world_model_trainable(&vs, false);
-            let mut bl = behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
-            if b.bc_weight > 0.0 {
-                let demo = Tensor::from_slice(&batch.steps.is_demo).to_device(options.device);
-                let features = fast_features(&losses.observed).flatten(0, 1);
-                let cloning = behavior.cloning_loss(&features, &tensors.actions.flatten(0, 1), &demo);
-                bl.terms.push(("cloning_loss", cloning.double_value(&[])));
-                bl.actor = bl.actor + cloning * b.bc_weight;
+            let mut actor_loss = None;
+            if imagine {
+                let starts = losses.observed.starts();
+                let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
+                let env_steps = dataset.len() as f64;
+                let bl = behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
+                critic_adam.step(&bl.critic);
+                actor_loss = Some(bl.actor);
+                behavior_terms = bl.terms;
             }
-            actor_adam.step(&bl.actor);
-            critic_adam.step(&bl.critic);
+            if b.bc_weight > 0.0 {
+                let (targets, labelled) = cloning_targets(&batch, config.action.max_steer);
+                let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
+                let labelled = Tensor::from_slice(&labelled).to_device(options.device);
+                let features = fast_features(&losses.observed).flatten(0, 1);
+                let cloning = behavior.cloning_loss(&model, &features, &targets, &labelled) * b.bc_weight;
+                behavior_terms.push(("cloning_loss", cloning.double_value(&[]) / b.bc_weight));
+                actor_loss = Some(match actor_loss {
+                    Some(imagined) => imagined + cloning,
+                    None => cloning,
+                });
+            }
+            if let Some(loss) = actor_loss {
+                actor_adam.step(&loss);
+            }
             set_world_model_trainable(&vs, true);
-            Behavior::update_slow_critic(&vs, b.slow_critic_rate);
-            behavior_terms = bl.terms;
+            if imagine {
+                Behavior::update_slow_critic(&vs, b.slow_critic_rate);
+            }
         }
         step += 1;
         window_steps += 1;
@@ -236,4 +274,27 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     bar.finish_and_clear();
     let done = step - start_step;
     Ok(TrainSummary { steps: step, first_loss, last_loss, updates_per_s: done as f64 / started.elapsed().as_secs_f64().max(1e-9) })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::dataset::Steps;
+
+    #[test]
+    fn cloning_prefers_the_experts_label_then_a_demonstrators_action() {
+        let nan = f32::NAN;
+        let steps = Steps {
+            actions: vec![[0.3, 0.1], [0.3, 0.1], [0.3, 0.1]],
+            // Labelled by the expert (steer 0.05 rad = half the 0.1 rad range, brake 2.5 m/s^2); a
+            // demonstrator's step without a label; a learned driver's step without one.
+            expert: vec![[-2.5, 0.05], [nan, nan], [nan, nan]],
+            is_demo: vec![false, true, false],
+            ..Default::default()
+        };
+        let batch = Batch { batch: 1, length: 3, steps };
+        let (targets, labelled) = cloning_targets(&batch, 0.1);
+        assert_eq!(targets[..4], [0.5, -0.5, 0.3, 0.1]);
+        assert_eq!(labelled, vec![true, true, false]);
+    }
 }
