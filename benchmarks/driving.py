@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
         [--variants full,single_scale] [--seeds 5] [--episodes 10] [--pretrain-updates 300]
-        [--rounds 1] [--collect-steps 1500] [--train-updates 300] [--work runs/bench-driving]
+        [--rounds 2] [--collect-steps 1500] [--train-updates 300] [--work runs/bench-driving]
 
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
 still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
@@ -127,7 +127,7 @@ def main():
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pretrain-updates", type=int, default=300)
-    p.add_argument("--rounds", type=int, default=1)
+    p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--collect-steps", type=int, default=1500)
     p.add_argument("--train-updates", type=int, default=300)
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-driving")

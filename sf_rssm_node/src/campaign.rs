@@ -127,6 +127,9 @@ pub fn default_bridge() -> PathBuf {
 struct Phase<'a> {
     options: &'a CampaignOptions,
     stop: &'a AtomicBool,
+    /// sf-rssm itself, found once at the start: a rebuild during a long campaign replaces the file, and the
+    /// running process's own path then reads as deleted.
+    exe: PathBuf,
 }
 
 fn interrupt(child: &mut Child) {
@@ -147,9 +150,8 @@ impl Phase<'_> {
     fn drive(&self, name: &str, node_args: &[String], bridge_args: &[String]) -> Result<serde_json::Value> {
         let o = self.options;
         let summary = o.out.join("logs").join(format!("{name}_bridge.json"));
-        let exe = std::env::current_exe().context("finding sf-rssm itself")?;
         let node_log = self.log(&format!("{name}_node.log"))?;
-        let mut node = Command::new(&exe)
+        let mut node = Command::new(&self.exe)
             .arg("drive")
             .args(node_args)
             .stdout(node_log.try_clone()?)
@@ -354,7 +356,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         bail!("--train-ratio must be a positive number");
     }
     std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
-    let phase = Phase { options, stop };
+    let phase = Phase { options, stop, exe: std::env::current_exe().context("finding sf-rssm itself")? };
     let run = RunDir(options.out.join("run"));
     let max_steer = run_config(options, &run)?.action.max_steer.to_string();
     let csv = options.out.join("rounds.csv");

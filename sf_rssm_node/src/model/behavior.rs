@@ -152,7 +152,7 @@ impl Behavior {
             let mut actions = Vec::new();
             for _ in 0..horizon {
                 // The actor reads sg(features): its own gradient comes only through the actions it takes.
-                let action = self.actor.sample(&world.actor_input(&s.fast.features().detach()));
+                let action = self.actor.sample(&world.actor_input(&s.fast.features().detach(), None));
                 s = world.rssm.imagine_step(&s, &action, true);
                 actions.push(action);
                 features.push(s.fast.features());
@@ -192,7 +192,7 @@ impl Behavior {
         let weights = tch::no_grad(|| imagination_weights(start_cont, &conts, config.gamma));
         let start_features = features.narrow(1, 0, horizon).detach();
         let baseline = values.narrow(1, 0, horizon).detach();
-        let actor_input = world.actor_input(&start_features);
+        let actor_input = world.actor_input(&start_features, None);
         let (log_prob, entropy) = self.actor.log_prob_entropy(&actor_input, &actions.detach());
         let objective = if dynamics {
             (&returns - &baseline) / scale
@@ -221,12 +221,12 @@ impl Behavior {
         BehaviorLosses { actor, critic, terms }
     }
 
-    /// Behaviour cloning on recorded demonstrations: the negative log-density of each demonstrated action
-    /// under the actor at the posterior features of the step it was taken at (step t pairs o_t with a_t),
-    /// averaged over the demonstration steps (`is_demo` `[n]`; 0 when there are none). The features are
-    /// detached: cloning shapes the actor, never the world model.
-    pub fn cloning_loss(&self, world: &WorldModel, features: &Tensor, actions: &Tensor, is_demo: &Tensor) -> Tensor {
-        let (log_prob, _) = self.actor.log_prob_entropy(&world.actor_input(&features.detach()), actions);
+    /// Behaviour cloning: the negative log-density of each target action under the actor at the posterior
+    /// features (and observed `measurements`) of the step it belongs to (step t pairs o_t with a_t), averaged over
+    /// the steps that have a target (`is_demo` `[n]`; 0 when there are none). The features are detached: cloning
+    /// shapes the actor, never the world model.
+    pub fn cloning_loss(&self, world: &WorldModel, features: &Tensor, measurements: &Tensor, actions: &Tensor, is_demo: &Tensor) -> Tensor {
+        let (log_prob, _) = self.actor.log_prob_entropy(&world.actor_input(&features.detach(), Some(measurements)), actions);
         let demo = is_demo.to_kind(Kind::Float);
         -(log_prob * &demo).sum(Kind::Float) / demo.sum(Kind::Float).clamp_min(1.0)
     }

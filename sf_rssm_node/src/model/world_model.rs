@@ -220,15 +220,18 @@ impl WorldModel {
         }
     }
 
-    /// What the actor reads at features `[n, feat]`: the features, and with measurements also the model's own
-    /// reconstruction of them (detached), so the few numbers that lane keeping turns on are one linear read away
-    /// rather than spread over hundreds of latent features. It is the same function of the state in imagination,
-    /// in training and on the road.
-    pub fn actor_input(&self, features: &Tensor) -> Tensor {
-        match &self.measurement_decoder {
-            Some(head) => Tensor::cat(&[features.shallow_clone(), features.apply(head).detach()], -1),
-            None => features.shallow_clone(),
-        }
+    /// What the actor reads at features `[n, feat]`: the features, and with measurements also the measurements
+    /// themselves (scaled as the model takes them): the observed ones `[n, MEASUREMENTS]` where the step was
+    /// observed (a replay step, or the road), else the model's reconstruction (an imagined step). Lane keeping
+    /// turns on centimetres and hundredths of a radian, finer than a few hundred updates make the latent state
+    /// carry them; the measurements are an observation the car has at every step.
+    pub fn actor_input(&self, features: &Tensor, observed: Option<&Tensor>) -> Tensor {
+        let Some(head) = &self.measurement_decoder else { return features.shallow_clone() };
+        let measurements = match observed {
+            Some(m) => scaled_measurements(m),
+            None => features.apply(head),
+        };
+        Tensor::cat(&[features.shallow_clone(), measurements.detach()], -1)
     }
 
     /// Predicted image in [0, 1] units from features `[n, feat]`.

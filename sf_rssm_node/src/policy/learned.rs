@@ -155,11 +155,12 @@ impl Policy for LearnedPolicy {
                 prev_action: Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
             });
             let measured = [step.odometry.speed as f32, step.status.lane_offset as f32, step.status.heading_error as f32];
-            let embed = model.embed(&self.frame_tensor(&step.camera), &Tensor::from_slice(&measured).view([1, 3]));
+            let measured = Tensor::from_slice(&measured).view([1, 3]);
+            let embed = model.embed(&self.frame_tensor(&step.camera), &measured);
             let is_first = Tensor::from_slice(&[first]);
             let (mid, prior, _) = model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
-            let action = actor.act(&model.actor_input(&mid.fast.features()), self.greedy); // [1, 2]
+            let action = actor.act(&model.actor_input(&mid.fast.features(), Some(&measured)), self.greedy); // [1, 2]
             self.pending = Some(Pending { mid, embed, prior });
             self.carry = Some(Carry { state: carry.state, prev_action: action.shallow_clone() });
             action

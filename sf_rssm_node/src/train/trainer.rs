@@ -218,7 +218,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
                 let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
                 let labelled = Tensor::from_slice(&labelled).to_device(options.device);
                 let features = fast_features(&losses.observed).flatten(0, 1);
-                let cloning = behavior.cloning_loss(&model, &features, &targets, &labelled) * b.bc_weight;
+                let cloning = behavior.cloning_loss(&model, &features, &tensors.measurements.flatten(0, 1), &targets, &labelled) * b.bc_weight;
                 behavior_terms.push(("cloning_loss", cloning.double_value(&[]) / b.bc_weight));
                 actor_loss = Some(match actor_loss {
                     Some(imagined) => imagined + cloning,
