@@ -47,12 +47,13 @@ def test_the_node_drives_sumo_for_300_lockstep_steps_across_two_episodes(domain_
 def test_a_campaign_runs_against_a_sumo_preset_and_a_condition(domain_env, tmp_path):
     out = tmp_path / "campaign"
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", "1", "--collect-steps", "80", "--train-updates", "5",
-            "--eval-episodes", "1", "--episode-steps", "40", "--configs", "debug",
+            "--eval-episodes", "1", "--episode-steps", "40", "--configs", "debug,wide_steer",
             "--bridge-config", ROOT / "configs" / "bridge" / "sumo-grid.yaml", "--condition", "hard_rain_noon"]
     proc = subprocess.run([str(a) for a in args], env=domain_env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = (out / "rounds.csv").read_text().splitlines()
-    assert len(rows) == 2 and rows[1].split(",")[1:3] == ["80", "5"], rows
+    assert len(rows) == 2 and rows[1].split(",")[2:4] == ["80", "5"], rows
+    assert "max_steer: 0.6" in (out / "run" / "config.yaml").read_text(), "the grid's corners take the wide range"
     for phase in ("round000_collect", "round000_eval"):
         config = json.loads((out / "logs" / f"{phase}_bridge.json").read_text())["config"]
         assert (config["backend"], config["scenario"], config["condition"]) == ("sumo", "urban-grid", "hard_rain_noon")
