@@ -23,6 +23,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("single_scale", include_str!("../../configs/model/single_scale.yaml")),
     ("fast_fast", include_str!("../../configs/model/fast_fast.yaml")),
     ("wide_steer", include_str!("../../configs/model/wide_steer.yaml")),
+    ("dynamics", include_str!("../../configs/model/dynamics.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
