@@ -12,6 +12,7 @@ use rand::Rng;
 
 use super::align::{AlignStats, AlignedStep, Aligner};
 use super::bag::{bag_files, decode_any, Bag, BagError, Decoded};
+use crate::model::world_model::measurements_of;
 
 /// The status fields kept per step beside the training tensors.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
@@ -93,8 +94,8 @@ pub struct Dataset {
     pub steps: Steps,
     pub info: Vec<StepInfo>,
     pub stats: LoadStats,
-    /// Each file's steering range from its recording metadata (None: a cut-off file, or one recorded before
-    /// the range was a setting, when highway-env's pi/4 was used).
+    /// Each file's steering range from its recording metadata (highway-env's pi/4 for a file recorded before
+    /// the range was a setting; None for a cut-off file, whose metadata cannot be found).
     pub max_steer: Vec<(PathBuf, Option<f64>)>,
     /// Set at a file boundary: the next step starts a new episode.
     boundary: bool,
@@ -194,7 +195,10 @@ impl Dataset {
         for file in &files {
             let bag = Bag::open(file)?;
             let recording = bag.recording_metadata();
-            let max_steer = recording.get(super::MAX_STEER_KEY).and_then(|v| v.parse::<f64>().ok());
+            let max_steer = match recording.get(super::MAX_STEER_KEY) {
+                Some(v) => v.parse::<f64>().ok(),
+                None => bag.is_complete().then_some(crate::vehicle::LEGACY_MAX_STEER),
+            };
             dataset.max_steer.push((file.clone(), max_steer));
             dataset.loading_demo = recording.get("policy").is_some_and(|p| DEMONSTRATORS.contains(&p.as_str()));
             if !reserved {
@@ -256,14 +260,10 @@ impl Dataset {
     /// Checks that every bag's actions were normalised by `max_steer` [rad]: actions of another range mean
     /// other steering angles, and training on them would teach the wrong car.
     pub fn check_max_steer(&self, max_steer: f64) -> Result<(), DatasetError> {
-        for (file, recorded) in &self.max_steer {
-            let recorded_or_legacy = match (recorded, Bag::open(file).map(|b| b.is_complete())) {
-                (Some(v), _) => *v,
-                (None, Ok(true)) => crate::vehicle::LEGACY_MAX_STEER,
-                (None, _) => continue, // cut off: its metadata cannot be found; trust the folder
-            };
-            if (recorded_or_legacy - max_steer).abs() > 1e-9 {
-                return Err(DatasetError::SteeringRange { file: file.clone(), recorded: recorded_or_legacy, wanted: max_steer });
+        // A cut-off file's metadata cannot be found: trust the folder.
+        for (file, recorded) in self.max_steer.iter().filter_map(|(f, r)| Some((f, (*r)?))) {
+            if (recorded - max_steer).abs() > 1e-9 {
+                return Err(DatasetError::SteeringRange { file: file.clone(), recorded, wanted: max_steer });
             }
         }
         Ok(())
@@ -299,7 +299,7 @@ impl Dataset {
             steps.is_terminal.push(status.terminated);
             steps.is_demo.push(self.loading_demo);
             steps.expert.push(status.expert.map_or([f32::NAN; 2], |(accel, steer)| [accel as f32, steer as f32]));
-            steps.measurements.push([step.odometry.speed as f32, status.lane_offset as f32, status.heading_error as f32]);
+            steps.measurements.push(measurements_of(&step.odometry, status));
             self.info.push(StepInfo {
                 stamp_ns: step.stamp_ns,
                 episode: status.episode,

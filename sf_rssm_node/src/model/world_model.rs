@@ -18,9 +18,15 @@ use super::dists::{bins, categorical_kl, free_bits, symlog, twohot_mean, twohot_
 use super::nets::{ConvDecoder, ConvEncoder, Mlp};
 use super::rssm::{Branch, BranchSizes, BranchState, SfRssm, State};
 use crate::config::{LossConfig, ModelConfig};
+use crate::observation::{EgoOdometry, SimStatus};
 
 /// How many measurements a step carries: speed [m/s], lane offset [m, +left], heading error [rad, +ccw].
 pub const MEASUREMENTS: i64 = 3;
+/// A step's measurements in the model's order, from the same odometry and status in training and on the road.
+pub fn measurements_of(odometry: &EgoOdometry, status: &SimStatus) -> [f32; 3] {
+    [odometry.speed as f32, status.lane_offset as f32, status.heading_error as f32]
+}
+
 /// Each measurement's typical size, divided out before symlog so all three weigh alike in the reconstruction
 /// loss: 10 m/s, a metre, and 0.05 rad (lane keeping lives in hundredths of a radian, which would otherwise be
 /// lost under the speed's error).
