@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
         [--variants full,single_scale] [--seeds 5] [--episodes 10] [--pretrain-updates 300]
-        [--rounds 2] [--collect-steps 1500] [--train-updates 300] [--work runs/bench-driving]
+        [--rounds 2] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--work runs/bench-driving]
 
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
 still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
@@ -18,12 +18,15 @@ result is kept under --work (results.json), so an interrupted run resumes. One l
 return against env steps and against wall-clock hours) goes to benchmarks/results/.
 """
 import argparse
+import concurrent.futures
 import csv
 import json
+import queue
 import random
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -45,16 +48,21 @@ def scenario_flags(name):
     return ["--backend", backend or "highway", "--scenario", scenario]
 
 
+# The benchmark's evaluation seeds start here, away from the campaigns' default (1_000_000) that development
+# looks at: the reported figures come from seeds nothing was tuned on.
+EVAL_SEED_BASE = 2_000_000
+
+
 def eval_seed(seed, rounds):
-    """The first evaluation seed of a campaign's last round (campaign.rs: 1_000_000 + seed + 100 round)."""
-    return 1_000_000 + seed + 100 * (rounds - 1)
+    """The first evaluation seed of a campaign's last round (campaign.rs: --eval-seed + seed + 100 round)."""
+    return EVAL_SEED_BASE + seed + 100 * (rounds - 1)
 
 
 def campaign_episodes(out, variant, scenario, seed, a, env):
     presets = f"cpu,{'wide_steer,' if scenario in WIDE_STEER else ''}{variant}"
     prefill = ["scripted", "0.3"] if scenario.startswith("sumo:") else ["expert", "0.2"]
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
-            "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--configs", presets, "--seed", seed,
+            "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--eval-seed", EVAL_SEED_BASE, "--configs", presets, "--seed", seed,
             "--prefill-policy", prefill[0], "--prefill-noise", prefill[1], "--pretrain-updates", a.pretrain_updates,
             "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario)]
     proc = subprocess.run([str(x) for x in args], env=env, capture_output=True, text=True)
@@ -120,6 +128,47 @@ def plot_curves(work, scenario, variants, seeds, png):
     plt.close(fig)
 
 
+def policies_of(scenario, variants):
+    """The learned variants, then the baselines (SUMO has no privileged expert)."""
+    sumo = scenario.startswith("sumo:")
+    return [*variants, *(b for b in BASELINES if not (sumo and b == "expert"))]
+
+
+def run_all(tasks, work, variants, a, done, done_file):
+    """Runs the (scenario, policy, seed) tasks, `a.jobs` at a time, each on a ROS domain of its own and, when
+    several run, with one libtorch thread each (two trainers of two threads on two cores collapse); every result
+    is saved the moment it is in, so an interrupted benchmark resumes."""
+    domains = queue.Queue()
+    for d in range(a.jobs):
+        domains.put(170 + d)
+    lock = threading.Lock()
+
+    def run(task):
+        scenario, name, seed = task
+        domain = domains.get()
+        try:
+            env = local_env(domain)
+            if a.jobs > 1:
+                env["OMP_NUM_THREADS"] = "1"
+            start = time.monotonic()
+            tag = f"{scenario.replace(':', '_')}_{name}_{seed}"
+            if name in variants:
+                episodes = campaign_episodes(work / tag, name, scenario, seed, a, env)
+            else:
+                episodes = baseline_episodes(work, name, scenario, seed, a, env)
+        finally:
+            domains.put(domain)
+        with lock:
+            done["episodes"][f"{scenario}/{name}/{seed}"] = episodes
+            done["hours"][f"{scenario}/{name}/{seed}"] = (time.monotonic() - start) / 3600
+            done_file.write_text(json.dumps(done, indent=1))
+        print(scenario, name, seed, f"{statistics.fmean(e['carla_return'] for e in episodes):.1f}", flush=True)
+
+    with concurrent.futures.ThreadPoolExecutor(a.jobs) as pool:
+        for future in [pool.submit(run, t) for t in tasks]:
+            future.result()
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenarios", default="highway-fast-v0,racetrack-v0,sumo:highway-ramp")
@@ -130,36 +179,27 @@ def main():
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--collect-steps", type=int, default=1500)
     p.add_argument("--train-updates", type=int, default=300)
+    p.add_argument("--jobs", type=int, default=1, help="tasks at a time (each campaign then trains on one thread)")
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-driving")
     a = p.parse_args()
     scenarios, variants = a.scenarios.split(","), a.variants.split(",")
-    budget = f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}"
+    budget = f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}_s{EVAL_SEED_BASE}"
     work = a.work / budget
     work.mkdir(parents=True, exist_ok=True)
     done_file = work / "results.json"
     done = json.loads(done_file.read_text()) if done_file.exists() else {"hours": {}, "episodes": {}}
     sections, figures = [], {}
+    tasks = [(scenario, name, seed) for scenario in scenarios for seed in range(a.seeds)
+             for name in policies_of(scenario, variants) if f"{scenario}/{name}/{seed}" not in done["episodes"]]
+    started = time.monotonic()
+    run_all(tasks, work, variants, a, done, done_file)
+    done["wall_hours"] = done.get("wall_hours", 0.0) + (time.monotonic() - started) / 3600
+    done_file.write_text(json.dumps(done, indent=1))
     for si, scenario in enumerate(scenarios):
-        sumo = scenario.startswith("sumo:")
-        policies = [*variants, *(b for b in BASELINES if not (sumo and b == "expert"))]
-        pooled = {name: [] for name in policies}
+        pooled = {name: [] for name in policies_of(scenario, variants)}
         for seed in range(a.seeds):
-            env = local_env(170 + seed)
-            for name in policies:
-                key = f"{scenario}/{name}/{seed}"
-                if key not in done["episodes"]:
-                    start = time.monotonic()
-                    tag = f"{scenario.replace(':', '_')}_{name}_{seed}"
-                    if name in variants:
-                        episodes = campaign_episodes(work / tag, name, scenario, seed, a, env)
-                    else:
-                        episodes = baseline_episodes(work, name, scenario, seed, a, env)
-                    done["episodes"][key] = episodes
-                    done["hours"][key] = (time.monotonic() - start) / 3600
-                    done_file.write_text(json.dumps(done, indent=1))
-                pooled[name].extend(done["episodes"][key])
-                print(scenario, name, seed, f"{statistics.fmean(e['carla_return'] for e in done['episodes'][key]):.1f}",
-                      flush=True)
+            for name in pooled:
+                pooled[name].extend(done["episodes"][f"{scenario}/{name}/{seed}"])
         stats = {name: summarise(eps) for name, eps in pooled.items()}
         png = ROOT / "benchmarks" / "results" / f"driving_{scenario.replace(':', '_')}.png"
         plot_curves(work, scenario, variants, a.seeds, png)
@@ -185,8 +225,9 @@ def main():
             if single and variants[0] != "single_scale":
                 figures["return_sf_over_single"] = f"{full['return'] / single['return']:.3f}"
             figures["crash_free_sf"] = f"{full['crash_free']:.3f}"
-    total = sum(done["hours"].values())
-    body = "\n".join([f"Ran {total:.2f} hours in all (resumed runs add up). The figures are from {scenarios[0]}.", "",
+    body = "\n".join([f"Ran {done['wall_hours']:.2f} hours of wall-clock in all (resumed runs add up; "
+                      f"{sum(done['hours'].values()):.2f} hours summed over the tasks, {a.jobs} at a time). "
+                      f"The figures are from {scenarios[0]}.", "",
                       *sections])
     write_section("driving", "python benchmarks/driving.py " + " ".join(sys.argv[1:]), body, figures)
 

@@ -61,6 +61,10 @@ pub struct CampaignOptions {
     /// Greedy evaluation episodes per round, on held-out seeds.
     #[arg(long, default_value_t = 3)]
     pub eval_episodes: u32,
+    /// Round r evaluates on the bridge seeds from EVAL_SEED + seed + 100 r, disjoint from the collection seeds
+    /// (seed + 1000 r). Development looks at the default; a benchmark reports on seeds it was never tuned on.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub eval_seed: u64,
     /// A YAML file of bridge settings (configs/bridge/*.yaml); the four flags below override it.
     #[arg(long)]
     pub bridge_config: Option<PathBuf>,
@@ -420,7 +424,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
             train_with_all_rounds(&train_options, options, stop)?;
         }
         eprintln!("[campaign] round {round}: evaluating the greedy policy for {} episodes", options.eval_episodes);
-        let eval_seed = 1_000_000 + options.seed + 100 * round as u64;
+        let eval_seed = options.eval_seed + options.seed + 100 * round as u64;
         let node_args = ["--checkpoint".to_string(), run.0.display().to_string(), "--greedy".into()];
         let bridge_args = ["--seed".to_string(), eval_seed.to_string(), "--max-episodes".into(), options.eval_episodes.to_string()];
         let summary = phase.drive(&format!("round{round:03}_eval"), &node_args, &bridge_args)?;

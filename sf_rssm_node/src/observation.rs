@@ -81,6 +81,8 @@ pub struct SimStatus {
     pub dt: Option<f64>,
     /// The bridge's privileged expert action (acceleration [m/s^2], steering angle [rad, +left]), when it has one.
     pub expert: Option<(f64, f64)>,
+    /// The front radar (gap to the leader [m], closing speed [m/s]); absent in bags recorded before it.
+    pub radar: Option<(f64, f64)>,
 }
 
 /// All inputs that share one stamp: what a policy acts on.
@@ -148,6 +150,7 @@ pub fn validate_status(array: &DiagnosticArray) -> Result<SimStatus, Reject> {
         condition: text("condition")?.to_string(),
         dt: sim.get("dt").and_then(|v| v.trim().parse::<f64>().ok()).filter(|v| v.is_finite() && *v > 0.0),
         expert: number("expert_accel").ok().zip(number("expert_steer").ok()),
+        radar: number("lead_gap").ok().zip(number("lead_closing").ok()),
     })
 }
 
@@ -177,6 +180,8 @@ pub(crate) mod tests {
         ("backend", "highway-env"),
         ("condition", "default"),
         ("dt", "0.2"),
+        ("lead_gap", "31.5"),
+        ("lead_closing", "-1.25"),
     ];
 
     fn image(width: u32, height: u32, encoding: &str, len: usize) -> Image {
@@ -198,6 +203,7 @@ pub(crate) mod tests {
     fn status_parses_and_rejects_missing_or_nan_fields() {
         let status = validate_status(&status_array(GOOD_STATUS)).unwrap();
         assert_eq!((status.episode, status.step, status.truncated, status.dt), (2, 17, true, Some(0.2)));
+        assert_eq!(status.radar, Some((31.5, -1.25)));
         let mut nan = GOOD_STATUS.to_vec();
         nan[2] = ("reward", "nan");
         assert_eq!(validate_status(&status_array(&nan)), Err(Reject::StatusMalformed));

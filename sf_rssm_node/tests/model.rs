@@ -2,7 +2,7 @@
 //! stable parameter names, and checkpoint errors.
 use sf_rssm_node::config::Config;
 use sf_rssm_node::model::rssm::State;
-use sf_rssm_node::model::world_model::{SequenceBatch, WorldModel};
+use sf_rssm_node::model::world_model::{SequenceBatch, WorldModel, MEASUREMENTS};
 use sf_rssm_node::train::checkpoint;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -135,7 +135,7 @@ fn batch() -> SequenceBatch {
         rewards: Tensor::rand([B, T], (Kind::Float, Device::Cpu)),
         is_first,
         is_terminal: Tensor::zeros([B, T], (Kind::Bool, Device::Cpu)),
-        measurements: Tensor::randn([B, T, 3], (Kind::Float, Device::Cpu)),
+        measurements: Tensor::randn([B, T, MEASUREMENTS], (Kind::Float, Device::Cpu)),
     }
 }
 
@@ -399,10 +399,10 @@ fn cloning_learns_only_from_demonstration_steps() {
     let actions = Tensor::from_slice(&[0.5f32, 0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.0, -1.0, 0.0, -1.0, 0.0, -1.0, 0.0, -1.0, 0.0]).view([8, 2]);
     let is_demo = Tensor::from_slice(&[true, true, true, true, false, false, false, false]);
     let none = Tensor::zeros([8], (Kind::Bool, Device::Cpu));
-    assert_eq!(behavior.cloning_loss(&wm, &features, &Tensor::zeros([8, 3], (Kind::Float, Device::Cpu)), &actions, &none).double_value(&[]), 0.0, "no demonstrations, no loss");
+    assert_eq!(behavior.cloning_loss(&wm, &features, &Tensor::zeros([8, MEASUREMENTS], (Kind::Float, Device::Cpu)), &actions, &none).double_value(&[]), 0.0, "no demonstrations, no loss");
     let mut adam = Adam::over(&vs, |n| n.starts_with("actor."), 1e-2, 1e-5, 100.0);
     for _ in 0..100 {
-        adam.step(&behavior.cloning_loss(&wm, &features, &Tensor::zeros([8, 3], (Kind::Float, Device::Cpu)), &actions, &is_demo));
+        adam.step(&behavior.cloning_loss(&wm, &features, &Tensor::zeros([8, MEASUREMENTS], (Kind::Float, Device::Cpu)), &actions, &is_demo));
     }
     let (mean, _) = behavior.actor.distribution(&features);
     let steer: Vec<f32> = Vec::try_from(mean.select(1, 0)).unwrap();

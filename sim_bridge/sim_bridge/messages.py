@@ -10,7 +10,7 @@ from .frames import yaw_to_quaternion
 # Ground truth from a simulator: tiny, not zero, so consumers that invert covariances stay finite.
 GROUND_TRUTH_VARIANCE = 1e-6
 STATUS_KEYS = ("episode", "step", "reward", "terminated", "truncated", "collision_impulse", "lane_offset",
-               "heading_error", "progress", "speed_limit", "backend", "condition", "dt")
+               "heading_error", "progress", "speed_limit", "lead_gap", "lead_closing", "backend", "condition", "dt")
 # Appended after the required keys only when the backend has them (the highway-env expert's next action).
 OPTIONAL_STATUS_KEYS = ("expert_accel", "expert_steer")
 
@@ -57,7 +57,8 @@ def status_msg(state, stamp, episode, step, backend, condition, dt):
         "terminated": str(state.terminated).lower(), "truncated": str(state.truncated).lower(),
         "collision_impulse": repr(state.collision_impulse), "lane_offset": repr(state.lane_offset),
         "heading_error": repr(state.heading_error), "progress": repr(state.progress),
-        "speed_limit": repr(state.speed_limit),
+        "speed_limit": repr(state.speed_limit), "lead_gap": repr(state.lead_gap),
+        "lead_closing": repr(state.lead_closing),
         "backend": backend, "condition": condition, "dt": repr(dt),
     }
     values.update((k, repr(getattr(state, k))) for k in OPTIONAL_STATUS_KEYS if getattr(state, k) is not None)

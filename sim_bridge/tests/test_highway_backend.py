@@ -57,10 +57,24 @@ def test_status_message_carries_every_contract_key(backend):
     msg = messages.status_msg(state, messages.stamp_of(3, 0.2), 4, 3, backend.name, "default", 0.2)
     values = {kv.key: kv.value for kv in msg.status[0].values}
     for key in ("episode", "step", "reward", "terminated", "truncated", "collision_impulse", "lane_offset",
-                "heading_error", "progress", "speed_limit", "backend", "condition"):
+                "heading_error", "progress", "speed_limit", "lead_gap", "lead_closing", "backend", "condition"):
         assert key in values
     assert values["episode"] == "4" and values["terminated"] == "false"
     assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 600_000_000
+
+
+def test_the_radar_reports_the_nearest_car_ahead_in_the_ego_lane(backend):
+    state = backend.reset(5)
+    ego = backend.env.unwrapped.vehicle
+    ahead = [v for v in ego.road.vehicles if v is not ego and v.lane_index == ego.lane_index
+             and ego.lane_distance_to(v) > 0]
+    assert ahead, "highway-fast-v0 starts with traffic ahead in every lane"
+    leader = min(ahead, key=ego.lane_distance_to)
+    if ego.lane_distance_to(leader) - ego.LENGTH < 80.0:
+        assert state.lead_gap == pytest.approx(ego.lane_distance_to(leader) - ego.LENGTH, abs=0.05)
+        assert state.lead_closing == pytest.approx(ego.speed - leader.speed)
+    else:
+        assert (state.lead_gap, state.lead_closing) == (80.0, 0.0)
 
 
 @pytest.mark.parametrize("field,value,message", [

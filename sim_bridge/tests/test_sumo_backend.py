@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim_bridge import birdseye
-from sim_bridge.backends import SpawnError, make_backend
+from sim_bridge.backends import RADAR_RANGE_M, SpawnError, make_backend
 from sim_bridge.backends.sumo import sumo_angle
 from sim_bridge.backends.sumo_networks import NETWORKS, network_file
 from sim_bridge.config import BridgeConfig, ConfigError
@@ -241,3 +241,16 @@ def test_same_seed_same_frames_in_another_process():
             for _ in range(2)]
     assert all(r.returncode == 0 for r in runs), runs[0].stderr
     assert runs[0].stdout == runs[1].stdout and len(runs[0].stdout.strip()) == 64
+
+
+def test_the_radar_sees_a_car_ahead_in_the_lane_not_one_beside_it(empty_highway):
+    empty_highway.reset(8)
+    clear = empty_highway.step(0.0, 0.0)
+    assert (clear.lead_gap, clear.lead_closing) == (RADAR_RANGE_M, 0.0), "an empty motorway"
+    empty_highway.reset(8)
+    park_vehicle_ahead(empty_highway, 40.0, lateral=-3.2, vid="beside")
+    park_vehicle_ahead(empty_highway, 30.0)
+    state = empty_highway.step(0.0, 0.0)
+    # 30 m centre to centre less two half lengths (5 m cars), less the tick's own travel at the ego's speed.
+    assert state.lead_gap == pytest.approx(30.0 - 5.0 - state.speed * 0.2, abs=1.0)
+    assert state.lead_closing == pytest.approx(state.speed, abs=0.1), "the parked car stands still"

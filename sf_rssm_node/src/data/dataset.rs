@@ -12,7 +12,7 @@ use rand::Rng;
 
 use super::align::{AlignStats, AlignedStep, Aligner};
 use super::bag::{bag_files, decode_any, Bag, BagError, Decoded};
-use crate::model::world_model::measurements_of;
+use crate::model::world_model::{measurements_of, Measurements};
 
 /// The status fields kept per step beside the training tensors.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
@@ -52,7 +52,7 @@ pub struct Steps {
     /// status had none.
     pub expert: Vec<[f32; 2]>,
     /// Speed [m/s], lane offset [m], heading error [rad]: the world model's measurements.
-    pub measurements: Vec<[f32; 3]>,
+    pub measurements: Vec<Measurements>,
     /// Recorded by a demonstrator (the lane keeper or the expert, per the bag's `policy` metadata): the
     /// actions behaviour cloning may learn from.
     pub is_demo: Vec<bool>,

@@ -20,17 +20,24 @@ use super::rssm::{Branch, BranchSizes, BranchState, SfRssm, State};
 use crate::config::{LossConfig, ModelConfig};
 use crate::observation::{EgoOdometry, SimStatus};
 
-/// How many measurements a step carries: speed [m/s], lane offset [m, +left], heading error [rad, +ccw].
-pub const MEASUREMENTS: i64 = 3;
+/// How many measurements a step carries: speed [m/s], lane offset [m, +left], heading error [rad, +ccw], and the
+/// front radar's gap to the leader [m] and closing speed [m/s].
+pub const MEASUREMENTS: i64 = 5;
+pub type Measurements = [f32; MEASUREMENTS as usize];
 /// A step's measurements in the model's order, from the same odometry and status in training and on the road.
-pub fn measurements_of(odometry: &EgoOdometry, status: &SimStatus) -> [f32; 3] {
-    [odometry.speed as f32, status.lane_offset as f32, status.heading_error as f32]
+/// A status without the radar (bags recorded before it) reads as an empty road ahead.
+pub fn measurements_of(odometry: &EgoOdometry, status: &SimStatus) -> Measurements {
+    let (gap, closing) = status.radar.unwrap_or((RADAR_RANGE_M, 0.0));
+    [odometry.speed as f32, status.lane_offset as f32, status.heading_error as f32, gap as f32, closing as f32]
 }
 
-/// Each measurement's typical size, divided out before symlog so all three weigh alike in the reconstruction
-/// loss: 10 m/s, a metre, and 0.05 rad (lane keeping lives in hundredths of a radian, which would otherwise be
-/// lost under the speed's error).
-const MEASUREMENT_SCALES: [f32; 3] = [10.0, 1.0, 0.05];
+/// The bridge's radar range, reported as the gap when no vehicle is ahead (`RADAR_RANGE_M` in sim_bridge).
+pub const RADAR_RANGE_M: f64 = 80.0;
+
+/// Each measurement's typical size, divided out before symlog so all weigh alike in the reconstruction loss:
+/// 10 m/s, a metre, 0.05 rad (lane keeping lives in hundredths of a radian, which would otherwise be lost under
+/// the speed's error), a 20 m gap and 5 m/s of closing speed.
+const MEASUREMENT_SCALES: [f32; MEASUREMENTS as usize] = [10.0, 1.0, 0.05, 20.0, 5.0];
 
 pub struct WorldModel {
     pub config: ModelConfig,
@@ -322,4 +329,21 @@ pub fn cross_timescale(fast_h: &Tensor, slow_h: &Tensor, fast_posterior: &Tensor
 /// The fast branch's features from an observed sequence, `[b, t, feat]`.
 pub fn fast_features(obs: &Observed) -> Tensor {
     Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::observation::tests::{status_array, GOOD_STATUS};
+    use crate::observation::validate_status;
+
+    #[test]
+    fn measurements_carry_the_radar_and_read_an_empty_road_without_it() {
+        let odometry = EgoOdometry { x: 0.0, y: 0.0, yaw: 0.0, speed: 21.0, yaw_rate: 0.0 };
+        let status = validate_status(&status_array(GOOD_STATUS)).unwrap();
+        assert_eq!(measurements_of(&odometry, &status), [21.0, -0.25, 0.01, 31.5, -1.25]);
+        let before_radar: Vec<_> = GOOD_STATUS.iter().copied().filter(|(k, _)| !k.starts_with("lead_")).collect();
+        let status = validate_status(&status_array(&before_radar)).unwrap();
+        assert_eq!(measurements_of(&odometry, &status)[3..], [RADAR_RANGE_M as f32, 0.0]);
+    }
 }

@@ -15,7 +15,7 @@ use tch::{Device, Kind, Tensor};
 use super::{Insight, Policy};
 use crate::model::dists::mode_onehot;
 use crate::model::rssm::State;
-use crate::model::world_model::measurements_of;
+use crate::model::world_model::{measurements_of, MEASUREMENTS};
 use crate::observation::{CameraFrame, Step};
 use crate::train::checkpoint::{load_run, LoadedModel, RunDir};
 use crate::vehicle::Action;
@@ -155,7 +155,7 @@ impl Policy for LearnedPolicy {
                 state: initial.shallow_clone(),
                 prev_action: Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
             });
-            let measured = Tensor::from_slice(&measurements_of(&step.odometry, &step.status)).view([1, 3]);
+            let measured = Tensor::from_slice(&measurements_of(&step.odometry, &step.status)).view([1, MEASUREMENTS]);
             let embed = model.embed(&self.frame_tensor(&step.camera), &measured);
             let is_first = Tensor::from_slice(&[first]);
             let (mid, prior, _) = model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..frames import angle_to_ros, position_to_ros, wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
-from . import EGO_MASS_KG, EgoState
+from . import EGO_MASS_KG, EgoState, radar
 
 # pygame (used by highway-env's renderer) warns on every start without it. Never set SDL_VIDEODRIVER=dummy:
 # highway-env then disables drawing and every frame is black.
@@ -114,6 +114,16 @@ class HighwayBackend:
         steer = np.clip(-expert.action["steering"], -self.limits.max_steer, self.limits.max_steer)
         return float(accel), float(steer)
 
+    def _radar(self):
+        """(lead_gap, lead_closing) of the vehicle ahead in the ego's lane (connected segments included where the
+        scenario links them); the range is a radar's, straight-line, less half of each car's length."""
+        ego = self._vehicle
+        front, _ = ego.road.neighbour_vehicles(ego, ego.lane_index)
+        if front is None:
+            return radar(None, ego.speed, 0.0)
+        gap = np.linalg.norm(np.asarray(front.position) - np.asarray(ego.position)) - (ego.LENGTH + front.LENGTH) / 2
+        return radar(gap, ego.speed, front.speed)
+
     def _state(self, reward, terminated, truncated, last_position):
         v = self._vehicle
         lane = self.env.unwrapped.road.network.get_lane(v.lane_index)
@@ -128,6 +138,7 @@ class HighwayBackend:
         self._last_heading = v.heading
         x, y = position_to_ros(*v.position)
         expert_accel, expert_steer = self._expert_action()
+        lead_gap, lead_closing = self._radar()
         return EgoState(
             x=x, y=y, yaw=angle_to_ros(v.heading), speed=float(v.speed),
             vx=float(v.speed * math.cos(beta)), vy=float(-v.speed * math.sin(beta)), yaw_rate=float(yaw_rate),
@@ -135,7 +146,7 @@ class HighwayBackend:
             # No contact impulse in highway-env: a crash counts as stopping the ego from its speed [N s].
             collision_impulse=EGO_MASS_KG * abs(float(v.speed)) if (terminated and v.crashed) else 0.0,
             lane_offset=-float(lateral), heading_error=angle_to_ros(v.heading - lane_heading), progress=progress,
-            speed_limit=float(lane.speed_limit), expert_accel=expert_accel, expert_steer=expert_steer,
+            speed_limit=float(lane.speed_limit), lead_gap=lead_gap, lead_closing=lead_closing, expert_accel=expert_accel, expert_steer=expert_steer,
         )
 
     def close(self):

@@ -20,7 +20,7 @@ import numpy as np
 from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, inside_polygon, project_on_polyline
 from ..frames import wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
-from . import EGO_MASS_KG, EgoState, SpawnError
+from . import EGO_MASS_KG, RADAR_RANGE_M, EgoState, SpawnError, radar
 from .sumo_networks import EGO_MAX_SPEED_M_S, EGO_WIDTH_M, NETWORKS, network_file, write_routes
 
 EGO = "ego"
@@ -250,6 +250,7 @@ class SumoBackend:
         self.lane_heading = lane_heading
         terminated = impulse > 0 or not self._on_road(offset, width)
         beta = slip_angle(self.steer)
+        lead_gap, lead_closing = self._radar()
         return EgoState(
             x=self.x, y=self.y, yaw=self.yaw, speed=self.speed,
             vx=self.speed * math.cos(beta), vy=self.speed * math.sin(beta),
@@ -258,7 +259,16 @@ class SumoBackend:
             truncated=not terminated and self.step_count >= self.config.episode_steps,
             collision_impulse=impulse,
             lane_offset=float(offset), heading_error=wrap_angle(self.yaw - lane_heading), progress=float(progress),
-            speed_limit=libsumo.lane.getMaxSpeed(lane_id))
+            speed_limit=libsumo.lane.getMaxSpeed(lane_id), lead_gap=lead_gap, lead_closing=lead_closing)
+
+    def _radar(self):
+        """(lead_gap, lead_closing) from SUMO's leader along the ego's route (its gap is bumper to bumper; SUMO
+        adds the ego's minGap, which is taken back out). No leader: SUMO answers None or an empty id."""
+        leader = libsumo.vehicle.getLeader(EGO, RADAR_RANGE_M)
+        if not leader or not leader[0]:
+            return radar(None, self.speed, 0.0)
+        gap = leader[1] + libsumo.vehicle.getMinGap(EGO)
+        return radar(gap, self.speed, libsumo.vehicle.getSpeed(leader[0]))
 
     def camera(self):
         """The bird's-eye ego camera, (height, width, 3) uint8 RGB."""
