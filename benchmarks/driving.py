@@ -1,8 +1,8 @@
 """The driving benchmark: can the learned driver drive, and better than drivers that do nothing clever?
 
     .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
-        [--variants full,single_scale] [--seeds 5] [--episodes 10] [--pretrain-updates 300]
-        [--rounds 2] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--work runs/bench-driving]
+        [--variants full,single_scale] [--seeds 5 | 5,3,3] [--episodes 10] [--pretrain-updates 300]
+        [--rounds 2] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--section driving] [--work runs/bench-driving]
 
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
 still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
@@ -173,13 +173,16 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenarios", default="highway-fast-v0,racetrack-v0,sumo:highway-ramp")
     p.add_argument("--variants", default="full,single_scale")
-    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--seeds", type=lambda v: [int(n) for n in v.split(",")], default=[5],
+                   help="seeds per scenario: one count for all, or one per scenario (5,3,3)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pretrain-updates", type=int, default=300)
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--collect-steps", type=int, default=1500)
     p.add_argument("--train-updates", type=int, default=300)
     p.add_argument("--jobs", type=int, default=1, help="tasks at a time (each campaign then trains on one thread)")
+    p.add_argument("--section", default="driving",
+                   help="the BENCHMARKS.md section to write; the issue's figures come only with the default one")
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-driving")
     a = p.parse_args()
     scenarios, variants = a.scenarios.split(","), a.variants.split(",")
@@ -189,7 +192,10 @@ def main():
     done_file = work / "results.json"
     done = json.loads(done_file.read_text()) if done_file.exists() else {"hours": {}, "episodes": {}}
     sections, figures = [], {}
-    tasks = [(scenario, name, seed) for scenario in scenarios for seed in range(a.seeds)
+    if len(a.seeds) not in (1, len(scenarios)):
+        p.error("--seeds takes one count, or one per scenario")
+    seeds = dict(zip(scenarios, a.seeds * len(scenarios) if len(a.seeds) == 1 else a.seeds))
+    tasks = [(scenario, name, seed) for scenario in scenarios for seed in range(seeds[scenario])
              for name in policies_of(scenario, variants) if f"{scenario}/{name}/{seed}" not in done["episodes"]]
     started = time.monotonic()
     run_all(tasks, work, variants, a, done, done_file)
@@ -197,27 +203,27 @@ def main():
     done_file.write_text(json.dumps(done, indent=1))
     for si, scenario in enumerate(scenarios):
         pooled = {name: [] for name in policies_of(scenario, variants)}
-        for seed in range(a.seeds):
+        for seed in range(seeds[scenario]):
             for name in pooled:
                 pooled[name].extend(done["episodes"][f"{scenario}/{name}/{seed}"])
         stats = {name: summarise(eps) for name, eps in pooled.items()}
         png = ROOT / "benchmarks" / "results" / f"driving_{scenario.replace(':', '_')}.png"
-        plot_curves(work, scenario, variants, a.seeds, png)
+        plot_curves(work, scenario, variants, seeds[scenario], png)
         learned_hours = sum(h for k, h in done["hours"].items() if k.startswith(f"{scenario}/{variants[0]}/"))
         rows = [f"| {n} | {s['return']:.1f} [{s['ci'][0]:.1f}, {s['ci'][1]:.1f}] | {100 * s['crash_free']:.0f}% | "
                 f"{s['speed']:.1f} | {s['distance']:.0f} | {s['collisions_per_km']:.2f} | {s['offroad']} |"
                 for n, s in stats.items()]
         sections += [f"### {scenario}", "",
-                     f"{a.seeds} seeds x {a.episodes} held-out episodes of {EPISODE_STEPS} ticks; learned campaigns: "
+                     f"{seeds[scenario]} seeds x {a.episodes} held-out episodes of {EPISODE_STEPS} ticks; learned campaigns: "
                      f"{a.collect_steps} noisy demonstration steps, {a.pretrain_updates} world-model updates, then "
                      f"{a.rounds} rounds of {a.train_updates} updates ({a.rounds - 1} more collections of "
                      f"{a.collect_steps} learned steps), so {a.rounds * a.collect_steps} env steps and "
                      f"{a.pretrain_updates + a.rounds * a.train_updates} updates per campaign; "
-                     f"{learned_hours:.2f} hours for the {a.seeds} `{variants[0]}` campaigns. "
+                     f"{learned_hours:.2f} hours for the {seeds[scenario]} `{variants[0]}` campaigns. "
                      f"Learning curves: `benchmarks/results/{png.name}`.", "",
                      "| policy | CARLA return [95% CI] | crash-free | speed m/s | distance m | collisions/km | off road |",
                      "|---|---|---|---|---|---|---|", *rows, ""]
-        if si == 0:
+        if si == 0 and a.section == "driving":
             full, single = stats[variants[0]], stats.get("single_scale")
             figures["return_sf_over_lane_keeper"] = f"{full['return'] / stats['scripted']['return']:.3f}"
             if "expert" in stats:
@@ -229,7 +235,7 @@ def main():
                       f"{sum(done['hours'].values()):.2f} hours summed over the tasks, {a.jobs} at a time). "
                       f"The figures are from {scenarios[0]}.", "",
                       *sections])
-    write_section("driving", "python benchmarks/driving.py " + " ".join(sys.argv[1:]), body, figures)
+    write_section(a.section, "python benchmarks/driving.py " + " ".join(sys.argv[1:]), body, figures)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,11 @@
-//! sf-rssm: the ROS 2 node that drives a car with a policy in lockstep with the simulator bridge.
+//! sf-rssm: the ROS 2 node that drives a car with a policy in lockstep with the simulator bridge, records
+//! rosbag2 MCAP, and trains the SF-RSSM world model and its actor-critic from those bags.
 //!
-//! `node` holds the ROS 2 runtime (topics, step assembly, watchdog, diagnostics, echo); `policy` the
+//! `node` holds the ROS 2 runtime (topics, step assembly, watchdog, diagnostics, recorder, echo); `policy` the
 //! decision makers that turn one assembled step into an action; `vehicle` the mapping from the normalised
-//! action to the contract's drive command.
+//! action to the contract's drive command; `data` the bags and the training steps read from them; `model` the
+//! dual-branch world model and behaviour learning; `train` the trainer, checkpoints and evaluation; `campaign`
+//! the collect-train-evaluate loop over bridge and node processes.
 
 pub mod campaign;
 pub mod config;
