@@ -62,7 +62,8 @@ def campaign_episodes(out, variant, scenario, seed, a, env):
     presets = f"cpu,{'wide_steer,' if scenario in WIDE_STEER else ''}{variant}"
     prefill = ["scripted", "0.3"] if scenario.startswith("sumo:") else ["expert", "0.2"]
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
-            "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--eval-seed", EVAL_SEED_BASE, "--configs", presets, "--seed", seed,
+            "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--eval-seed", EVAL_SEED_BASE,
+            "--configs", presets, "--seed", seed,
             "--prefill-policy", prefill[0], "--prefill-noise", prefill[1], "--pretrain-updates", a.pretrain_updates,
             "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario)]
     proc = subprocess.run([str(x) for x in args], env=env, capture_output=True, text=True)
@@ -186,15 +187,15 @@ def main():
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-driving")
     a = p.parse_args()
     scenarios, variants = a.scenarios.split(","), a.variants.split(",")
+    if len(a.seeds) not in (1, len(scenarios)):
+        p.error("--seeds takes one count, or one per scenario")
+    seeds = dict(zip(scenarios, a.seeds * len(scenarios) if len(a.seeds) == 1 else a.seeds))
     budget = f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}_s{EVAL_SEED_BASE}"
     work = a.work / budget
     work.mkdir(parents=True, exist_ok=True)
     done_file = work / "results.json"
     done = json.loads(done_file.read_text()) if done_file.exists() else {"hours": {}, "episodes": {}}
     sections, figures = [], {}
-    if len(a.seeds) not in (1, len(scenarios)):
-        p.error("--seeds takes one count, or one per scenario")
-    seeds = dict(zip(scenarios, a.seeds * len(scenarios) if len(a.seeds) == 1 else a.seeds))
     tasks = [(scenario, name, seed) for scenario in scenarios for seed in range(seeds[scenario])
              for name in policies_of(scenario, variants) if f"{scenario}/{name}/{seed}" not in done["episodes"]]
     started = time.monotonic()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sim_bridge import messages
-from sim_bridge.backends import make_backend
+from sim_bridge.backends import RADAR_RANGE_M, make_backend
 from sim_bridge.config import BridgeConfig, ConfigError
 
 BRIDGE_BIN = Path(sys.executable).parent / "sim-bridge"
@@ -70,11 +70,10 @@ def test_the_radar_reports_the_nearest_car_ahead_in_the_ego_lane(backend):
              and ego.lane_distance_to(v) > 0]
     assert ahead, "highway-fast-v0 starts with traffic ahead in every lane"
     leader = min(ahead, key=ego.lane_distance_to)
-    if ego.lane_distance_to(leader) - ego.LENGTH < 80.0:
-        assert state.lead_gap == pytest.approx(ego.lane_distance_to(leader) - ego.LENGTH, abs=0.05)
-        assert state.lead_closing == pytest.approx(ego.speed - leader.speed)
-    else:
-        assert (state.lead_gap, state.lead_closing) == (80.0, 0.0)
+    gap = ego.lane_distance_to(leader) - ego.LENGTH
+    assert gap < RADAR_RANGE_M, "seed 5 starts with a leader in range"
+    assert state.lead_gap == pytest.approx(gap, abs=0.05)
+    assert state.lead_closing == pytest.approx(ego.speed - leader.speed)
 
 
 @pytest.mark.parametrize("field,value,message", [

@@ -51,7 +51,8 @@ pub struct Steps {
     /// The bridge's privileged expert action at this step (acceleration [m/s^2], steering [rad]); NaN where the
     /// status had none.
     pub expert: Vec<[f32; 2]>,
-    /// Speed [m/s], lane offset [m], heading error [rad]: the world model's measurements.
+    /// The world model's measurements (`measurements_of`: speed, lane offset, heading error, the radar's gap and
+    /// closing speed).
     pub measurements: Vec<Measurements>,
     /// Recorded by a demonstrator (the lane keeper or the expert, per the bag's `policy` metadata): the
     /// actions behaviour cloning may learn from.

@@ -5,6 +5,8 @@ from dataclasses import dataclass
 EGO_MASS_KG = 1500.0
 # How far the front radar sees [m]: beyond an IDM driver's wanted gap at motorway speed (5 m + 1.5 s x 36 m/s).
 RADAR_RANGE_M = 80.0
+# What the radar reports with no vehicle ahead within its range: (lead_gap, lead_closing).
+NO_LEADER = (RADAR_RANGE_M, 0.0)
 
 
 @dataclass
@@ -32,8 +34,8 @@ class EgoState:
     # The front radar: gap to the nearest vehicle ahead in the ego's lane, bumper to bumper [m], and how fast it
     # closes (ego speed minus the leader's) [m/s]; RADAR_RANGE_M and 0 when none is within range. The camera sees
     # about 22 m ahead, under a second at motorway speed; a driving stack keeps its distance with a radar.
-    lead_gap: float = RADAR_RANGE_M
-    lead_closing: float = 0.0
+    lead_gap: float = NO_LEADER[0]
+    lead_closing: float = NO_LEADER[1]
     # A privileged expert's decision for the next tick from the true state (highway-env only; None elsewhere):
     # acceleration [m/s^2] and steering angle [rad, +left], within the vehicle's limits.
     expert_accel: float | None = None
@@ -41,9 +43,9 @@ class EgoState:
 
 
 def radar(gap, ego_speed, leader_speed):
-    """(lead_gap, lead_closing) of a leader `gap` metres ahead (None: no leader), clipped to the radar's range."""
-    if gap is None or gap >= RADAR_RANGE_M:
-        return RADAR_RANGE_M, 0.0
+    """(lead_gap, lead_closing) of a leader `gap` metres ahead, NO_LEADER beyond the radar's range."""
+    if gap >= RADAR_RANGE_M:
+        return NO_LEADER
     return max(0.0, float(gap)), float(ego_speed - leader_speed)
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..frames import angle_to_ros, position_to_ros, wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
-from . import EGO_MASS_KG, EgoState, radar
+from . import EGO_MASS_KG, NO_LEADER, EgoState, radar
 
 # pygame (used by highway-env's renderer) warns on every start without it. Never set SDL_VIDEODRIVER=dummy:
 # highway-env then disables drawing and every frame is black.
@@ -120,7 +120,7 @@ class HighwayBackend:
         ego = self._vehicle
         front, _ = ego.road.neighbour_vehicles(ego, ego.lane_index)
         if front is None:
-            return radar(None, ego.speed, 0.0)
+            return NO_LEADER
         gap = np.linalg.norm(np.asarray(front.position) - np.asarray(ego.position)) - (ego.LENGTH + front.LENGTH) / 2
         return radar(gap, ego.speed, front.speed)
 
@@ -146,7 +146,8 @@ class HighwayBackend:
             # No contact impulse in highway-env: a crash counts as stopping the ego from its speed [N s].
             collision_impulse=EGO_MASS_KG * abs(float(v.speed)) if (terminated and v.crashed) else 0.0,
             lane_offset=-float(lateral), heading_error=angle_to_ros(v.heading - lane_heading), progress=progress,
-            speed_limit=float(lane.speed_limit), lead_gap=lead_gap, lead_closing=lead_closing, expert_accel=expert_accel, expert_steer=expert_steer,
+            speed_limit=float(lane.speed_limit), lead_gap=lead_gap, lead_closing=lead_closing,
+            expert_accel=expert_accel, expert_steer=expert_steer,
         )
 
     def close(self):

@@ -20,7 +20,7 @@ import numpy as np
 from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, inside_polygon, project_on_polyline
 from ..frames import wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
-from . import EGO_MASS_KG, RADAR_RANGE_M, EgoState, SpawnError, radar
+from . import EGO_MASS_KG, NO_LEADER, RADAR_RANGE_M, EgoState, SpawnError, radar
 from .sumo_networks import EGO_MAX_SPEED_M_S, EGO_WIDTH_M, NETWORKS, network_file, write_routes
 
 EGO = "ego"
@@ -266,7 +266,7 @@ class SumoBackend:
         adds the ego's minGap, which is taken back out). No leader: SUMO answers None or an empty id."""
         leader = libsumo.vehicle.getLeader(EGO, RADAR_RANGE_M)
         if not leader or not leader[0]:
-            return radar(None, self.speed, 0.0)
+            return NO_LEADER
         gap = leader[1] + libsumo.vehicle.getMinGap(EGO)
         return radar(gap, self.speed, libsumo.vehicle.getSpeed(leader[0]))
 
