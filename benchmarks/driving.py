@@ -7,11 +7,10 @@
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
 still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
 per km beside it. Baselines drive the same evaluation seeds as each learned seed's last round: random, zero (keep
-speed, wheels straight), cruise (15 m/s straight), the lane keeper (scripted) and, on highway-env, the privileged
-expert (IDM and MOBIL on the true state). Each learned variant is one `sf-rssm campaign` per seed: round 0 records
-the noisy expert (`--prefill-policy expert --prefill-noise 0.2`; on SUMO, which has no expert, the noisy lane
-keeper), the world model pretrains on it, then behaviour learning, and any later rounds collect with the learned
-actor (`cpu` preset plus the variant; curved scenarios add `wide_steer`, and their baselines use its range too).
+speed, wheels straight), cruise (15 m/s straight), the lane keeper (scripted) and the privileged expert (IDM car
+following and lane changes on the true state). Each learned variant is one `sf-rssm campaign` per seed: round 0
+records the noisy expert (`--prefill-policy expert --prefill-noise 0.2`), the world model pretrains on it, then
+behaviour learning, and any later rounds collect with the learned actor (`cpu` preset plus the variant; curved scenarios add `wide_steer`, and their baselines use its range too).
 
 Means come with a 95% bootstrap interval over the pooled evaluation episodes (seeds x episodes). Every campaign and
 result is kept under --work (results.json), so an interrupted run resumes. One learning-curve PNG per scenario (CARLA
@@ -60,11 +59,10 @@ def eval_seed(seed, rounds):
 
 def campaign_episodes(out, variant, scenario, seed, a, env):
     presets = f"cpu,{'wide_steer,' if scenario in WIDE_STEER else ''}{variant}"
-    prefill = ["scripted", "0.3"] if scenario.startswith("sumo:") else ["expert", "0.2"]
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
             "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--eval-seed", EVAL_SEED_BASE,
             "--configs", presets, "--seed", seed,
-            "--prefill-policy", prefill[0], "--prefill-noise", prefill[1], "--pretrain-updates", a.pretrain_updates,
+            "--prefill-policy", "expert", "--prefill-noise", 0.2, "--pretrain-updates", a.pretrain_updates,
             "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario)]
     proc = subprocess.run([str(x) for x in args], env=env, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -129,10 +127,9 @@ def plot_curves(work, scenario, variants, seeds, png):
     plt.close(fig)
 
 
-def policies_of(scenario, variants):
-    """The learned variants, then the baselines (SUMO has no privileged expert)."""
-    sumo = scenario.startswith("sumo:")
-    return [*variants, *(b for b in BASELINES if not (sumo and b == "expert"))]
+def policies_of(variants):
+    """The learned variants, then the baselines."""
+    return [*variants, *BASELINES]
 
 
 def run_all(tasks, work, variants, a, done, done_file):
@@ -197,13 +194,13 @@ def main():
     done = json.loads(done_file.read_text()) if done_file.exists() else {"hours": {}, "episodes": {}}
     sections, figures = [], {}
     tasks = [(scenario, name, seed) for scenario in scenarios for seed in range(seeds[scenario])
-             for name in policies_of(scenario, variants) if f"{scenario}/{name}/{seed}" not in done["episodes"]]
+             for name in policies_of(variants) if f"{scenario}/{name}/{seed}" not in done["episodes"]]
     started = time.monotonic()
     run_all(tasks, work, variants, a, done, done_file)
     done["wall_hours"] = done.get("wall_hours", 0.0) + (time.monotonic() - started) / 3600
     done_file.write_text(json.dumps(done, indent=1))
     for si, scenario in enumerate(scenarios):
-        pooled = {name: [] for name in policies_of(scenario, variants)}
+        pooled = {name: [] for name in policies_of(variants)}
         for seed in range(seeds[scenario]):
             for name in pooled:
                 pooled[name].extend(done["episodes"][f"{scenario}/{name}/{seed}"])
@@ -227,8 +224,7 @@ def main():
         if si == 0 and a.section == "driving":
             full, single = stats[variants[0]], stats.get("single_scale")
             figures["return_sf_over_lane_keeper"] = f"{full['return'] / stats['scripted']['return']:.3f}"
-            if "expert" in stats:
-                figures["return_sf_over_expert"] = f"{full['return'] / stats['expert']['return']:.3f}"
+            figures["return_sf_over_expert"] = f"{full['return'] / stats['expert']['return']:.3f}"
             if single and variants[0] != "single_scale":
                 figures["return_sf_over_single"] = f"{full['return'] / single['return']:.3f}"
             figures["crash_free_sf"] = f"{full['crash_free']:.3f}"

@@ -11,7 +11,7 @@ from .frames import yaw_to_quaternion
 GROUND_TRUTH_VARIANCE = 1e-6
 STATUS_KEYS = ("episode", "step", "reward", "terminated", "truncated", "collision_impulse", "lane_offset",
                "heading_error", "progress", "speed_limit", "lead_gap", "lead_closing", "backend", "condition", "dt")
-# Appended after the required keys only when the backend has them (the highway-env expert's next action).
+# Appended after the required keys only when the backend has them (the privileged expert's next action).
 OPTIONAL_STATUS_KEYS = ("expert_accel", "expert_steer")
 
 

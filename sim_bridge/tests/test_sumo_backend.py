@@ -254,3 +254,51 @@ def test_the_radar_sees_a_car_ahead_in_the_lane_not_one_beside_it(empty_highway)
     # 30 m centre to centre less two half lengths (5 m cars), less the tick's own travel at the ego's speed.
     assert state.lead_gap == pytest.approx(30.0 - 5.0 - state.speed * 0.2, abs=1.0)
     assert state.lead_closing == pytest.approx(state.speed, abs=0.1), "the parked car stands still"
+
+
+def drive_expert(backend, seed, before=lambda b: None):
+    """One episode of the bridge's own expert from `seed`; `before` edits the scene after the reset. Returns the
+    states and the edges the ego was on."""
+    states = [backend.reset(seed)]
+    before(backend)
+    edges = set()
+    while not (states[-1].terminated or states[-1].truncated):
+        states.append(backend.step(states[-1].expert_accel, states[-1].expert_steer))
+        edges.add(libsumo.vehicle.getRoadID("ego"))
+    return states, edges
+
+
+def test_the_expert_merges_from_the_on_ramp_into_traffic_without_a_crash():
+    b = sumo(scenario="highway-ramp", episode_steps=150)
+    b.spawn_lanes = [("ramp_0", (30.0, 250.0))]
+    try:
+        runs = [drive_expert(b, seed) for seed in range(100, 105)]
+    finally:
+        b.close()
+    assert not any(states[-1].terminated for states, _ in runs), "a crash or off the road"
+    # The acceleration lane ends 250 m after the merge: the ego is on main_out only if it moved over in time.
+    merged = sum("main_out" in edges for _, edges in runs)
+    assert merged >= 3, [sorted(edges) for _, edges in runs]
+    assert all(abs(s.expert_steer) <= VehicleLimits().max_steer for states, _ in runs for s in states)
+
+
+def test_the_expert_stops_behind_a_stopped_car():
+    b = sumo(scenario="highway-ramp", density=0.0, episode_steps=80)
+    try:
+        states, _ = drive_expert(b, 8, lambda b: park_vehicle_ahead(b, 70.0))
+    finally:
+        b.close()
+    assert states[-1].truncated and max(s.collision_impulse for s in states) == 0.0
+    assert states[-1].speed < 0.5 and 1.0 < states[-1].lead_gap < 10.0, (states[-1].speed, states[-1].lead_gap)
+
+
+def test_the_expert_steers_back_onto_the_lane_centre(empty_highway):
+    def shift_left(b):
+        b.y += 1.2 * math.cos(b.yaw)
+        b.x -= 1.2 * math.sin(b.yaw)
+        b._place_ego()
+
+    states, _ = drive_expert(empty_highway, 8, shift_left)
+    assert states[1].lane_offset > 0.8, "the shift put it left of the centre"
+    assert abs(states[-1].lane_offset) < 0.1 and abs(states[-1].heading_error) < 0.02
+    assert min(s.lane_offset for s in states) > -0.3, "it overshoots onto the other side"

@@ -36,9 +36,9 @@ impl Policy for Cruise {
     }
 }
 
-/// Executes the bridge's privileged expert (highway-env's IDM car following with MOBIL lane changes, from the
-/// true state: `expert_accel` and `expert_steer` in `/sim/status`), normalised by the run's ranges. A status
-/// without them (SUMO, or an older bridge) gets the safe brake, reported once.
+/// Executes the bridge's privileged expert (IDM car following and lane changes from the true state: `expert_accel`
+/// and `expert_steer` in `/sim/status`), normalised by the run's ranges. A status without them (an older bridge)
+/// gets the safe brake, reported once.
 pub struct Expert {
     pub limits: VehicleLimits,
     warned: bool,
@@ -62,7 +62,7 @@ impl Policy for Expert {
             Some((accel, steer)) => self.limits.normalise(accel, steer),
             None => {
                 if !self.warned {
-                    eprintln!("[sf-rssm] /sim/status carries no expert action (only highway-env's bridge has one): braking");
+                    eprintln!("[sf-rssm] /sim/status carries no expert action (an older bridge?): braking");
                     self.warned = true;
                 }
                 Action::BRAKE

@@ -57,7 +57,7 @@ pub enum PolicyKind {
     Zero,
     /// Hold 15 m/s, wheels straight.
     Cruise,
-    /// The bridge's privileged expert (highway-env's IDM and MOBIL on the true state).
+    /// The bridge's privileged expert (IDM car following and lane changes on the true state).
     Expert,
 }
 

@@ -36,7 +36,7 @@ class EgoState:
     # about 22 m ahead, under a second at motorway speed; a driving stack keeps its distance with a radar.
     lead_gap: float = NO_LEADER[0]
     lead_closing: float = NO_LEADER[1]
-    # A privileged expert's decision for the next tick from the true state (highway-env only; None elsewhere):
+    # A privileged expert's decision for the next tick from the true state (None from a backend without one):
     # acceleration [m/s^2] and steering angle [rad, +left], within the vehicle's limits.
     expert_accel: float | None = None
     expert_steer: float | None = None

@@ -4,7 +4,9 @@ The ego is a kinematic bicycle integrated here (the same model and limits as hig
 mapping means the same on both backends) and placed in SUMO with moveToXY every simulation step; SUMO's traffic
 sees it and reacts to it. Collisions (oriented boxes), off-road (outside every lane), lane-relative pose and
 progress are computed here from the lanes' shapes, because SUMO checks collisions only between vehicles on the
-same lane and never for a vehicle it does not move itself.
+same lane and never for a vehicle it does not move itself. For the same reason SUMO's own driver models never
+drive the ego: the privileged expert is the bridge's (IDM on the true leader, lane keeping, and leaving a lane that
+ends, such as the on-ramp's acceleration lane, for a neighbour that goes on once the gap is safe).
 
 libsumo runs one simulation per process: every backend object drives that same simulation, so only the newest
 one is valid.
@@ -20,7 +22,7 @@ import numpy as np
 from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, inside_polygon, project_on_polyline
 from ..frames import wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
-from . import EGO_MASS_KG, NO_LEADER, RADAR_RANGE_M, EgoState, SpawnError, radar
+from . import EGO_MASS_KG, NO_LEADER, RADAR_RANGE_M, EgoState, SpawnError, idm, radar
 from .sumo_networks import EGO_MAX_SPEED_M_S, EGO_WIDTH_M, NETWORKS, network_file, write_routes
 
 EGO = "ego"
@@ -136,6 +138,7 @@ class SumoBackend:
         x, y, yaw = self._point_on(shape, along)
         self.speed = START_SPEED_FRACTION * libsumo.lane.getMaxSpeed(lane_id)
         self.x, self.y, self.yaw, self.steer = x, y, yaw, 0.0
+        self._expert_target = None
         edge = libsumo.lane.getEdgeID(lane_id)
         libsumo.route.add(f"ego_{seed}", [edge])
         libsumo.vehicle.add(EGO, f"ego_{seed}", typeID="ego", departLane=lane_id.rsplit("_", 1)[1],
@@ -251,6 +254,7 @@ class SumoBackend:
         terminated = impulse > 0 or not self._on_road(offset, width)
         beta = slip_angle(self.steer)
         lead_gap, lead_closing = self._radar()
+        expert_accel, expert_steer = self._expert_action(lane_id, (lead_gap, lead_closing))
         return EgoState(
             x=self.x, y=self.y, yaw=self.yaw, speed=self.speed,
             vx=self.speed * math.cos(beta), vy=self.speed * math.sin(beta),
@@ -259,7 +263,8 @@ class SumoBackend:
             truncated=not terminated and self.step_count >= self.config.episode_steps,
             collision_impulse=impulse,
             lane_offset=float(offset), heading_error=wrap_angle(self.yaw - lane_heading), progress=float(progress),
-            speed_limit=libsumo.lane.getMaxSpeed(lane_id), lead_gap=lead_gap, lead_closing=lead_closing)
+            speed_limit=libsumo.lane.getMaxSpeed(lane_id), lead_gap=lead_gap, lead_closing=lead_closing,
+            expert_accel=expert_accel, expert_steer=expert_steer)
 
     def _radar(self):
         """(lead_gap, lead_closing) from SUMO's leader along the ego's route (its gap is bumper to bumper; SUMO
@@ -269,6 +274,82 @@ class SumoBackend:
             return NO_LEADER
         gap = leader[1] + libsumo.vehicle.getMinGap(EGO)
         return radar(gap, self.speed, libsumo.vehicle.getSpeed(leader[0]))
+
+    def _expert_action(self, lane_id, lead):
+        """The privileged expert's decision in the ego's current state: (accel [m/s^2], steer [rad, +left]).
+
+        It keeps its lane behind the radar's leader. On a lane with no continuation (an acceleration lane) it
+        drives a little slower than the neighbour that goes on, so that its gaps pass by, moves over as soon as one
+        is safe for it and its new follower, and until then brakes for the lane's end as for a stopped car once
+        that is within 1.5 times its comfortable stopping distance."""
+        lane_id = self._choose_expert_lane(lane_id)
+        along, offset, lane_heading = project_on_polyline(self.lanes[lane_id].shape, self.x, self.y)
+        desired = libsumo.lane.getMaxSpeed(lane_id)
+        leaders = [lead] if lead != NO_LEADER else []
+        if self._expert_target is not None:
+            leaders += [(gap, closing) for gap, closing, _ in self._neighbours(self._expert_target, leaders=True)]
+        elif self._leaves_by_changing(lane_id):
+            flow = [speed for lane in self._lanes_going_on(lane_id) for speed in self._neighbour_speeds(lane)]
+            desired = min([desired] + [speed - idm.MERGE_SLOWER for speed in flow])
+            end = libsumo.lane.getLength(lane_id) - along - self.limits.length / 2
+            if end < idm.MIN_GAP + 1.5 * self.speed ** 2 / (2 * idm.COMFORT_DECEL):
+                leaders.append((end, self.speed))
+        accel = min([idm.acceleration(self.speed, desired)] +
+                    [idm.acceleration(self.speed, desired, gap, closing) for gap, closing in leaders])
+        # The node's command (a speed setpoint, never below 0) cannot reverse, so the expert stops instead.
+        min_accel = min(self.limits.max_accel, max(-self.limits.max_accel, -self.speed / self.dt))
+        accel = float(np.clip(accel, min_accel, self.limits.max_accel))
+        return accel, idm.steering(offset, wrap_angle(self.yaw - lane_heading), self.speed, self.limits)
+
+    def _choose_expert_lane(self, lane_id):
+        """The lane the expert steers for: the nearest, or the neighbour it is changing to until it is there."""
+        if self._expert_target == lane_id:
+            self._expert_target = None
+        if self._expert_target is not None:
+            return self._expert_target
+        for neighbour in self._lanes_going_on(lane_id) if self._leaves_by_changing(lane_id) else ():
+            if self._safe_to_enter(neighbour):
+                self._expert_target = neighbour
+                return neighbour
+        return lane_id
+
+    def _lanes_going_on(self, lane_id):
+        """The neighbours of `lane_id` on its edge that continue beyond it."""
+        edge, index = lane_id.rsplit("_", 1)
+        return [f"{edge}_{i}" for i in (int(index) + 1, int(index) - 1)
+                if f"{edge}_{i}" in self.lanes and libsumo.lane.getLinks(f"{edge}_{i}")]
+
+    def _leaves_by_changing(self, lane_id):
+        """A lane with no continuation beside one that goes on (the network's last lanes end nowhere)."""
+        return not lane_id.startswith(":") and not libsumo.lane.getLinks(lane_id) and bool(self._lanes_going_on(lane_id))
+
+    def _neighbours(self, lane_id, leaders):
+        """The leader (or the follower) on `lane_id`, a neighbour of the ego's lane in SUMO: [(gap bumper to bumper
+        [m], closing speed [m/s], the follower's speed)], where closing is the follower's speed less its leader's.
+        Empty when SUMO has the ego on `lane_id` already (the radar sees that leader)."""
+        edge, index = lane_id.rsplit("_", 1)
+        ego_edge, ego_index = libsumo.vehicle.getLaneID(EGO).rsplit("_", 1)
+        if ego_edge != edge or ego_index == index:
+            return []
+        found = []
+        # getNeighbors' mode: bit 0 right (else left), bit 1 leaders (else followers); gaps are less the follower's
+        # minGap.
+        for vid, dist in libsumo.vehicle.getNeighbors(EGO, int(int(index) < int(ego_index)) | (2 if leaders else 0)):
+            other = libsumo.vehicle.getSpeed(vid)
+            if leaders:
+                found.append((dist + libsumo.vehicle.getMinGap(EGO), self.speed - other, self.speed))
+            else:
+                found.append((dist + libsumo.vehicle.getMinGap(vid), other - self.speed, other))
+        return found
+
+    def _neighbour_speeds(self, lane_id):
+        """The speeds of the leader and the follower beside the ego on `lane_id`."""
+        return [self.speed - closing for _, closing, _ in self._neighbours(lane_id, leaders=True)] + \
+            [speed for _, _, speed in self._neighbours(lane_id, leaders=False)]
+
+    def _safe_to_enter(self, lane_id):
+        return all(idm.gap_accepted(gap, speed, closing)
+                   for leaders in (True, False) for gap, closing, speed in self._neighbours(lane_id, leaders))
 
     def camera(self):
         """The bird's-eye ego camera, (height, width, 3) uint8 RGB."""
