@@ -26,8 +26,8 @@ from rosbags.highlevel import AnyReader
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "scripts"))
-from report import write_section  # noqa: E402
 import make_fixture_bags  # noqa: E402
+from report import write_section  # noqa: E402
 
 TOPICS = ("/ego/camera/image_raw", "/ego/odom", "/sim/status", "/sf_rssm/action")
 
@@ -80,7 +80,9 @@ def main():
     python_rate = statistics.median(n / s for n, s in python)
     speedup = rust_rate / python_rate
     # The loader's own memory: peak RSS less the RSS before loading (the process with libtorch's code mapped).
-    loader_bytes = lambda r: r["peak_rss_bytes"] - r["baseline_rss_bytes"]
+    def loader_bytes(r):
+        return r["peak_rss_bytes"] - r["baseline_rss_bytes"]
+
     memory_ratio = statistics.median(loader_bytes(r) / r["raw_pixel_bytes"] for r in rust)
     steps = rust[0]["steps"]
     e2e_rate = run.bridge["steps_per_s"]

@@ -17,8 +17,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "scripts"))
-from report import write_section  # noqa: E402
 import make_fixture_bags  # noqa: E402
+from report import write_section  # noqa: E402
 from sim_bridge.launch import NODE_BIN, local_env, run_lockstep  # noqa: E402
 
 

@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
         [--variants full,single_scale] [--seeds 5 | 5,3,3] [--episodes 10] [--pretrain-updates 300]
-        [--rounds 2] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--section driving] [--work runs/bench-driving]
+        [--rounds 2] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--section driving]
+        [--work runs/bench-driving]
 
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
 still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
@@ -10,7 +11,8 @@ per km beside it. Baselines drive the same evaluation seeds as each learned seed
 speed, wheels straight), cruise (15 m/s straight), the lane keeper (scripted) and the privileged expert (IDM car
 following and lane changes on the true state). Each learned variant is one `sf-rssm campaign` per seed: round 0
 records the noisy expert (`--prefill-policy expert --prefill-noise 0.2`), the world model pretrains on it, then
-behaviour learning, and any later rounds collect with the learned actor (`cpu` preset plus the variant; curved scenarios add `wide_steer`, and their baselines use its range too).
+behaviour learning, and any later rounds collect with the learned actor (`cpu` preset plus the variant; curved
+scenarios add `wide_steer`, and their baselines use its range too).
 
 Means come with a 95% bootstrap interval over the pooled evaluation episodes (seeds x episodes). Every campaign and
 result is kept under --work (results.json), so an interrupted run resumes. One learning-curve PNG per scenario (CARLA
@@ -75,8 +77,8 @@ def baseline_episodes(work, policy, scenario, seed, a, env):
     bridge_args = [*scenario_flags(scenario), "--reward", "carla", "--seed", str(eval_seed(seed, a.rounds)),
                    "--max-episodes", str(a.episodes), "--episode-steps", str(EPISODE_STEPS)]
     max_steer = str(WIDE_STEER.get(scenario, DEFAULT_MAX_STEER))
-    run = run_lockstep(env, work, policy, bridge_args, node_args=["--seed", str(seed), "--max-steer", max_steer], timeout=1800,
-                       name=f"{scenario.replace(':', '_')}_{policy}{seed}")
+    run = run_lockstep(env, work, policy, bridge_args, node_args=["--seed", str(seed), "--max-steer", max_steer],
+                       timeout=1800, name=f"{scenario.replace(':', '_')}_{policy}{seed}")
     return run.bridge["episodes"]
 
 
@@ -115,7 +117,9 @@ def plot_curves(work, scenario, variants, seeds, png):
         if not rows:
             continue
         n = min(len(r) for r in rows)
-        mean = lambda key: [statistics.fmean(float(r[i][key]) for r in rows) for i in range(n)]  # noqa: E731
+        def mean(key, rows=rows, n=n):
+            return [statistics.fmean(float(r[i][key]) for r in rows) for i in range(n)]
+
         by_steps.plot(mean("env_steps"), mean("carla_return_mean"), marker="o", label=variant)
         by_hours.plot([s / 3600 for s in mean("wall_s")], mean("carla_return_mean"), marker="o", label=variant)
     by_steps.set(xlabel="env steps in replay", ylabel="greedy CARLA return", title=scenario)
@@ -212,14 +216,16 @@ def main():
                 f"{s['speed']:.1f} | {s['distance']:.0f} | {s['collisions_per_km']:.2f} | {s['offroad']} |"
                 for n, s in stats.items()]
         sections += [f"### {scenario}", "",
-                     f"{seeds[scenario]} seeds x {a.episodes} held-out episodes of {EPISODE_STEPS} ticks; learned campaigns: "
+                     f"{seeds[scenario]} seeds x {a.episodes} held-out episodes of {EPISODE_STEPS} ticks; "
+                     "learned campaigns: "
                      f"{a.collect_steps} noisy demonstration steps, {a.pretrain_updates} world-model updates, then "
                      f"{a.rounds} rounds of {a.train_updates} updates ({a.rounds - 1} more collections of "
                      f"{a.collect_steps} learned steps), so {a.rounds * a.collect_steps} env steps and "
                      f"{a.pretrain_updates + a.rounds * a.train_updates} updates per campaign; "
                      f"{learned_hours:.2f} hours for the {seeds[scenario]} `{variants[0]}` campaigns. "
                      f"Learning curves: `benchmarks/results/{png.name}`.", "",
-                     "| policy | CARLA return [95% CI] | crash-free | speed m/s | distance m | collisions/km | off road |",
+                     "| policy | CARLA return [95% CI] | crash-free | speed m/s | distance m | collisions/km "
+                     "| off road |",
                      "|---|---|---|---|---|---|---|", *rows, ""]
         if si == 0 and a.section == "driving":
             full, single = stats[variants[0]], stats.get("single_scale")

@@ -28,7 +28,8 @@ VARIANTS = {"full": "cpu,full", "single_scale": "cpu,single_scale", "no_curiosit
 
 def campaign_return(out, presets, seed, a, env):
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
-            "--train-updates", a.train_updates, "--eval-episodes", a.eval_episodes, "--configs", presets, "--seed", seed]
+            "--train-updates", a.train_updates, "--eval-episodes", a.eval_episodes, "--configs", presets,
+            "--seed", seed]
     subprocess.run([str(x) for x in args], env=env, check=True, capture_output=True)
     last = (Path(out) / "rounds.csv").read_text().strip().splitlines()[-1].split(",")
     return float(last[5])

@@ -18,7 +18,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from report import write_section  # noqa: E402
-
 from sim_bridge.backends import make_backend  # noqa: E402
 from sim_bridge.config import BridgeConfig  # noqa: E402
 from sim_bridge.launch import local_env, run_lockstep  # noqa: E402
@@ -77,8 +76,8 @@ def main():
     body = "\n".join([
         f"{SCENARIO['scenario']}, 64x64 rgb8 camera, {args.steps} steps per measurement, {args.rounds} rounds "
         "alternating. Steps/s of bridge + node in lockstep over Fast DDS <-> RustDDS on loopback (scripted policy) "
-        "against the bridge alone replaying the same controls without ROS. Latency: from the DDS receive time of the last "
-        "message of a step to the node publishing its command, over every step of the run.",
+        "against the bridge alone replaying the same controls without ROS. Latency: from the DDS receive time of the "
+        "last message of a step to the node publishing its command, over every step of the run.",
         "",
         "| round | alone steps/s | lockstep steps/s | ratio | latency p50 ms | latency p99 ms | "
         "bridge ms/step sim / render / publish / wait |",

@@ -3,7 +3,7 @@ import os
 import platform
 import re
 import subprocess
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 # SF_RSSM_BENCHMARKS points a smoke run of a benchmark at another file, so BENCHMARKS.md only gets real runs.
@@ -26,9 +26,9 @@ def machine():
 
 def write_section(name, command, body, figures):
     """Replaces section `name`; `figures` become `figure NAME = VALUE` lines a script can read."""
-    stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    lines = [f"<!-- {name}:start -->", f"## {name}", "", f"Command: `{command}`  ", f"Machine: {machine()}; {stamp}.", "",
-             body.rstrip(), ""]
+    stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [f"<!-- {name}:start -->", f"## {name}", "", f"Command: `{command}`  ",
+             f"Machine: {machine()}; {stamp}.", "", body.rstrip(), ""]
     lines += [f"figure {k} = {v}" for k, v in figures.items()]
     lines += [f"<!-- {name}:end -->"]
     section = "\n".join(lines)

@@ -17,7 +17,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from report import write_section  # noqa: E402
-
 from sim_bridge.launch import local_env, run_lockstep  # noqa: E402
 
 SETUPS = {

@@ -128,7 +128,9 @@ class WorldModel(nn.Module):
         twohot.scatter_add_(1, (below + 1).unsqueeze(-1), w_hi.unsqueeze(-1))
         reward = -(twohot * self.reward(feat).log_softmax(-1)).sum(-1).mean()
         cont = F.binary_cross_entropy_with_logits(self.cont(feat).squeeze(-1), (~is_terminal).float().flatten())
-        kl = lambda p, q: (p.exp() * (p - q)).sum((-1, -2))
+        def kl(p, q):
+            return (p.exp() * (p - q)).sum((-1, -2))
+
         dyn = kl(post.detach(), prior).clamp_min(1.0).mean()
         rep = kl(post, prior.detach()).clamp_min(1.0).mean()
         return image + reward + cont + 0.5 * dyn + 0.1 * rep

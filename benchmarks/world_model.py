@@ -25,8 +25,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "scripts"))
-from report import write_section  # noqa: E402
 import make_fixture_bags  # noqa: E402
+from report import write_section  # noqa: E402
 
 NODE = ROOT / "target" / "release" / "sf-rssm"
 PRESETS = ["debug", "cpu", "small", "cpu,full", "cpu,no_slow", "cpu,no_residual", "cpu,no_cross", "cpu,single_scale",
@@ -94,7 +94,8 @@ def main():
     preset_rows = []
     for preset in PRESETS:
         r = tch_update(preset, 2 if preset == "small" else 5)
-        preset_rows.append(f"| {preset} | {r['parameters']:,} | {r['updates_per_s']:.3f} | {1 / r['updates_per_s']:.3f} |")
+        preset_rows.append(
+            f"| {preset} | {r['parameters']:,} | {r['updates_per_s']:.3f} | {1 / r['updates_per_s']:.3f} |")
         print(preset_rows[-1], flush=True)
 
     tch_rates, torch_rates = [], []
@@ -111,14 +112,18 @@ def main():
         tmp = Path(tmp)
         make_fixture_bags.make(tmp / "train", steps=3000, episode_steps=150, seed=0)
         make_fixture_bags.make(tmp / "heldout", steps=900, episode_steps=150, seed=1000)
-        sf = train_and_eval(tmp, "sf", "cpu,full", args.quality_updates, tmp / "train" / "bags", tmp / "heldout" / "bags")
-        single = train_and_eval(tmp, "single", "cpu,single_scale", args.quality_updates, tmp / "train" / "bags",
-                                tmp / "heldout" / "bags")
-    mse = lambda r, h: dict(map(tuple, r["image_mse"]))[h]
+        bags, heldout = tmp / "train" / "bags", tmp / "heldout" / "bags"
+        sf = train_and_eval(tmp, "sf", "cpu,full", args.quality_updates, bags, heldout)
+        single = train_and_eval(tmp, "single", "cpu,single_scale", args.quality_updates, bags, heldout)
+
+    def mse(r, horizon):
+        return dict(map(tuple, r["image_mse"]))[horizon]
+
     kl_ratio = sf["kl_prior_posterior"] / single["kl_prior_posterior"]
     ol50_ratio = mse(sf, 50) / mse(single, 50)
-    quality_rows = [f"| {name} | {r['kl_prior_posterior']:.3f} | {mse(r, 1):.5f} | {mse(r, 15):.5f} | {mse(r, 50):.5f} | "
-                    f"{r['reward_abs_error']:.4f} |" for name, r in (("SF-RSSM (full)", sf), ("single-scale", single))]
+    quality_rows = [f"| {name} | {r['kl_prior_posterior']:.3f} | {mse(r, 1):.5f} | {mse(r, 15):.5f} | "
+                    f"{mse(r, 50):.5f} | {r['reward_abs_error']:.4f} |"
+                    for name, r in (("SF-RSSM (full)", sf), ("single-scale", single))]
     body = "\n".join([
         "**Updates per second** of each preset (one update: world-model loss over the batch, backward, Adam), "
         "random data, 2 threads.",
@@ -146,7 +151,8 @@ def main():
         *quality_rows,
         "",
         f"Ratios SF-RSSM / single-scale: KL {kl_ratio:.3f}, open-loop image error at 50 steps {ol50_ratio:.3f}, "
-        f"at 15 steps {mse(sf, 15) / mse(single, 15):.3f}. A short CPU run; the paper's claims are about long GPU runs. "
+        f"at 15 steps {mse(sf, 15) / mse(single, 15):.3f}. A short CPU run; the paper's claims are about long GPU "
+        "runs. "
         "The full model's shared decoder also learns from the slow branch's reconstructions at ticks, so part of the "
         "gap may be that extra signal rather than the second time scale.",
     ])

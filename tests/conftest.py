@@ -6,7 +6,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from sim_bridge.launch import NODE_BIN, local_env, run_lockstep, start_bridge, start_node  # noqa: F401
 
 # One machine: loopback only, as a single-host sim setup should run (and about four times cheaper per publish).

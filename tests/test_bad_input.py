@@ -2,16 +2,16 @@
 import math
 
 import numpy as np
+from conftest import start_node
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
+from rclpy_peer import RclpyPeer
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Joy
-
-from conftest import start_node
-from rclpy_peer import RclpyPeer
-from sim_bridge import messages
 from sim_bridge.backends import EgoState
+
+from sim_bridge import messages
 
 DT = 0.2
 

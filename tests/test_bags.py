@@ -9,12 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
-from rosbags.highlevel import AnyReader
-
 from conftest import FIXTURE_STEPS as STEPS
 from conftest import NODE_BIN, next_domain_env, start_bridge, start_node
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader, AnyReaderError
 
 
 def bags_of(out):
@@ -112,7 +111,7 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
         node.stop()
     (cut,) = sorted(bags.glob("*.mcap"))
     # What a crash leaves: the independent readers refuse the file, the bag tools say why.
-    with pytest.raises(Exception):
+    with pytest.raises(AnyReaderError, match="magic"):
         counts_with_rosbags([cut])
     info = subprocess.run([NODE_BIN, "bag", "info", cut], capture_output=True, text=True, timeout=60)
     assert info.returncode == 1 and "cut off while recording" in info.stderr, info.stderr

@@ -5,12 +5,11 @@ import math
 import subprocess
 
 import pytest
+from conftest import NODE_BIN, next_domain_env, start_bridge, start_node
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy_peer import RclpyPeer
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32
-
-from conftest import NODE_BIN, next_domain_env, start_bridge, start_node
-from rclpy_peer import RclpyPeer
 
 
 def values(array):

@@ -1,12 +1,10 @@
 """The drivers that bootstrap learning and the baselines it is measured against, end to end through the bridge:
 the privileged expert drives, the zero action goes straight, and a noisy demonstrator records what it executed."""
-import json
 import statistics
 
+from conftest import next_domain_env, run_lockstep
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-
-from conftest import next_domain_env, run_lockstep
 
 HIGHWAY = ["--scenario", "highway-fast-v0", "--reward", "carla", "--episode-steps", "150"]
 
@@ -25,7 +23,8 @@ def test_the_expert_drives_where_the_zero_action_crashes(tmp_path):
 
 def test_a_noisy_demonstrator_records_the_actions_it_executed_and_its_settings(tmp_path):
     env = next_domain_env()
-    run = run_lockstep(env, tmp_path, "scripted", [*HIGHWAY, "--episode-steps", "60", "--seed", "3", "--max-steps", "240"],
+    bridge_args = [*HIGHWAY, "--episode-steps", "60", "--seed", "3", "--max-steps", "240"]
+    run = run_lockstep(env, tmp_path, "scripted", bridge_args,
                        node_args=["--record", str(tmp_path / "bags"), "--action-noise", "0.4", "--max-steer", "0.1",
                                   "--seed", "3"], timeout=300)
     (bag,) = run.node["bags"]

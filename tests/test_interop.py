@@ -2,14 +2,13 @@
 import subprocess
 
 import pytest
+from conftest import NODE_BIN, start_bridge, start_node
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
+from rclpy_peer import RclpyPeer
 from sensor_msgs.msg import Joy
 from std_msgs.msg import Float32
-
-from conftest import NODE_BIN, start_bridge, start_node
-from rclpy_peer import RclpyPeer
 
 
 def stamp_ns(msg):

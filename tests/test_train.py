@@ -4,7 +4,6 @@ import json
 import subprocess
 
 import pytest
-
 from conftest import NODE_BIN
 
 ABLATIONS = ["full", "no_slow", "no_residual", "no_cross", "no_curiosity", "single_scale", "fast_fast"]
@@ -38,8 +37,9 @@ def test_debug_preset_lowers_the_world_model_loss_and_writes_its_run(fixture_run
 def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(fixture_run, tmp_path):
     out, _ = fixture_run
     straight, split = tmp_path / "straight", tmp_path / "split"
-    assert train("--bags", out / "bags", "--configs", "debug", "--set", "train.steps=30", "--out", straight).returncode == 0
-    assert train("--bags", out / "bags", "--configs", "debug", "--set", "train.steps=15", "--out", split).returncode == 0
+    for steps, run in ((30, straight), (15, split)):
+        proc = train("--bags", out / "bags", "--configs", "debug", "--set", f"train.steps={steps}", "--out", run)
+        assert proc.returncode == 0, proc.stderr
     proc = train("--bags", out / "bags", "--set", "train.steps=30", "--resume", split)
     assert proc.returncode == 0, proc.stderr
     assert "resuming at step 15" in proc.stderr
@@ -125,4 +125,5 @@ def test_a_train_ratio_sets_the_update_count_and_bags_of_another_steering_range_
     steps = json.loads((run / "progress.json").read_text())["env_steps"]
     assert json.loads((run / "progress.json").read_text())["step"] == -(-2 * steps // 64)
     proc = train("--bags", out / "bags", "--configs", "debug", "--set", "action.max_steer=0.3", "--out", tmp_path / "x")
-    assert proc.returncode == 1 and "recorded with a steering range of 0.1 rad, the run uses 0.3" in proc.stderr, proc.stderr
+    assert proc.returncode == 1, proc.stderr
+    assert "recorded with a steering range of 0.1 rad, the run uses 0.3" in proc.stderr, proc.stderr

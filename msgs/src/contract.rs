@@ -1,12 +1,12 @@
 //! The contract's topics and their types, for one ego role. The README's contract page mirrors this file;
 //! the node, the recorder and the bag tools all read it from here.
+use crate::RosMessage;
 use crate::diagnostic_msgs::DiagnosticArray;
 use crate::geometry_msgs::TwistStamped;
 use crate::nav_msgs::Odometry;
 use crate::rosgraph_msgs::Clock;
 use crate::sensor_msgs::{Image, Joy};
 use crate::std_msgs::Float32;
-use crate::RosMessage;
 
 /// Who publishes a topic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -15,8 +15,8 @@ pub mod schema;
 pub mod sensor_msgs;
 pub mod std_msgs;
 
-pub use cdr::{decode, encode, CdrError};
-pub use schema::{msg_text, schema_text, SchemaError};
+pub use cdr::{CdrError, decode, encode};
+pub use schema::{SchemaError, msg_text, schema_text};
 
 /// A message type of the contract: serde for CDR plus its ROS name.
 pub trait RosMessage: serde::Serialize + serde::de::DeserializeOwned {

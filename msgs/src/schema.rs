@@ -28,8 +28,8 @@ const MSG_FILES: &[(&str, &str)] = &[
 ];
 
 const PRIMITIVES: &[&str] = &[
-    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",
-    "int64", "uint64", "string", "wstring",
+    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
+    "uint64", "string", "wstring",
 ];
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -119,9 +119,15 @@ mod tests {
     fn odometry_closure_holds_each_dependency_once() {
         let text = schema_text("nav_msgs/Odometry").unwrap();
         for dep in [
-            "std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/PoseWithCovariance", "geometry_msgs/Pose",
-            "geometry_msgs/Point", "geometry_msgs/Quaternion", "geometry_msgs/TwistWithCovariance",
-            "geometry_msgs/Twist", "geometry_msgs/Vector3",
+            "std_msgs/Header",
+            "builtin_interfaces/Time",
+            "geometry_msgs/PoseWithCovariance",
+            "geometry_msgs/Pose",
+            "geometry_msgs/Point",
+            "geometry_msgs/Quaternion",
+            "geometry_msgs/TwistWithCovariance",
+            "geometry_msgs/Twist",
+            "geometry_msgs/Vector3",
         ] {
             assert_eq!(text.matches(&format!("MSG: {dep}\n")).count(), 1, "{dep} in\n{text}");
         }

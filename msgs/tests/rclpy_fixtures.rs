@@ -9,7 +9,7 @@ use msgs::nav_msgs::Odometry;
 use msgs::rosgraph_msgs::Clock;
 use msgs::sensor_msgs::{Image, Joy};
 use msgs::std_msgs::{Float32, Header};
-use msgs::{decode, encode, RosMessage};
+use msgs::{RosMessage, decode, encode};
 
 fn fixture(name: &str) -> Vec<u8> {
     let path = format!("{}/tests/fixtures/{name}.cdr", env!("CARGO_MANIFEST_DIR"));
@@ -31,7 +31,8 @@ fn check<M: RosMessage + PartialEq + std::fmt::Debug>(name: &str, expected: M) {
 }
 
 fn expected_odometry() -> Odometry {
-    let mut odom = Odometry { header: header(7, 250_000_000, "map"), child_frame_id: "ego".into(), ..Default::default() };
+    let mut odom =
+        Odometry { header: header(7, 250_000_000, "map"), child_frame_id: "ego".into(), ..Default::default() };
     odom.pose.pose.position.x = 100.5;
     odom.pose.pose.position.y = -4.0;
     odom.pose.pose.orientation.z = 0.25;
@@ -79,7 +80,8 @@ fn odometry_decodes_with_both_36_element_covariances() {
 
 #[test]
 fn twist_stamped_decodes() {
-    let twist = Twist { linear: Vector3 { x: 21.0, ..Default::default() }, angular: Vector3 { z: 0.5, ..Default::default() } };
+    let twist =
+        Twist { linear: Vector3 { x: 21.0, ..Default::default() }, angular: Vector3 { z: 0.5, ..Default::default() } };
     check("twist_stamped", TwistStamped { header: header(3, 1, "ego"), twist });
 }
 

@@ -85,7 +85,9 @@ fn trial(dir: &Path, rate: f64, frames: &[Vec<u8>]) -> Trial {
             header: header.clone(),
             status: vec![DiagnosticStatus {
                 name: "sim".into(),
-                values: (0..12).map(|k| KeyValue { key: format!("key{k}"), value: format!("{}", tick as f64 * 0.1) }).collect(),
+                values: (0..12)
+                    .map(|k| KeyValue { key: format!("key{k}"), value: format!("{}", tick as f64 * 0.1) })
+                    .collect(),
                 ..Default::default()
             }],
         };
@@ -93,7 +95,15 @@ fn trial(dir: &Path, rate: f64, frames: &[Vec<u8>]) -> Trial {
         recorder.record(&topics.sim_status, now, ns, status.clone());
         recorder.record(&topics.odometry, now, ns, Odometry { header: header.clone(), ..Default::default() });
         let data = frames[tick as usize % frames.len()].clone();
-        let image = Image { header: header.clone(), height: SIDE, width: SIDE, encoding: "rgb8".into(), step: SIDE * 3, data, ..Default::default() };
+        let image = Image {
+            header: header.clone(),
+            height: SIDE,
+            width: SIDE,
+            encoding: "rgb8".into(),
+            step: SIDE * 3,
+            data,
+            ..Default::default()
+        };
         recorder.record(&topics.camera, now, ns, image);
         recorder.record(&topics.cmd_vel, now, ns, TwistStamped { header: header.clone(), ..Default::default() });
         recorder.record(&topics.action, now, ns, Joy { header, axes: vec![0.1, 0.2], buttons: vec![] });
@@ -120,10 +130,22 @@ fn trial(dir: &Path, rate: f64, frames: &[Vec<u8>]) -> Trial {
 /// CDR bytes of the six per-step messages (what the recorder encodes and compresses per step).
 fn payload_bytes_per_step(rgb: &[u8]) -> usize {
     let header = Header { stamp: Time::default(), frame_id: "ego".into() };
-    let image = Image { header: header.clone(), height: SIDE, width: SIDE, encoding: "rgb8".into(), step: SIDE * 3, data: rgb.to_vec(), ..Default::default() };
+    let image = Image {
+        header: header.clone(),
+        height: SIDE,
+        width: SIDE,
+        encoding: "rgb8".into(),
+        step: SIDE * 3,
+        data: rgb.to_vec(),
+        ..Default::default()
+    };
     let status = DiagnosticArray {
         header: header.clone(),
-        status: vec![DiagnosticStatus { name: "sim".into(), values: (0..12).map(|k| KeyValue { key: format!("key{k}"), value: "0.1".into() }).collect(), ..Default::default() }],
+        status: vec![DiagnosticStatus {
+            name: "sim".into(),
+            values: (0..12).map(|k| KeyValue { key: format!("key{k}"), value: "0.1".into() }).collect(),
+            ..Default::default()
+        }],
     };
     msgs::encode(&image).unwrap().len()
         + msgs::encode(&status).unwrap().len()
@@ -143,7 +165,14 @@ fn main() {
     let mut trials = Vec::new();
     for _ in 0..12 {
         let t = trial(&dir, rate, &frames);
-        eprintln!("rate {:8.0} steps/s: {} steps, {} dropped, {:.2} MB in {:.2} s", t.rate, t.steps, t.dropped, t.bytes as f64 / 1e6, t.seconds);
+        eprintln!(
+            "rate {:8.0} steps/s: {} steps, {} dropped, {:.2} MB in {:.2} s",
+            t.rate,
+            t.steps,
+            t.dropped,
+            t.bytes as f64 / 1e6,
+            t.seconds
+        );
         trials.push(format!("{{\"rate\": {:.0}, \"dropped\": {}}}", t.rate, t.dropped));
         let ok = t.dropped == 0;
         if ok {

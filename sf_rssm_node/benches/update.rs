@@ -12,7 +12,8 @@ use tch::{Device, Kind, Tensor};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
-    let presets: Vec<String> = args.first().map(|p| p.split(',').map(String::from).collect()).unwrap_or_else(|| vec!["cpu".into()]);
+    let presets: Vec<String> =
+        args.first().map(|p| p.split(',').map(String::from).collect()).unwrap_or_else(|| vec!["cpu".into()]);
     let updates: usize = args.get(1).and_then(|n| n.parse().ok()).unwrap_or(5);
     let config = Config::resolve(&presets, &[]).expect("config");
     sf_rssm_node::train::allocator::keep_buffers();

@@ -18,7 +18,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context as _, Result};
+use anyhow::{Context as _, Result, anyhow, bail};
 use tch::Device;
 
 use crate::config::Config;
@@ -27,7 +27,7 @@ use crate::policy::PolicyKind;
 use crate::train::checkpoint::{self, RunDir};
 use crate::train::metrics::{self, MetricsLog};
 use crate::train::parse_device;
-use crate::train::trainer::{train, TrainOptions};
+use crate::train::trainer::{TrainOptions, train};
 
 /// The options of `sf-rssm campaign`, as its command line takes them.
 #[derive(Debug, Clone, clap::Args)]
@@ -188,14 +188,16 @@ impl Phase<'_> {
             .stderr(bridge_log)
             .spawn()
             .with_context(|| format!("starting the bridge {}", o.bridge.display()));
-        let result = bridge.and_then(|mut bridge| loop {
-            if self.stop.load(Ordering::Relaxed) {
-                interrupt(&mut bridge);
+        let result = bridge.and_then(|mut bridge| {
+            loop {
+                if self.stop.load(Ordering::Relaxed) {
+                    interrupt(&mut bridge);
+                }
+                if let Some(status) = bridge.try_wait()? {
+                    break Ok(status);
+                }
+                std::thread::sleep(Duration::from_millis(100));
             }
-            if let Some(status) = bridge.try_wait()? {
-                break Ok(status);
-            }
-            std::thread::sleep(Duration::from_millis(100));
         });
         interrupt(&mut node);
         let node_status = node.wait()?;
@@ -221,7 +223,10 @@ fn read_rounds(path: &Path) -> Result<Vec<RoundResult>> {
     let text = std::fs::read_to_string(path)?;
     let mut lines = text.lines();
     if lines.next() != Some(CSV_HEADER) {
-        bail!("{}: written by another version of sf-rssm (its header differs); move it away to start over", path.display());
+        bail!(
+            "{}: written by another version of sf-rssm (its header differs); move it away to start over",
+            path.display()
+        );
     }
     lines.filter(|l| !l.trim().is_empty()).map(parse_row).collect()
 }
@@ -329,14 +334,18 @@ fn run_config(options: &CampaignOptions, run: &RunDir) -> Result<Config> {
 fn copy_prefill(paths: &[PathBuf], dir: &Path) -> Result<usize> {
     let files = bag_files(paths)?;
     if files.is_empty() {
-        bail!("--prefill: no .mcap files in {}", paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+        bail!(
+            "--prefill: no .mcap files in {}",
+            paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
     }
     std::fs::create_dir_all(dir)?;
     for (i, file) in files.iter().enumerate() {
         let name = file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let target = dir.join(format!("prefill_{i:04}_{name}"));
         if std::fs::hard_link(file, &target).is_err() {
-            std::fs::copy(file, &target).with_context(|| format!("copying {} to {}", file.display(), target.display()))?;
+            std::fs::copy(file, &target)
+                .with_context(|| format!("copying {} to {}", file.display(), target.display()))?;
         }
     }
     Ok(files.len())
@@ -381,7 +390,8 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                 eprintln!("[campaign] round 0: prefill of {files} recorded bag files");
             } else {
                 let seed = options.seed + 1000 * round as u64;
-                let mut node_args = vec!["--record".to_string(), bags.display().to_string(), "--seed".into(), seed.to_string()];
+                let mut node_args =
+                    vec!["--record".to_string(), bags.display().to_string(), "--seed".into(), seed.to_string()];
                 if round == 0 {
                     let policy = format!("{:?}", options.prefill_policy).to_lowercase();
                     node_args.extend(["--policy".into(), policy, "--max-steer".into(), max_steer.clone()]);
@@ -390,7 +400,8 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                     node_args.extend(["--checkpoint".into(), run.0.display().to_string()]);
                 }
                 eprintln!("[campaign] round {round}: collecting {} steps ({collector})", options.collect_steps);
-                let bridge_args = ["--seed".to_string(), seed.to_string(), "--max-steps".into(), options.collect_steps.to_string()];
+                let bridge_args =
+                    ["--seed".to_string(), seed.to_string(), "--max-steps".into(), options.collect_steps.to_string()];
                 phase.drive(&format!("round{round:03}_collect"), &node_args, &bridge_args)?;
             }
             std::fs::write(&collected, "")?;
@@ -406,10 +417,13 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
             if options.train_ratio.is_none() {
                 overrides.push(format!("train.steps={target}"));
             }
-            eprintln!("[campaign] round {round}: training to {}", match options.train_ratio {
-                Some(ratio) => format!("a train ratio of {ratio}"),
-                None => format!("update {target}"),
-            });
+            eprintln!(
+                "[campaign] round {round}: training to {}",
+                match options.train_ratio {
+                    Some(ratio) => format!("a train ratio of {ratio}"),
+                    None => format!("update {target}"),
+                }
+            );
             let train_options = TrainOptions {
                 bags: Vec::new(), // every finished round's folder, filled in below
                 configs: if resume { vec![] } else { options.configs.clone() },
@@ -426,7 +440,8 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         eprintln!("[campaign] round {round}: evaluating the greedy policy for {} episodes", options.eval_episodes);
         let eval_seed = options.eval_seed + options.seed + 100 * round as u64;
         let node_args = ["--checkpoint".to_string(), run.0.display().to_string(), "--greedy".into()];
-        let bridge_args = ["--seed".to_string(), eval_seed.to_string(), "--max-episodes".into(), options.eval_episodes.to_string()];
+        let bridge_args =
+            ["--seed".to_string(), eval_seed.to_string(), "--max-episodes".into(), options.eval_episodes.to_string()];
         let summary = phase.drive(&format!("round{round:03}_eval"), &node_args, &bridge_args)?;
         let eval = evaluation(&summary);
         let (return_mean, return_std) = mean_std(&eval.returns);

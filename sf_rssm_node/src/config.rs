@@ -3,7 +3,7 @@
 //! saved beside every checkpoint, and the node reads model sizes from there, never from ROS parameters.
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Context as _, Result};
+use anyhow::{Context as _, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use serde_yaml::Value;
 
@@ -219,7 +219,8 @@ impl Config {
 
     fn finish(mut value: Value, overrides: &[String]) -> Result<Config> {
         for item in overrides {
-            let (path, raw) = item.split_once('=').ok_or_else(|| anyhow!("override {item:?} must look like train.batch=8"))?;
+            let (path, raw) =
+                item.split_once('=').ok_or_else(|| anyhow!("override {item:?} must look like train.batch=8"))?;
             let parsed: Value = serde_yaml::from_str(raw).with_context(|| format!("override {item:?}: bad value"))?;
             let mut nested = parsed;
             for key in path.rsplit('.') {
@@ -239,7 +240,14 @@ impl Config {
         if m.image_size % 16 != 0 || m.image_size < 16 {
             bail!("model.image_size {} must be a multiple of 16 (four stride-2 stages)", m.image_size);
         }
-        for (name, v) in [("deter", m.deter), ("hidden", m.hidden), ("stoch", m.stoch), ("classes", m.classes), ("depth", m.depth), ("slow_k", m.slow_k)] {
+        for (name, v) in [
+            ("deter", m.deter),
+            ("hidden", m.hidden),
+            ("stoch", m.stoch),
+            ("classes", m.classes),
+            ("depth", m.depth),
+            ("slow_k", m.slow_k),
+        ] {
             if v < 1 {
                 bail!("model.{name} must be at least 1, got {v}");
             }
@@ -248,7 +256,10 @@ impl Config {
             bail!("model.reward_bins must be at least 3");
         }
         if !(self.action.max_steer > 0.0 && self.action.max_steer <= std::f64::consts::FRAC_PI_4) {
-            bail!("action.max_steer must be in (0, pi/4] rad (the car's physical limit), got {}", self.action.max_steer);
+            bail!(
+                "action.max_steer must be in (0, pi/4] rad (the car's physical limit), got {}",
+                self.action.max_steer
+            );
         }
         if !(self.behavior.init_std > 0.1 && self.behavior.init_std < 1.0) {
             bail!("behavior.init_std must be in (0.1, 1) (the actor's std range), got {}", self.behavior.init_std);
@@ -268,7 +279,8 @@ impl Config {
 
     pub fn from_yaml_file(path: &Path) -> Result<Config> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let config: Config = serde_yaml::from_str(&text).map_err(|e| anyhow!("{}: invalid config: {e}", path.display()))?;
+        let config: Config =
+            serde_yaml::from_str(&text).map_err(|e| anyhow!("{}: invalid config: {e}", path.display()))?;
         config.validate()?;
         Ok(config)
     }
@@ -280,7 +292,9 @@ mod tests {
 
     #[test]
     fn presets_layer_in_order_and_overrides_come_last() {
-        let c = Config::resolve(&["debug".into(), "no_cross".into()], &["train.batch=2".into(), "model.slow_k=8".into()]).unwrap();
+        let c =
+            Config::resolve(&["debug".into(), "no_cross".into()], &["train.batch=2".into(), "model.slow_k=8".into()])
+                .unwrap();
         assert_eq!((c.model.deter, c.loss.cross, c.train.batch, c.model.slow_k), (32, 0.0, 2, 8));
         assert_eq!(c.loss.dynamics, 0.5, "untouched defaults stay");
     }

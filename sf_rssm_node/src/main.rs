@@ -1,20 +1,20 @@
 //! `sf-rssm`: a thin dispatcher over the node's subcommands.
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use anyhow::{bail, Result};
+use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
-use sf_rssm_node::campaign::{campaign, format_rounds, CampaignOptions};
+use sf_rssm_node::campaign::{CampaignOptions, campaign, format_rounds};
 use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
-use sf_rssm_node::node::drive::{drive, DriveOptions, RecordSettings};
-use sf_rssm_node::node::echo::{echo, EchoOptions};
+use sf_rssm_node::node::drive::{DriveOptions, RecordSettings, drive};
+use sf_rssm_node::node::echo::{EchoOptions, echo};
 use sf_rssm_node::policy::PolicyKind;
-use sf_rssm_node::train::evaluate::{evaluate, format_table, EvalOptions};
+use sf_rssm_node::train::evaluate::{EvalOptions, evaluate, format_table};
 use sf_rssm_node::train::parse_device;
-use sf_rssm_node::train::trainer::{train, TrainOptions};
+use sf_rssm_node::train::trainer::{TrainOptions, train};
 use sf_rssm_node::vehicle::DEFAULT_MAX_STEER;
 
 #[derive(Parser)]
@@ -280,7 +280,11 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             println!("wrote {}/rounds.csv and rounds.png", options.out.display());
         }
         Command::EvalWm { checkpoint, bags, context, horizon, windows, out, device, role } => {
-            let run_dir = if checkpoint.is_dir() { checkpoint.clone() } else { checkpoint.parent().and_then(|p| p.parent()).map(PathBuf::from).unwrap_or_default() };
+            let run_dir = if checkpoint.is_dir() {
+                checkpoint.clone()
+            } else {
+                checkpoint.parent().and_then(|p| p.parent()).map(PathBuf::from).unwrap_or_default()
+            };
             let options = EvalOptions {
                 out: out.unwrap_or_else(|| run_dir.join("eval")),
                 checkpoint,

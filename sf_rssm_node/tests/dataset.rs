@@ -164,7 +164,7 @@ fn a_cut_off_bag_is_a_clear_error() {
     write_bag(&path, &two_episodes());
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() * 2 / 3]).unwrap();
-    let err = Dataset::load(&[path.clone()], "ego", None).unwrap_err().to_string();
+    let err = Dataset::load(std::slice::from_ref(&path), "ego", None).unwrap_err().to_string();
     assert!(err.contains("cut off while recording") && err.contains("bag recover"), "{err}");
     let err = Dataset::load(&[dir.path().join("nothing.mcap")], "ego", None).unwrap_err().to_string();
     assert!(err.contains("cannot read"), "{err}");

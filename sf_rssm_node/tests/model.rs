@@ -2,7 +2,7 @@
 //! stable parameter names, and checkpoint errors.
 use sf_rssm_node::config::Config;
 use sf_rssm_node::model::rssm::State;
-use sf_rssm_node::model::world_model::{SequenceBatch, WorldModel, MEASUREMENTS};
+use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel};
 use sf_rssm_node::train::checkpoint;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -51,7 +51,8 @@ fn online_stepping_matches_the_batched_pass() {
     let mut prev_action = Tensor::zeros([B, 2], (Kind::Float, Device::Cpu));
     for t in 0..T {
         let embed = tch::no_grad(|| wm.encoder.encode(&images.select(1, t)));
-        let (next, _) = tch::no_grad(|| wm.rssm.observe_step(&state, &prev_action, &embed, &is_first.select(1, t), false));
+        let (next, _) =
+            tch::no_grad(|| wm.rssm.observe_step(&state, &prev_action, &embed, &is_first.select(1, t), false));
         assert_same(&next.fast.h, &batched.fast_h.select(1, t), &format!("fast h at {t}"));
         assert_same(&next.fast.z, &batched.fast_z.select(1, t), &format!("fast z at {t}"));
         let s = next.slow.as_ref().unwrap();
@@ -100,7 +101,8 @@ fn the_slow_branch_ticks_every_k_steps_from_the_episode_start() {
     let (_vs, wm) = model(&debug_config(&[]));
     let (images, actions, is_first) = inputs();
     let obs = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
-    let ticks: Vec<Vec<bool>> = (0..B).map(|b| Vec::<bool>::try_from(obs.slow.as_ref().unwrap().tick.get(b)).unwrap()).collect();
+    let ticks: Vec<Vec<bool>> =
+        (0..B).map(|b| Vec::<bool>::try_from(obs.slow.as_ref().unwrap().tick.get(b)).unwrap()).collect();
     let at = |row: &Vec<bool>| row.iter().enumerate().filter(|(_, t)| **t).map(|(i, _)| i).collect::<Vec<_>>();
     assert_eq!(at(&ticks[0]), vec![0, 4, 8], "k = 4 from t = 0");
     assert_eq!(at(&ticks[1]), vec![0, 4, 6, 10], "counted again from the new episode at t = 6");
@@ -144,7 +146,11 @@ fn grad_norm(vs: &VarStore, loss: &Tensor, prefix: &str) -> f64 {
     let vars: Vec<Tensor> = vs.variables().into_iter().filter(|(n, _)| n.starts_with(prefix)).map(|(_, t)| t).collect();
     assert!(!vars.is_empty(), "no variables under {prefix}");
     let grads = Tensor::run_backward(&[loss], &vars, true, false);
-    grads.iter().map(|g| if g.defined() { g.square().sum(Kind::Float).double_value(&[]) } else { 0.0 }).sum::<f64>().sqrt()
+    grads
+        .iter()
+        .map(|g| if g.defined() { g.square().sum(Kind::Float).double_value(&[]) } else { 0.0 })
+        .sum::<f64>()
+        .sqrt()
 }
 
 #[test]
@@ -155,7 +161,12 @@ fn the_cross_timescale_loss_teaches_only_the_fast_branch() {
     let losses = wm.loss(&batch(), &config.loss);
     let obs = wm.observe(&batch().images, &batch().actions, &batch().is_first, None, true);
     let slow = obs.slow.as_ref().unwrap();
-    let cross = sf_rssm_node::model::world_model::cross_timescale(&obs.fast_h, &slow.h, &obs.fast_posterior, &slow.held_posterior);
+    let cross = sf_rssm_node::model::world_model::cross_timescale(
+        &obs.fast_h,
+        &slow.h,
+        &obs.fast_posterior,
+        &slow.held_posterior,
+    );
     assert!(grad_norm(&vs, &cross, "fast.") > 0.0, "cross must pull the fast branch");
     assert_eq!(grad_norm(&vs, &cross, "slow."), 0.0, "stop-gradient on the slow side");
     assert!(losses.terms.iter().any(|(n, v)| *n == "cross" && v.double_value(&[]) > 0.0));
@@ -171,7 +182,9 @@ fn ablation_switches_change_the_computation() {
     tch::manual_seed(3);
     let without_cross = wm.loss(&batch(), &no_cross.loss);
     // Same model and samples; the only difference is the cross term's weight.
-    let term = |l: &sf_rssm_node::model::world_model::Losses, n: &str| l.terms.iter().find(|(k, _)| *k == n).unwrap().1.double_value(&[]);
+    let term = |l: &sf_rssm_node::model::world_model::Losses, n: &str| {
+        l.terms.iter().find(|(k, _)| *k == n).unwrap().1.double_value(&[])
+    };
     let expected = term(&with_cross, "loss") - full.loss.cross * term(&with_cross, "cross");
     assert!((term(&without_cross, "loss") - expected).abs() < 1e-2 * expected.abs().max(1.0));
     let g_full = grad_norm(&vs, &with_cross.total, "fast.gru");
@@ -208,25 +221,75 @@ fn parameter_names_are_pinned() {
     let mut names: Vec<String> = vs.variables().into_keys().collect();
     names.sort();
     let expected = [
-        "cont.layer0.linear.weight", "cont.layer0.norm.bias", "cont.layer0.norm.weight", "cont.out.bias", "cont.out.weight",
-        "decoder.deconv0.weight", "decoder.deconv1.weight", "decoder.deconv2.weight", "decoder.deconv3.bias",
-        "decoder.deconv3.weight", "decoder.input.bias", "decoder.input.weight", "decoder.norm0.bias", "decoder.norm0.weight",
-        "decoder.norm1.bias", "decoder.norm1.weight", "decoder.norm2.bias", "decoder.norm2.weight",
-        "encoder.conv0.weight", "encoder.conv1.weight", "encoder.conv2.weight", "encoder.conv3.weight",
-        "encoder.norm0.bias", "encoder.norm0.weight", "encoder.norm1.bias", "encoder.norm1.weight", "encoder.norm2.bias",
-        "encoder.norm2.weight", "encoder.norm3.bias", "encoder.norm3.weight",
-        "fast.gru.linear.weight", "fast.gru.norm.bias", "fast.gru.norm.weight", "fast.init", "fast.input.linear.weight",
-        "fast.input.norm.bias", "fast.input.norm.weight", "fast.posterior.layer0.linear.weight",
-        "fast.posterior.layer0.norm.bias", "fast.posterior.layer0.norm.weight", "fast.posterior.out.bias",
-        "fast.posterior.out.weight", "fast.prior.layer0.linear.weight", "fast.prior.layer0.norm.bias",
-        "fast.prior.layer0.norm.weight", "fast.prior.out.bias", "fast.prior.out.weight",
-        "reward.layer0.linear.weight", "reward.layer0.norm.bias", "reward.layer0.norm.weight", "reward.out.bias",
+        "cont.layer0.linear.weight",
+        "cont.layer0.norm.bias",
+        "cont.layer0.norm.weight",
+        "cont.out.bias",
+        "cont.out.weight",
+        "decoder.deconv0.weight",
+        "decoder.deconv1.weight",
+        "decoder.deconv2.weight",
+        "decoder.deconv3.bias",
+        "decoder.deconv3.weight",
+        "decoder.input.bias",
+        "decoder.input.weight",
+        "decoder.norm0.bias",
+        "decoder.norm0.weight",
+        "decoder.norm1.bias",
+        "decoder.norm1.weight",
+        "decoder.norm2.bias",
+        "decoder.norm2.weight",
+        "encoder.conv0.weight",
+        "encoder.conv1.weight",
+        "encoder.conv2.weight",
+        "encoder.conv3.weight",
+        "encoder.norm0.bias",
+        "encoder.norm0.weight",
+        "encoder.norm1.bias",
+        "encoder.norm1.weight",
+        "encoder.norm2.bias",
+        "encoder.norm2.weight",
+        "encoder.norm3.bias",
+        "encoder.norm3.weight",
+        "fast.gru.linear.weight",
+        "fast.gru.norm.bias",
+        "fast.gru.norm.weight",
+        "fast.init",
+        "fast.input.linear.weight",
+        "fast.input.norm.bias",
+        "fast.input.norm.weight",
+        "fast.posterior.layer0.linear.weight",
+        "fast.posterior.layer0.norm.bias",
+        "fast.posterior.layer0.norm.weight",
+        "fast.posterior.out.bias",
+        "fast.posterior.out.weight",
+        "fast.prior.layer0.linear.weight",
+        "fast.prior.layer0.norm.bias",
+        "fast.prior.layer0.norm.weight",
+        "fast.prior.out.bias",
+        "fast.prior.out.weight",
+        "reward.layer0.linear.weight",
+        "reward.layer0.norm.bias",
+        "reward.layer0.norm.weight",
+        "reward.out.bias",
         "reward.out.weight",
-        "slow.gru.linear.weight", "slow.gru.norm.bias", "slow.gru.norm.weight", "slow.init", "slow.input.linear.weight",
-        "slow.input.norm.bias", "slow.input.norm.weight", "slow.posterior.layer0.linear.weight",
-        "slow.posterior.layer0.norm.bias", "slow.posterior.layer0.norm.weight", "slow.posterior.out.bias",
-        "slow.posterior.out.weight", "slow.prior.layer0.linear.weight", "slow.prior.layer0.norm.bias",
-        "slow.prior.layer0.norm.weight", "slow.prior.out.bias", "slow.prior.out.weight",
+        "slow.gru.linear.weight",
+        "slow.gru.norm.bias",
+        "slow.gru.norm.weight",
+        "slow.init",
+        "slow.input.linear.weight",
+        "slow.input.norm.bias",
+        "slow.input.norm.weight",
+        "slow.posterior.layer0.linear.weight",
+        "slow.posterior.layer0.norm.bias",
+        "slow.posterior.layer0.norm.weight",
+        "slow.posterior.out.bias",
+        "slow.posterior.out.weight",
+        "slow.prior.layer0.linear.weight",
+        "slow.prior.layer0.norm.bias",
+        "slow.prior.layer0.norm.weight",
+        "slow.prior.out.bias",
+        "slow.prior.out.weight",
     ];
     assert_eq!(names, expected.iter().map(|s| s.to_string()).collect::<Vec<_>>());
 }
@@ -255,7 +318,8 @@ fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
     assert!(err.contains("no such checkpoint"), "{err}");
     // A checkpoint of another size does not fit.
     let mut bigger = VarStore::new(Device::Cpu);
-    let _ = WorldModel::new(&bigger.root(), &debug_config(&[]).with_overrides(&["model.deter=48".into()]).unwrap().model);
+    let _ =
+        WorldModel::new(&bigger.root(), &debug_config(&[]).with_overrides(&["model.deter=48".into()]).unwrap().model);
     let err = checkpoint::load_weights(&mut bigger, &good).unwrap_err().to_string();
     assert!(err.contains("does not match the config") && err.contains("in the file"), "{err}");
     // And a run without the slow branch misses parameters the full one has.
@@ -280,7 +344,15 @@ fn no_actor_or_critic_gradient_reaches_the_world_model() {
     let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
     let losses = wm.loss(&batch(), &config.loss);
     let mut state = BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default() };
-    let bl = behavior.losses(&wm, losses.observed.starts(), &all_continue(), &config.behavior, &config.curiosity, &mut state, 1000.0);
+    let bl = behavior.losses(
+        &wm,
+        losses.observed.starts(),
+        &all_continue(),
+        &config.behavior,
+        &config.curiosity,
+        &mut state,
+        1000.0,
+    );
     let world: Vec<Tensor> = vs
         .variables()
         .into_iter()
@@ -290,7 +362,8 @@ fn no_actor_or_critic_gradient_reaches_the_world_model() {
     for loss in [&bl.actor, &bl.critic] {
         assert!(!loss.double_value(&[]).is_nan());
         let grads = Tensor::run_backward(&[loss], &world, true, true);
-        let leaked: f64 = grads.iter().filter(|g| g.defined()).map(|g| g.abs().sum(Kind::Float).double_value(&[])).sum();
+        let leaked: f64 =
+            grads.iter().filter(|g| g.defined()).map(|g| g.abs().sum(Kind::Float).double_value(&[])).sum();
         assert_eq!(leaked, 0.0, "behaviour gradients must stop at the world model");
     }
     assert!(grad_norm(&vs, &bl.actor, "actor.") > 0.0, "the actor learns");
@@ -334,7 +407,11 @@ fn imagination_samples_are_scored_unclamped_and_commands_are_clamped() {
     let (log_prob, _) = behavior.actor.log_prob_entropy(&features, &raw);
     let (mean, std) = behavior.actor.distribution(&features);
     let z = (&raw - &mean) / &std;
-    let expected = (z.square() * -0.5 - std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(-1, false, Kind::Float);
+    let expected = (z.square() * -0.5 - std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+        -1,
+        false,
+        Kind::Float,
+    );
     assert_same(&log_prob, &expected, "log-prob of the raw sample");
     let commanded = behavior.actor.act(&features, false);
     assert!(commanded.abs().max().double_value(&[]) <= 1.0);
@@ -363,14 +440,22 @@ fn dynamics_backpropagation_reaches_the_actor_and_no_world_model_parameter() {
     tch::no_grad(|| {
         for (name, mut t) in vs.variables() {
             if name.starts_with("reward.out") {
-                let _ = t.copy_(&(t.randn_like() * 0.1));
+                t.copy_(&(t.randn_like() * 0.1));
             }
         }
     });
     let losses = wm.loss(&batch(), &config.loss);
     let mut state = BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default() };
     set_world_model_trainable(&vs, false);
-    let bl = behavior.losses(&wm, losses.observed.starts(), &all_continue(), &config.behavior, &config.curiosity, &mut state, 1000.0);
+    let bl = behavior.losses(
+        &wm,
+        losses.observed.starts(),
+        &all_continue(),
+        &config.behavior,
+        &config.curiosity,
+        &mut state,
+        1000.0,
+    );
     bl.actor.backward();
     set_world_model_trainable(&vs, true);
     let mut actor_grad = 0.0;
@@ -396,13 +481,33 @@ fn cloning_learns_only_from_demonstration_steps() {
     let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
     let features = Tensor::randn([8, 32 + 16], (Kind::Float, Device::Cpu));
     // The demonstrator steers left at half range; the other steps (not demonstrations) steer hard right.
-    let actions = Tensor::from_slice(&[0.5f32, 0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.0, -1.0, 0.0, -1.0, 0.0, -1.0, 0.0, -1.0, 0.0]).view([8, 2]);
+    let actions =
+        Tensor::from_slice(&[0.5f32, 0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.0, -1.0, 0.0, -1.0, 0.0, -1.0, 0.0, -1.0, 0.0])
+            .view([8, 2]);
     let is_demo = Tensor::from_slice(&[true, true, true, true, false, false, false, false]);
     let none = Tensor::zeros([8], (Kind::Bool, Device::Cpu));
-    assert_eq!(behavior.cloning_loss(&wm, &features, &Tensor::zeros([8, MEASUREMENTS], (Kind::Float, Device::Cpu)), &actions, &none).double_value(&[]), 0.0, "no demonstrations, no loss");
+    assert_eq!(
+        behavior
+            .cloning_loss(
+                &wm,
+                &features,
+                &Tensor::zeros([8, MEASUREMENTS], (Kind::Float, Device::Cpu)),
+                &actions,
+                &none
+            )
+            .double_value(&[]),
+        0.0,
+        "no demonstrations, no loss"
+    );
     let mut adam = Adam::over(&vs, |n| n.starts_with("actor."), 1e-2, 1e-5, 100.0);
     for _ in 0..100 {
-        adam.step(&behavior.cloning_loss(&wm, &features, &Tensor::zeros([8, MEASUREMENTS], (Kind::Float, Device::Cpu)), &actions, &is_demo));
+        adam.step(&behavior.cloning_loss(
+            &wm,
+            &features,
+            &Tensor::zeros([8, MEASUREMENTS], (Kind::Float, Device::Cpu)),
+            &actions,
+            &is_demo,
+        ));
     }
     let (mean, _) = behavior.actor.distribution(&features);
     let steer: Vec<f32> = Vec::try_from(mean.select(1, 0)).unwrap();

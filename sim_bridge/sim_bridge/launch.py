@@ -80,7 +80,8 @@ def run_lockstep(env, out_dir, policy, bridge_args, node_args=(), timeout=240, n
         node_rc = node.stop()
     if node_rc != 0:
         raise RuntimeError(f"node exited {node_rc}:\n{node.output()[-3000:]}")
-    return LockstepRun(bridge=json.loads(bridge.summary_path.read_text()), node=json.loads(node.summary_path.read_text()))
+    return LockstepRun(bridge=json.loads(bridge.summary_path.read_text()),
+                       node=json.loads(node.summary_path.read_text()))
 
 
 def local_env(domain_id):

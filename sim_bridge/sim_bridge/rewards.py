@@ -18,7 +18,8 @@ class CarlaReward:
 
     def __call__(self, progress, collision_impulse, steer):
         """`progress` [m along the lane this tick], `collision_impulse` [N s], `steer` normalised to [-1, 1]."""
-        return self.progress_weight * progress - self.impulse_weight * collision_impulse - self.steer_weight * abs(steer)
+        return (self.progress_weight * progress - self.impulse_weight * collision_impulse
+                - self.steer_weight * abs(steer))
 
 
 def rewarder(config, limits):

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-
 from sim_bridge.conditions import CONDITIONS, Condition
 
 WEATHERS = [c for c in CONDITIONS if c != "default"]

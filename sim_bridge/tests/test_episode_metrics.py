@@ -6,7 +6,6 @@ import signal
 
 import numpy as np
 import pytest
-
 from sim_bridge.backends import EGO_MASS_KG, EgoState, make_backend
 from sim_bridge.bridge import EpisodeRecord, run_bridge
 from sim_bridge.config import BridgeConfig

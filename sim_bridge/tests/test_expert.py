@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from highway_env.road.lane import CircularLane
 from highway_env.vehicle.kinematics import Vehicle
-
-from sim_bridge import messages
 from sim_bridge.backends import EgoState, make_backend
 from sim_bridge.config import BridgeConfig
 from sim_bridge.vehicle import VehicleLimits
+
+from sim_bridge import messages
 
 SEEDS = range(5)
 LIMITS = VehicleLimits()

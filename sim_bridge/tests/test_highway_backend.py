@@ -5,10 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from sim_bridge import messages
 from sim_bridge.backends import RADAR_RANGE_M, make_backend
 from sim_bridge.config import BridgeConfig, ConfigError
+
+from sim_bridge import messages
 
 BRIDGE_BIN = Path(sys.executable).parent / "sim-bridge"
 

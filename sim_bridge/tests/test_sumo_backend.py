@@ -7,14 +7,14 @@ from pathlib import Path
 import libsumo
 import numpy as np
 import pytest
-
-from sim_bridge import birdseye
 from sim_bridge.backends import RADAR_RANGE_M, SpawnError, make_backend
 from sim_bridge.backends.sumo import sumo_angle
 from sim_bridge.backends.sumo_networks import NETWORKS, network_file
 from sim_bridge.config import BridgeConfig, ConfigError
 from sim_bridge.rewards import CarlaReward, rewarder
 from sim_bridge.vehicle import VehicleLimits
+
+from sim_bridge import birdseye
 
 BRIDGE_BIN = Path(sys.executable).parent / "sim-bridge"
 

@@ -1,7 +1,6 @@
 import math
 
 import pytest
-
 from sim_bridge.frames import angle_to_ros, position_to_ros, wrap_angle, yaw_to_quaternion
 from sim_bridge.vehicle import VehicleLimits, command_to_controls, controls_to_command
 

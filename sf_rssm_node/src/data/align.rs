@@ -6,7 +6,7 @@
 //! Parts may arrive out of order within a window of [`WINDOW`] stamps; steps come out in stamp order.
 use std::collections::BTreeMap;
 
-use crate::observation::{validate_odometry, validate_status, CameraFrame, EgoOdometry, Reject, SimStatus};
+use crate::observation::{CameraFrame, EgoOdometry, Reject, SimStatus, validate_odometry, validate_status};
 use msgs::diagnostic_msgs::DiagnosticArray;
 use msgs::nav_msgs::Odometry;
 use msgs::sensor_msgs::{Image, Joy};
@@ -33,12 +33,12 @@ struct Partial {
 }
 
 impl Partial {
-    fn complete(self, stamp_ns: i64) -> Result<AlignedStep, Partial> {
+    fn complete(self, stamp_ns: i64) -> Option<AlignedStep> {
         match self {
             Partial { camera: Some(camera), odometry: Some(odometry), status: Some(status), action: Some(action) } => {
-                Ok(AlignedStep { stamp_ns, camera, odometry, status, action })
+                Some(AlignedStep { stamp_ns, camera, odometry, status, action })
             }
-            partial => Err(partial),
+            _ => None,
         }
     }
 
@@ -133,11 +133,11 @@ impl Aligner {
     fn settle(&mut self, stamp: i64, partial: Partial, out: &mut Vec<AlignedStep>) {
         self.settled = Some(stamp);
         match partial.complete(stamp) {
-            Ok(step) => {
+            Some(step) => {
                 self.stats.steps += 1;
                 out.push(step);
             }
-            Err(_) => self.stats.dropped_steps += 1,
+            None => self.stats.dropped_steps += 1,
         }
     }
 
@@ -152,7 +152,7 @@ impl Aligner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::observation::tests::{status_array, GOOD_STATUS};
+    use crate::observation::tests::{GOOD_STATUS, status_array};
     use msgs::builtin_interfaces::Time;
     use msgs::std_msgs::Header;
 
@@ -164,7 +164,15 @@ mod tests {
         for p in parts.chars() {
             match p {
                 'c' => a.camera(
-                    Image { header: header(ns), width: 2, height: 1, encoding: "rgb8".into(), step: 6, data: vec![ns as u8; 6], ..Default::default() },
+                    Image {
+                        header: header(ns),
+                        width: 2,
+                        height: 1,
+                        encoding: "rgb8".into(),
+                        step: 6,
+                        data: vec![ns as u8; 6],
+                        ..Default::default()
+                    },
                     out,
                 ),
                 'o' => a.odometry(&Odometry { header: header(ns), ..Default::default() }, out),

@@ -23,7 +23,9 @@ pub enum BagError {
     NotMcap { path: PathBuf },
     #[error("{path}: MCAP profile is {profile:?}, not \"ros2\": not a rosbag2 bag")]
     Profile { path: PathBuf, profile: String },
-    #[error("{path}: cut off while recording ({detail}); `sf-rssm bag recover {path} OUT` rewrites its complete chunks")]
+    #[error(
+        "{path}: cut off while recording ({detail}); `sf-rssm bag recover {path} OUT` rewrites its complete chunks"
+    )]
     Truncated { path: PathBuf, detail: String },
     #[error("{path}: corrupt MCAP: {source}")]
     Corrupt { path: PathBuf, source: mcap::McapError },
@@ -70,9 +72,12 @@ impl<'a> Iterator for Messages<'a> {
             return None;
         }
         match self.stream.next() {
-            Some(Ok(m)) => {
-                Some(Ok(BagMessage { channel: m.channel, log_time: m.log_time, publish_time: m.publish_time, data: m.data }))
-            }
+            Some(Ok(m)) => Some(Ok(BagMessage {
+                channel: m.channel,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+                data: m.data,
+            })),
             Some(Err(mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc)) => {
                 self.done = true;
                 Some(Err(self.bag.truncated("ends in the middle of a record")))
@@ -120,8 +125,9 @@ impl Bag {
         if self.map.len() < mcap::MAGIC.len() || !self.map.starts_with(mcap::MAGIC) {
             return Err(BagError::NotMcap { path: self.path.clone() });
         }
-        let mut records = mcap::read::LinearReader::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(|e| self.corrupt(e))?;
+        let mut records =
+            mcap::read::LinearReader::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
+                .map_err(|e| self.corrupt(e))?;
         match records.next() {
             Some(Ok(mcap::records::Record::Header(h))) => Ok((h.profile, h.library)),
             Some(Err(e)) => Err(self.corrupt(e)),
@@ -177,6 +183,10 @@ impl Bag {
 
 /// A decoded message of any contract type.
 #[derive(Debug, Clone)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "one message at a time, matched at once; a box would allocate per odometry"
+)]
 pub enum Decoded {
     Clock(Clock),
     Image(Image),

@@ -11,8 +11,8 @@ use msgs::contract::Topics;
 use rand::Rng;
 
 use super::align::{AlignStats, AlignedStep, Aligner};
-use super::bag::{bag_files, decode_any, Bag, BagError, Decoded};
-use crate::model::world_model::{measurements_of, Measurements};
+use super::bag::{Bag, BagError, Decoded, bag_files, decode_any};
+use crate::model::world_model::{Measurements, measurements_of};
 
 /// The status fields kept per step beside the training tensors.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
@@ -206,7 +206,9 @@ impl Dataset {
                 // Reserve the images once from the summaries' camera counts: growing by doubling would
                 // briefly hold up to three times the pixels.
                 let frames = camera_messages(&files, &topics.camera);
-                let frame_bytes = size.map(|(w, h)| w as usize * h as usize * 3).unwrap_or_else(|| first_frame_bytes(&bag, &topics.camera));
+                let frame_bytes = size
+                    .map(|(w, h)| w as usize * h as usize * 3)
+                    .unwrap_or_else(|| first_frame_bytes(&bag, &topics.camera));
                 dataset.steps.images.reserve_exact(frames * frame_bytes);
                 reserved = true;
             }
@@ -227,7 +229,9 @@ impl Dataset {
                 match decode_any(message.type_name(), &message.data) {
                     Ok(Decoded::Image(image)) if topic == topics.camera => aligner.camera(image, &mut steps),
                     Ok(Decoded::Odometry(odom)) if topic == topics.odometry => aligner.odometry(&odom, &mut steps),
-                    Ok(Decoded::Diagnostics(status)) if topic == topics.sim_status => aligner.status(&status, &mut steps),
+                    Ok(Decoded::Diagnostics(status)) if topic == topics.sim_status => {
+                        aligner.status(&status, &mut steps)
+                    }
                     Ok(Decoded::Joy(joy)) if topic == topics.action => aligner.action(&joy, &mut steps),
                     _ => dataset.stats.undecodable += 1,
                 }

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use msgs::contract::Topics;
 
-use super::bag::{decode_any, Bag, BagError};
+use super::bag::{Bag, BagError, decode_any};
 use super::dataset::Dataset;
 
 #[derive(Debug, Clone, serde::Serialize)]

@@ -52,8 +52,14 @@ pub fn header(dtype: Dtype, shape: &[usize]) -> Vec<u8> {
 /// Writes `data` (little-endian element bytes) as an array of `shape`.
 pub fn write(path: &Path, dtype: Dtype, shape: &[usize], data: &[u8]) -> Result<()> {
     let expected = shape.iter().product::<usize>() * dtype.size();
-    anyhow::ensure!(data.len() == expected, "{}: {} bytes for shape {shape:?}, expected {expected}", path.display(), data.len());
-    let mut file = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
+    anyhow::ensure!(
+        data.len() == expected,
+        "{}: {} bytes for shape {shape:?}, expected {expected}",
+        path.display(),
+        data.len()
+    );
+    let mut file =
+        std::io::BufWriter::new(std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?);
     file.write_all(&header(dtype, shape))?;
     file.write_all(data)?;
     file.flush().with_context(|| format!("writing {}", path.display()))

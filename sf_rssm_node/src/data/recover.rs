@@ -4,7 +4,7 @@ use std::collections::HashMap;
 use std::io::BufWriter;
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Context as _, Result};
+use anyhow::{Context as _, Result, anyhow, bail};
 use mcap::records::Record;
 
 use super::bag::Bag;
@@ -44,11 +44,13 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
         };
         match record {
             Record::Schema { header, data } => {
-                let id = writer.add_schema(&header.name, &header.encoding, &data).map_err(|e| anyhow!("schema: {e}"))?;
+                let id =
+                    writer.add_schema(&header.name, &header.encoding, &data).map_err(|e| anyhow!("schema: {e}"))?;
                 schemas.insert(header.id, id);
             }
             Record::Channel(ch) => {
-                let schema = *schemas.get(&ch.schema_id).ok_or_else(|| anyhow!("channel {} before its schema", ch.topic))?;
+                let schema =
+                    *schemas.get(&ch.schema_id).ok_or_else(|| anyhow!("channel {} before its schema", ch.topic))?;
                 let id = writer
                     .add_channel(schema, &ch.topic, &ch.message_encoding, &ch.metadata)
                     .map_err(|e| anyhow!("channel: {e}"))?;

@@ -5,7 +5,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, Context as _, Result};
+use anyhow::{Context as _, Result, anyhow};
 use msgs::contract::TopicSpec;
 
 /// The QoS the contract's publishers offer, as rosbag2 (metadata version 9) writes it: a YAML list.
@@ -54,17 +54,23 @@ impl BagWriter {
             let schema = writer
                 .add_schema(topic.type_name, "ros2msg", schema_text.as_bytes())
                 .map_err(|e| anyhow!("schema {}: {e}", topic.type_name))?;
-            let qos = BTreeMap::from([(
-                "offered_qos_profiles".to_string(),
-                offered_qos_yaml(topic.name != "/clock"),
-            )]);
-            let id = writer.add_channel(schema, &topic.name, "cdr", &qos).map_err(|e| anyhow!("channel {}: {e}", topic.name))?;
+            let qos = BTreeMap::from([("offered_qos_profiles".to_string(), offered_qos_yaml(topic.name != "/clock"))]);
+            let id = writer
+                .add_channel(schema, &topic.name, "cdr", &qos)
+                .map_err(|e| anyhow!("channel {}: {e}", topic.name))?;
             channels.insert(topic.name.clone(), id);
         }
         writer
             .write_metadata(&mcap::records::Metadata { name: "sf_rssm".into(), metadata: metadata.clone() })
             .map_err(|e| anyhow!("metadata: {e}"))?;
-        Ok(BagWriter { path: path.to_path_buf(), writer, channels, sequences: BTreeMap::new(), messages: 0, first_log_time: None })
+        Ok(BagWriter {
+            path: path.to_path_buf(),
+            writer,
+            channels,
+            sequences: BTreeMap::new(),
+            messages: 0,
+            first_log_time: None,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -73,11 +79,14 @@ impl BagWriter {
 
     /// Writes one CDR payload (header included) on `topic`.
     pub fn write(&mut self, topic: &str, log_time: u64, publish_time: u64, payload: &[u8]) -> Result<()> {
-        let channel_id = *self.channels.get(topic).ok_or_else(|| anyhow!("topic {topic} has no channel in this bag"))?;
+        let channel_id =
+            *self.channels.get(topic).ok_or_else(|| anyhow!("topic {topic} has no channel in this bag"))?;
         let sequence = self.sequences.entry(channel_id).or_default();
         *sequence = sequence.wrapping_add(1);
         let header = mcap::records::MessageHeader { channel_id, sequence: *sequence, log_time, publish_time };
-        self.writer.write_to_known_channel(&header, payload).map_err(|e| anyhow!("{}: write: {e}", self.path.display()))?;
+        self.writer
+            .write_to_known_channel(&header, payload)
+            .map_err(|e| anyhow!("{}: write: {e}", self.path.display()))?;
         self.messages += 1;
         self.first_log_time.get_or_insert(log_time);
         Ok(())

@@ -11,7 +11,7 @@ use tch::{Kind, Tensor};
 
 use super::dists::{bins, twohot_mean, twohot_nll};
 use super::nets::Mlp;
-use super::returns::{curiosity, lambda_returns, CuriosityMaxima, ReturnNorm};
+use super::returns::{CuriosityMaxima, ReturnNorm, curiosity, lambda_returns};
 use super::world_model::WorldModel;
 use crate::config::{ActorGradient, BehaviorConfig, CuriosityConfig, ModelConfig};
 
@@ -84,7 +84,10 @@ pub struct Critic {
 
 impl Critic {
     pub fn new(p: nn::Path, features: i64, config: &ModelConfig) -> Self {
-        Critic { net: Mlp::new(p, features, config.hidden, config.head_layers, config.reward_bins, 0.0), bins: bins(config.reward_bins, -20.0, 20.0) }
+        Critic {
+            net: Mlp::new(p, features, config.hidden, config.head_layers, config.reward_bins, 0.0),
+            bins: bins(config.reward_bins, -20.0, 20.0),
+        }
     }
 
     pub fn value(&self, features: &Tensor) -> Tensor {
@@ -166,7 +169,8 @@ impl Behavior {
             let conts = features.apply(&world.cont).squeeze_dim(-1).sigmoid();
             (features, Tensor::stack(&actions, 1), rewards, conts, fast_h, slow_h)
         };
-        let (features, actions, rewards, conts, fast_h, slow_h) = if dynamics { rollout() } else { tch::no_grad(rollout) };
+        let (features, actions, rewards, conts, fast_h, slow_h) =
+            if dynamics { rollout() } else { tch::no_grad(rollout) };
         let intrinsic = match (&slow_h, curiosity_config.enabled) {
             (Some(slow), true) => Some(tch::no_grad(|| {
                 curiosity(
@@ -186,7 +190,8 @@ impl Behavior {
             None => rewards.shallow_clone(),
         };
         // With dynamics the values of later states are part of the differentiable target.
-        let values = if dynamics { self.critic.value(&features) } else { tch::no_grad(|| self.critic.value(&features)) };
+        let values =
+            if dynamics { self.critic.value(&features) } else { tch::no_grad(|| self.critic.value(&features)) };
         let returns = lambda_returns(&total_reward, &conts, &values, config.gamma, config.lambda); // [n, H]
         let scale = state.returns.update(&returns);
         let weights = tch::no_grad(|| imagination_weights(start_cont, &conts, config.gamma));
@@ -225,8 +230,16 @@ impl Behavior {
     /// features (and observed `measurements`) of the step it belongs to (step t pairs o_t with a_t), averaged over
     /// the steps that have a target (`is_demo` `[n]`; 0 when there are none). The features are detached: cloning
     /// shapes the actor, never the world model.
-    pub fn cloning_loss(&self, world: &WorldModel, features: &Tensor, measurements: &Tensor, actions: &Tensor, is_demo: &Tensor) -> Tensor {
-        let (log_prob, _) = self.actor.log_prob_entropy(&world.actor_input(&features.detach(), Some(measurements)), actions);
+    pub fn cloning_loss(
+        &self,
+        world: &WorldModel,
+        features: &Tensor,
+        measurements: &Tensor,
+        actions: &Tensor,
+        is_demo: &Tensor,
+    ) -> Tensor {
+        let (log_prob, _) =
+            self.actor.log_prob_entropy(&world.actor_input(&features.detach(), Some(measurements)), actions);
         let demo = is_demo.to_kind(Kind::Float);
         -(log_prob * &demo).sum(Kind::Float) / demo.sum(Kind::Float).clamp_min(1.0)
     }

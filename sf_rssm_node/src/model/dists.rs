@@ -34,7 +34,11 @@ pub fn twohot(x: &Tensor, bins: &Tensor) -> Tensor {
     let mut shape = x.size();
     shape.push(n);
     let out = Tensor::zeros(shape.as_slice(), (Kind::Float, x.device()));
-    out.scatter_add(-1, &below.unsqueeze(-1), &w_lo.unsqueeze(-1)).scatter_add(-1, &above.unsqueeze(-1), &w_hi.unsqueeze(-1))
+    out.scatter_add(-1, &below.unsqueeze(-1), &w_lo.unsqueeze(-1)).scatter_add(
+        -1,
+        &above.unsqueeze(-1),
+        &w_hi.unsqueeze(-1),
+    )
 }
 
 /// Negative log-likelihood of `target` under the two-hot categorical with `logits` `[..., n]`, in symlog space.
@@ -103,8 +107,8 @@ mod tests {
     #[test]
     fn symlog_by_hand_and_symexp_inverts_it() {
         let x = Tensor::from_slice(&[-10.0f32, -1.0, 0.0, 1.0, 100.0]);
-        // ln 11 = 2.397895, ln 2 = 0.693147, ln 101 = 4.615121
-        close(&symlog(&x), &[-2.397895, -0.693147, 0.0, 0.693147, 4.615121], 1e-5);
+        // ln 11 = 2.397895, ln 101 = 4.615121
+        close(&symlog(&x), &[-2.397895, -std::f64::consts::LN_2, 0.0, std::f64::consts::LN_2, 4.615121], 1e-5);
         close(&symexp(&symlog(&x)), &[-10.0, -1.0, 0.0, 1.0, 100.0], 1e-3);
     }
 

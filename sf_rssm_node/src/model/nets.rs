@@ -1,6 +1,6 @@
 //! Layers of DreamerV3 "small" (2023): linear + LayerNorm + SiLU blocks, the 64x64 conv encoder and decoder.
-use tch::nn::{self, Module};
 use tch::Tensor;
+use tch::nn::{self, Module};
 
 fn ln_config() -> nn::LayerNormConfig {
     nn::LayerNormConfig { eps: 1e-3, ..Default::default() }
@@ -19,7 +19,10 @@ pub struct NormLinear {
 
 impl NormLinear {
     pub fn new(p: nn::Path, inputs: i64, outputs: i64) -> Self {
-        NormLinear { linear: nn::linear(&p / "linear", inputs, outputs, no_bias()), norm: nn::layer_norm(&p / "norm", vec![outputs], ln_config()) }
+        NormLinear {
+            linear: nn::linear(&p / "linear", inputs, outputs, no_bias()),
+            norm: nn::layer_norm(&p / "norm", vec![outputs], ln_config()),
+        }
     }
 
     /// `LN(W x)` without the activation (the GRU gates).
@@ -45,7 +48,9 @@ pub struct Mlp {
 
 impl Mlp {
     pub fn new(p: nn::Path, inputs: i64, units: i64, layers: usize, outputs: i64, out_scale: f64) -> Self {
-        let blocks = (0..layers).map(|i| NormLinear::new(&p / format!("layer{i}"), if i == 0 { inputs } else { units }, units)).collect();
+        let blocks = (0..layers)
+            .map(|i| NormLinear::new(&p / format!("layer{i}"), if i == 0 { inputs } else { units }, units))
+            .collect();
         let last = if layers == 0 { inputs } else { units };
         let config = if out_scale == 0.0 {
             nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true }
@@ -132,7 +137,8 @@ impl ConvDecoder {
             let last = i == 3;
             let config = nn::ConvTransposeConfig { stride: 2, padding: 1, bias: last, ..Default::default() };
             let deconv = nn::conv_transpose2d(&p / format!("deconv{i}"), channels[i], channels[i + 1], 4, config);
-            let norm = (!last).then(|| ChannelNorm(nn::layer_norm(&p / format!("norm{i}"), vec![channels[i + 1]], ln_config())));
+            let norm = (!last)
+                .then(|| ChannelNorm(nn::layer_norm(&p / format!("norm{i}"), vec![channels[i + 1]], ln_config())));
             deconvs.push((deconv, norm));
         }
         ConvDecoder { input, deconvs, depth, side }

@@ -58,7 +58,15 @@ pub struct CuriosityMaxima {
 
 /// Eq. 15-16: `r_i = scale exp(-decay t) ||h_slow - h_fast||_2 (r_e_max / r_i_max)` per state, under
 /// stop-gradient. `t` is the global env-step count; the maxima are updated with this batch first.
-pub fn curiosity(h_fast: &Tensor, h_slow: &Tensor, extrinsic: &Tensor, maxima: &mut CuriosityMaxima, scale: f64, decay: f64, t: f64) -> Tensor {
+pub fn curiosity(
+    h_fast: &Tensor,
+    h_slow: &Tensor,
+    extrinsic: &Tensor,
+    maxima: &mut CuriosityMaxima,
+    scale: f64,
+    decay: f64,
+    t: f64,
+) -> Tensor {
     let distance = (h_slow.detach() - h_fast.detach()).norm_scalaropt_dim(2, [-1].as_slice(), false);
     maxima.extrinsic = maxima.extrinsic.max(extrinsic.detach().abs().max().double_value(&[]));
     maxima.intrinsic = maxima.intrinsic.max(distance.max().double_value(&[]));

@@ -210,7 +210,14 @@ impl SfRssm {
 
     /// One observed step: reset where `is_first` `[b]`, advance both branches with the previous action
     /// `[b, action_dim]`, and take each posterior from the observation embedding `[b, embed]`.
-    pub fn observe_step(&self, state: &State, prev_action: &Tensor, embed: &Tensor, is_first: &Tensor, sample: bool) -> (State, StepStats) {
+    pub fn observe_step(
+        &self,
+        state: &State,
+        prev_action: &Tensor,
+        embed: &Tensor,
+        is_first: &Tensor,
+        sample: bool,
+    ) -> (State, StepStats) {
         let initial = self.initial(embed.size()[0]);
         self.observe_step_from(&initial, state, prev_action, embed, is_first, sample)
     }
@@ -261,7 +268,12 @@ impl SfRssm {
 
     /// The slow branch's part of a step: ticks where the counter is a multiple of k (its posterior from this
     /// step's embedding), holds elsewhere, and advances the counter.
-    pub fn update_slow(&self, mid: &State, embed: &Tensor, sample: bool) -> (State, Option<Tensor>, Option<Tensor>, Option<Tensor>) {
+    pub fn update_slow(
+        &self,
+        mid: &State,
+        embed: &Tensor,
+        sample: bool,
+    ) -> (State, Option<Tensor>, Option<Tensor>, Option<Tensor>) {
         let batch = embed.size()[0];
         let (mut slow, mut slow_posterior, mut stats) = (None, None, (None, None, None));
         if let (Some(branch), Some(held)) = (&self.slow, &mid.slow) {
@@ -294,7 +306,14 @@ impl SfRssm {
     }
 
     /// Replaces the state, previous action, action buffer and counter of sequences that start here.
-    fn reset(&self, init: &State, state: &State, prev_action: &Tensor, is_first: &Tensor, batch: i64) -> (State, Tensor) {
+    fn reset(
+        &self,
+        init: &State,
+        state: &State,
+        prev_action: &Tensor,
+        is_first: &Tensor,
+        batch: i64,
+    ) -> (State, Tensor) {
         // Most steps start no sequence: skip the selects (and their backward) then.
         if is_first.any().int64_value(&[]) == 0 {
             return (state.shallow_clone(), prev_action.shallow_clone());

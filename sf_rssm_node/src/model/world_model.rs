@@ -137,14 +137,16 @@ impl WorldModel {
             embed: encoder.output_size + if config.measurements { config.hidden } else { 0 },
         };
         let fast = Branch::new(p / "fast", sizes(config.action_dim), config.transition, config.unimix);
-        let slow = config
-            .slow
-            .then(|| Branch::new(p / "slow", sizes(config.slow_k * config.action_dim), config.slow_transition, config.unimix));
+        let slow = config.slow.then(|| {
+            Branch::new(p / "slow", sizes(config.slow_k * config.action_dim), config.slow_transition, config.unimix)
+        });
         let features = config.deter + config.stoch * config.classes;
-        let measurement_encoder =
-            config.measurements.then(|| Mlp::new(p / "measurement_encoder", MEASUREMENTS, config.hidden, 1, config.hidden, 1.0));
-        let measurement_decoder =
-            config.measurements.then(|| Mlp::new(p / "measurement_decoder", features, config.hidden, config.head_layers, MEASUREMENTS, 1.0));
+        let measurement_encoder = config
+            .measurements
+            .then(|| Mlp::new(p / "measurement_encoder", MEASUREMENTS, config.hidden, 1, config.hidden, 1.0));
+        let measurement_decoder = config.measurements.then(|| {
+            Mlp::new(p / "measurement_decoder", features, config.hidden, config.head_layers, MEASUREMENTS, 1.0)
+        });
         WorldModel {
             config: config.clone(),
             measurement_encoder,
@@ -176,7 +178,14 @@ impl WorldModel {
 
     /// Runs the posterior over image sequences from `start` (or the initial state), for a model without
     /// measurements; step t pairs o_t with a_{t-1}.
-    pub fn observe(&self, images: &Tensor, actions: &Tensor, is_first: &Tensor, start: Option<State>, sample: bool) -> Observed {
+    pub fn observe(
+        &self,
+        images: &Tensor,
+        actions: &Tensor,
+        is_first: &Tensor,
+        start: Option<State>,
+        sample: bool,
+    ) -> Observed {
         assert!(self.measurement_encoder.is_none(), "a model with measurements observes through observe_batch");
         let (b, t) = (images.size()[0], images.size()[1]);
         let embed = self.encoder.encode(&images.flatten(0, 1)).view([b, t, -1]); // [b, t, e]
@@ -184,7 +193,14 @@ impl WorldModel {
     }
 
     /// Runs the posterior over embedded sequences `[b, t, e]`.
-    pub fn observe_embedded(&self, embed: &Tensor, actions: &Tensor, is_first: &Tensor, start: Option<State>, sample: bool) -> Observed {
+    pub fn observe_embedded(
+        &self,
+        embed: &Tensor,
+        actions: &Tensor,
+        is_first: &Tensor,
+        start: Option<State>,
+        sample: bool,
+    ) -> Observed {
         let (b, t) = (embed.size()[0], embed.size()[1]);
         let initial = self.rssm.initial(b);
         let mut state = start.unwrap_or_else(|| self.rssm.initial(b));
@@ -192,8 +208,14 @@ impl WorldModel {
         let zero_action = actions.select(1, 0).zeros_like();
         for i in 0..t {
             let prev_action = if i == 0 { zero_action.shallow_clone() } else { actions.select(1, i - 1) };
-            let (next, stats) =
-                self.rssm.observe_step_from(&initial, &state, &prev_action, &embed.select(1, i), &is_first.select(1, i), sample);
+            let (next, stats) = self.rssm.observe_step_from(
+                &initial,
+                &state,
+                &prev_action,
+                &embed.select(1, i),
+                &is_first.select(1, i),
+                sample,
+            );
             collect[0].push(next.fast.h.shallow_clone());
             collect[1].push(next.fast.z.shallow_clone());
             collect[2].push(stats.fast_prior);
@@ -266,19 +288,23 @@ impl WorldModel {
             (predicted - &target).square().sum_dim_intlist([2, 3, 4].as_slice(), false, Kind::Float) // [b, t]
         };
         let image = image_error(&fast_features).mean(Kind::Float);
-        let reward = twohot_nll(&fast_features.apply(&self.reward), &batch.rewards.flatten(0, 1), &self.bins).mean(Kind::Float);
+        let reward =
+            twohot_nll(&fast_features.apply(&self.reward), &batch.rewards.flatten(0, 1), &self.bins).mean(Kind::Float);
         let cont_target = batch.is_terminal.logical_not().to_kind(Kind::Float).flatten(0, 1);
         let cont_logits = fast_features.apply(&self.cont).squeeze_dim(-1);
-        let cont = cont_logits.binary_cross_entropy_with_logits::<Tensor>(&cont_target, None, None, tch::Reduction::Mean);
+        let cont =
+            cont_logits.binary_cross_entropy_with_logits::<Tensor>(&cont_target, None, None, tch::Reduction::Mean);
         let (dyn_fast, rep_fast) = kl_pair(&obs.fast_posterior, &obs.fast_prior, weights.free_bits);
         let (dyn_fast, rep_fast) = (dyn_fast.mean(Kind::Float), rep_fast.mean(Kind::Float));
         let fast_kl = weights.dynamics * &dyn_fast + weights.rep * &rep_fast;
-        let mut total = weights.image * &image + weights.reward * &reward + weights.cont * &cont + weights.fast * &fast_kl;
-        let mut terms = vec![("image", image), ("reward", reward), ("cont", cont), ("dyn_fast", dyn_fast), ("rep_fast", rep_fast)];
+        let mut total =
+            weights.image * &image + weights.reward * &reward + weights.cont * &cont + weights.fast * &fast_kl;
+        let mut terms =
+            vec![("image", image), ("reward", reward), ("cont", cont), ("dyn_fast", dyn_fast), ("rep_fast", rep_fast)];
         if let Some(head) = &self.measurement_decoder {
             let error = (fast_features.apply(head) - scaled_measurements(&batch.measurements.flatten(0, 1))).square();
             let measurements = error.sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float);
-            total = total + weights.measurements * &measurements;
+            total += weights.measurements * &measurements;
             terms.push(("measurements", measurements));
         }
         terms.push(("h_fast_norm", obs.fast_h.norm_scalaropt_dim(2, [-1].as_slice(), false).mean(Kind::Float)));
@@ -334,7 +360,7 @@ pub fn fast_features(obs: &Observed) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::observation::tests::{status_array, GOOD_STATUS};
+    use crate::observation::tests::{GOOD_STATUS, status_array};
     use crate::observation::validate_status;
 
     #[test]

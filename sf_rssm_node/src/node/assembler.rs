@@ -91,7 +91,7 @@ impl StepAssembler {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::observation::tests::{status_array, GOOD_STATUS};
+    use crate::observation::tests::{GOOD_STATUS, status_array};
     use crate::observation::validate_status;
 
     fn parts() -> (Part, Part, Part) {

@@ -147,7 +147,8 @@ mod tests {
         let mut stats = NodeStats::default();
         stats.reject(Reject::ImageWrongSize);
         stats.reject(Reject::ImageWrongSize);
-        let msg = stats.to_message(Time::default(), "scripted", "none", "ok", true, vec![("curiosity".into(), "0.5".into())]);
+        let msg =
+            stats.to_message(Time::default(), "scripted", "none", "ok", true, vec![("curiosity".into(), "0.5".into())]);
         let status = &msg.status[0];
         assert_eq!(status.get("rejected_image_wrong_size"), Some("2"));
         assert_eq!(status.get("rejected_odometry_non_finite"), Some("0"));

@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context as _, Result};
+use msgs::RosMessage;
 use msgs::builtin_interfaces::Time;
 use msgs::diagnostic_msgs::DiagnosticArray;
 use msgs::geometry_msgs::{Twist, TwistStamped, Vector3};
@@ -17,7 +18,6 @@ use msgs::nav_msgs::Odometry;
 use msgs::rosgraph_msgs::Clock;
 use msgs::sensor_msgs::{Image, Joy};
 use msgs::std_msgs::{Float32, Header};
-use msgs::RosMessage;
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
 use ros2_client::{MessageInfo, Publisher, Subscription};
 use serde::Serialize;
@@ -26,11 +26,11 @@ use super::assembler::{Assembled, Part, StepAssembler};
 use super::diagnostics::{EpisodeSummary, LatencySummary, NodeStats};
 use super::recorder::{Recorder, RecorderOptions};
 use super::ros;
-use super::topics::{Topics, CONTRACT_QOS, LISTEN_ANY_QOS};
+use super::topics::{CONTRACT_QOS, LISTEN_ANY_QOS, Topics};
 use super::watchdog::{Watchdog, WatchdogState};
-use crate::observation::{validate_image, validate_odometry, validate_status, Reject};
-use crate::policy::{make_policy, LearnedPolicy, Policy, PolicyKind};
 use crate::data::MAX_STEER_KEY;
+use crate::observation::{Reject, validate_image, validate_odometry, validate_status};
+use crate::policy::{LearnedPolicy, Policy, PolicyKind, make_policy};
 use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
 const CLOCK: Token = Token(0);
@@ -138,7 +138,12 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
             options.max_steer = learned.max_steer();
             Box::new(learned)
         }
-        None => make_policy(options.policy, options.seed, VehicleLimits::with_max_steer(options.max_steer), options.action_noise),
+        None => make_policy(
+            options.policy,
+            options.seed,
+            VehicleLimits::with_max_steer(options.max_steer),
+            options.action_noise,
+        ),
     };
     let mut node = ros::create_node("sf_rssm")?;
     let mut inputs = Inputs {
@@ -217,11 +222,7 @@ impl Driver {
         while !stop.load(Ordering::Relaxed) && !self.done() {
             let now = Instant::now();
             let timeout = next_diagnostics.saturating_duration_since(now).min(Duration::from_millis(50));
-            if let Err(e) = poll.poll(&mut events, Some(timeout)) {
-                if e.kind() != std::io::ErrorKind::Interrupted {
-                    return Err(e).context("polling the subscriptions");
-                }
-            }
+            ros::poll_events(poll, &mut events, timeout).context("polling the subscriptions")?;
             self.drain_inputs(inputs, outputs);
             let now = Instant::now();
             if self.watchdog.check(now) {
@@ -271,12 +272,24 @@ impl Driver {
         }
         if let Some(recorder) = &self.recorder {
             let s = &recorder.stats;
-            for (key, counter) in [("record_written", &s.written), ("record_dropped", &s.dropped), ("record_errors", &s.errors), ("record_files", &s.files)] {
+            for (key, counter) in [
+                ("record_written", &s.written),
+                ("record_dropped", &s.dropped),
+                ("record_errors", &s.errors),
+                ("record_files", &s.files),
+            ] {
                 extra.push((key.to_string(), counter.load(Ordering::Relaxed).to_string()));
             }
         }
         let watchdog = self.watchdog.state().as_str();
-        self.stats.to_message(self.clock, self.policy.name(), &self.policy.model_id(), watchdog, rejected_recently, extra)
+        self.stats.to_message(
+            self.clock,
+            self.policy.name(),
+            &self.policy.model_id(),
+            watchdog,
+            rejected_recently,
+            extra,
+        )
     }
 
     fn done(&self) -> bool {
@@ -326,8 +339,12 @@ impl Driver {
         self.stats.reject(reason);
         let count = self.stats.rejected[&reason];
         if count.is_power_of_two() {
-            eprintln!("[sf-rssm] rejected input stamped {}.{:09}: {} (seen {count} times)", stamp.sec, stamp.nanosec,
-                reason.as_key());
+            eprintln!(
+                "[sf-rssm] rejected input stamped {}.{:09}: {} (seen {count} times)",
+                stamp.sec,
+                stamp.nanosec,
+                reason.as_key()
+            );
         }
     }
 
@@ -412,7 +429,13 @@ impl Driver {
     }
 
     /// Records and publishes, counting a failure instead of giving up: a stalled subscriber must not stop the node.
-    fn emit<M: RosMessage + Clone + Send + 'static>(&mut self, publisher: &Publisher<M>, topic: &str, stamp: Time, msg: M) -> bool {
+    fn emit<M: RosMessage + Clone + Send + 'static>(
+        &mut self,
+        publisher: &Publisher<M>,
+        topic: &str,
+        stamp: Time,
+        msg: M,
+    ) -> bool {
         self.record(topic, SystemTime::now(), stamp, &msg);
         match publisher.publish(msg) {
             Ok(()) => true,
@@ -446,7 +469,10 @@ impl Driver {
             commands: self.stats.commands,
             stop_commands: self.stats.stop_commands,
             watchdog_trips: self.watchdog.trips,
-            rejected: Reject::ALL.iter().map(|r| (r.as_key(), self.stats.rejected.get(r).copied().unwrap_or(0))).collect(),
+            rejected: Reject::ALL
+                .iter()
+                .map(|r| (r.as_key(), self.stats.rejected.get(r).copied().unwrap_or(0)))
+                .collect(),
             partial_steps_dropped: self.stats.partial_steps_dropped,
             late_parts: self.stats.late_parts,
             publish_errors: self.stats.publish_errors,
@@ -462,7 +488,10 @@ impl Driver {
 }
 
 /// Takes what has arrived, with its receive time; undecodable samples are counted and skipped.
-fn take_all<M: serde::de::DeserializeOwned + 'static>(sub: &Subscription<M>, stats: &mut NodeStats) -> Vec<(M, SystemTime)> {
+fn take_all<M: serde::de::DeserializeOwned + 'static>(
+    sub: &Subscription<M>,
+    stats: &mut NodeStats,
+) -> Vec<(M, SystemTime)> {
     let mut out = Vec::new();
     for _ in 0..MAX_TAKES_PER_WAKE {
         match sub.take() {

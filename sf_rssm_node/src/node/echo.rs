@@ -5,19 +5,19 @@ use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context as _, Result};
+use anyhow::{Context as _, Result, bail};
+use msgs::RosMessage;
 use msgs::diagnostic_msgs::DiagnosticArray;
 use msgs::geometry_msgs::TwistStamped;
 use msgs::nav_msgs::Odometry;
 use msgs::rosgraph_msgs::Clock;
 use msgs::sensor_msgs::{Image, Joy};
 use msgs::std_msgs::Float32;
-use msgs::RosMessage;
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
 use serde_json::Value;
 
 use super::ros;
-use super::topics::{Topics, LISTEN_ANY_QOS};
+use super::topics::{LISTEN_ANY_QOS, Topics};
 
 #[derive(Debug, Clone)]
 pub struct EchoOptions {
@@ -59,11 +59,7 @@ fn echo_typed<M: RosMessage + 'static>(options: &EchoOptions, stop: &AtomicBool,
     let mut printed = 0;
     let mut last_message = Instant::now();
     while !stop.load(Ordering::Relaxed) && (options.count == 0 || printed < options.count) {
-        if let Err(e) = poll.poll(&mut events, Some(Duration::from_millis(100))) {
-            if e.kind() != std::io::ErrorKind::Interrupted {
-                return Err(e).context("polling");
-            }
-        }
+        ros::poll_events(&mut poll, &mut events, Duration::from_millis(100)).context("polling")?;
         loop {
             match sub.take() {
                 Ok(Some((msg, _))) => {
@@ -76,7 +72,9 @@ fn echo_typed<M: RosMessage + 'static>(options: &EchoOptions, stop: &AtomicBool,
                     }
                 }
                 Ok(None) => break,
-                Err(e) => eprintln!("[sf-rssm echo] a sample on {} does not decode as {}: {e}", options.topic, M::TYPE_NAME),
+                Err(e) => {
+                    eprintln!("[sf-rssm echo] a sample on {} does not decode as {}: {e}", options.topic, M::TYPE_NAME)
+                }
             }
         }
         if options.timeout.is_some_and(|limit| last_message.elapsed() > limit) {
@@ -115,7 +113,14 @@ mod tests {
 
     #[test]
     fn renders_fields_in_order_and_cuts_long_arrays() {
-        let image = Image { height: 2, width: 3, encoding: "rgb8".into(), step: 9, data: (0..18).collect(), ..Default::default() };
+        let image = Image {
+            height: 2,
+            width: 3,
+            encoding: "rgb8".into(),
+            step: 9,
+            data: (0..18).collect(),
+            ..Default::default()
+        };
         let text = render(&image, 4).unwrap();
         assert!(text.contains("height: 2\nwidth: 3\nencoding: rgb8\n"), "{text}");
         assert!(text.contains("- 3\n- '... 14 more'"), "{text}");

@@ -5,9 +5,9 @@
 //! `flush_interval` (so a killed node loses at most about that much), and splits files by size or duration.
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
-use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime};
 
@@ -84,7 +84,13 @@ impl Recorder {
     }
 
     /// Queues one message; never blocks.
-    pub fn record<M: RosMessage + Send + 'static>(&self, topic: &str, received: SystemTime, publish_time_ns: i64, message: M) {
+    pub fn record<M: RosMessage + Send + 'static>(
+        &self,
+        topic: &str,
+        received: SystemTime,
+        publish_time_ns: i64,
+        message: M,
+    ) {
         let Some(sender) = &self.sender else { return };
         let entry = Entry {
             topic: topic.to_string(),
@@ -211,10 +217,10 @@ impl FileSeries {
         self.last_flush = Instant::now();
         let too_big = self.options.split_bytes > 0 && bytes >= self.options.split_bytes;
         let too_old = !self.options.split_duration.is_zero() && self.opened_at.elapsed() >= self.options.split_duration;
-        if too_big || too_old {
-            if let Err(e) = self.open_next() {
-                self.error(e);
-            }
+        if (too_big || too_old)
+            && let Err(e) = self.open_next()
+        {
+            self.error(e);
         }
     }
 

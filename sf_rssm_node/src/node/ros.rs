@@ -1,11 +1,14 @@
 //! Context, node and typed topic creation on ros2-client, honouring `ROS_DOMAIN_ID`.
 use std::net::{IpAddr, Ipv4Addr};
+use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context as _, Result};
-use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use anyhow::{Context as _, Result, anyhow, bail};
 use msgs::RosMessage;
-use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile,
-    Subscription};
+use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::dds::rustdds::mio1::{Events, Poll};
+use ros2_client::{
+    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile, Subscription,
+};
 
 /// The domain from `ROS_DOMAIN_ID` (0 when unset). ros2-client's `Context::new()` ignores the variable.
 pub fn domain_id() -> Result<u16> {
@@ -25,6 +28,14 @@ pub fn localhost_only() -> bool {
     let range = std::env::var("ROS_AUTOMATIC_DISCOVERY_RANGE").unwrap_or_default();
     let legacy = std::env::var("ROS_LOCALHOST_ONLY").unwrap_or_default();
     range.trim().eq_ignore_ascii_case("localhost") || legacy.trim() == "1"
+}
+
+/// Waits for events like `Poll::poll`, except that a signal interrupting the wait is not an error.
+pub fn poll_events(poll: &mut Poll, events: &mut Events, timeout: Duration) -> std::io::Result<()> {
+    match poll.poll(events, Some(timeout)) {
+        Err(e) if e.kind() != std::io::ErrorKind::Interrupted => Err(e),
+        _ => Ok(()),
+    }
 }
 
 pub fn create_node(name: &str) -> Result<Node> {

@@ -4,8 +4,8 @@ use std::time::Duration;
 pub use msgs::contract::{Origin, TopicSpec, Topics};
 
 use ros2_client::{
-    qos::{Durability, History, WhenFull},
     QosProfile,
+    qos::{Durability, History, WhenFull},
 };
 
 /// Inputs and outputs of the lockstep loop: reliable, so no step is lost on loopback, keep-last 10 and

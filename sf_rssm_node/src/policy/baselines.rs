@@ -74,8 +74,8 @@ impl Policy for Expert {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::observation::tests::{status_array, GOOD_STATUS};
-    use crate::observation::{validate_status, CameraFrame, EgoOdometry};
+    use crate::observation::tests::{GOOD_STATUS, status_array};
+    use crate::observation::{CameraFrame, EgoOdometry, validate_status};
     use msgs::builtin_interfaces::Time;
 
     pub fn step(extra: &[(&str, &str)], speed: f64) -> Step {

@@ -72,8 +72,8 @@ impl Policy for LaneKeeping {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::observation::tests::{status_array, GOOD_STATUS};
-    use crate::observation::{validate_status, CameraFrame, EgoOdometry};
+    use crate::observation::tests::{GOOD_STATUS, status_array};
+    use crate::observation::{CameraFrame, EgoOdometry, validate_status};
     use msgs::builtin_interfaces::Time;
 
     fn step(lane_offset: f64, heading_error: f64, speed: f64) -> Step {
@@ -105,9 +105,17 @@ mod tests {
     #[test]
     fn a_recording_lane_keeper_draws_its_speed_per_episode() {
         let mut keeper = LaneKeeping::new(VehicleLimits::default(), true, 7);
-        let speeds: Vec<f64> = (0..20).map(|_| { keeper.reset(); keeper.target_speed }).collect();
+        let speeds: Vec<f64> = (0..20)
+            .map(|_| {
+                keeper.reset();
+                keeper.target_speed
+            })
+            .collect();
         assert!(speeds.iter().all(|v| (18.0..=26.0).contains(v)));
-        assert!(speeds.iter().cloned().fold(0.0, f64::max) - speeds.iter().cloned().fold(99.0, f64::min) > 4.0, "{speeds:?}");
+        assert!(
+            speeds.iter().cloned().fold(0.0, f64::max) - speeds.iter().cloned().fold(99.0, f64::min) > 4.0,
+            "{speeds:?}"
+        );
         let mut plain = LaneKeeping::default();
         plain.reset();
         assert_eq!(plain.target_speed, 22.0);

@@ -9,15 +9,15 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver};
 use std::time::{Duration, Instant, SystemTime};
 
-use anyhow::{anyhow, Result};
+use anyhow::{Result, anyhow};
 use tch::{Device, Kind, Tensor};
 
 use super::{Insight, Policy};
 use crate::model::dists::mode_onehot;
 use crate::model::rssm::State;
-use crate::model::world_model::{measurements_of, MEASUREMENTS};
+use crate::model::world_model::{MEASUREMENTS, measurements_of};
 use crate::observation::{CameraFrame, Step};
-use crate::train::checkpoint::{load_run, LoadedModel, RunDir};
+use crate::train::checkpoint::{LoadedModel, RunDir, load_run};
 use crate::vehicle::Action;
 
 /// Seconds between looks at the run for a newer checkpoint.
@@ -144,7 +144,10 @@ impl Policy for LearnedPolicy {
     fn act(&mut self, step: &Step) -> Action {
         let size = self.image_size();
         if step.camera.width != size || step.camera.height != size {
-            eprintln!("[sf-rssm] camera is {}x{}, the model wants {size}x{size}: braking", step.camera.width, step.camera.height);
+            eprintln!(
+                "[sf-rssm] camera is {}x{}, the model wants {size}x{size}: braking",
+                step.camera.width, step.camera.height
+            );
             return Action::BRAKE;
         }
         let action = tch::no_grad(|| {
@@ -158,7 +161,8 @@ impl Policy for LearnedPolicy {
             let measured = Tensor::from_slice(&measurements_of(&step.odometry, &step.status)).view([1, MEASUREMENTS]);
             let embed = model.embed(&self.frame_tensor(&step.camera), &measured);
             let is_first = Tensor::from_slice(&[first]);
-            let (mid, prior, _) = model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
+            let (mid, prior, _) =
+                model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
             let action = actor.act(&model.actor_input(&mid.fast.features(), Some(&measured)), self.greedy); // [1, 2]
             self.pending = Some(Pending { mid, embed, prior });

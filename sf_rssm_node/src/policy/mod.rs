@@ -75,11 +75,7 @@ pub fn make_policy(kind: PolicyKind, seed: u64, limits: VehicleLimits, action_no
         PolicyKind::Cruise => Box::new(Cruise { speed: CRUISE_BASELINE_SPEED }),
         PolicyKind::Expert => Box::new(Expert::new(limits)),
     };
-    if recording {
-        Box::new(Noisy::new(policy, action_noise, seed))
-    } else {
-        policy
-    }
+    if recording { Box::new(Noisy::new(policy, action_noise, seed)) } else { policy }
 }
 
 /// A demonstrator with exploration noise, for recording training data (`drive --action-noise SIGMA`): each

@@ -2,8 +2,8 @@
 //! exactly (tch's optimisers keep their state inside libtorch, out of reach).
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Result};
-use tch::{nn::VarStore, Kind, Tensor};
+use anyhow::{Result, anyhow, bail};
+use tch::{Kind, Tensor, nn::VarStore};
 
 pub struct Adam {
     pub lr: f64,
@@ -48,11 +48,16 @@ impl Adam {
         let (b1, b2) = (self.beta1, self.beta2);
         let (c1, c2) = (1.0 - b1.powi(self.step as i32), 1.0 - b2.powi(self.step as i32));
         tch::no_grad(|| {
-            let grads: Vec<Tensor> = self.vars.iter().map(|(_, t, _, _)| {
-                let g = t.grad();
-                if g.defined() { g } else { t.zeros_like() }
-            }).collect();
-            let norm = grads.iter().map(|g| g.square().sum(Kind::Float)).fold(Tensor::from(0.0f32), |a, b| a + b).sqrt();
+            let grads: Vec<Tensor> = self
+                .vars
+                .iter()
+                .map(|(_, t, _, _)| {
+                    let g = t.grad();
+                    if g.defined() { g } else { t.zeros_like() }
+                })
+                .collect();
+            let norm =
+                grads.iter().map(|g| g.square().sum(Kind::Float)).fold(Tensor::from(0.0f32), |a, b| a + b).sqrt();
             let norm_value = norm.double_value(&[]);
             let scale = if norm_value > self.clip { self.clip / (norm_value + 1e-6) } else { 1.0 };
             for ((_, t, m, v), g) in self.vars.iter_mut().zip(grads) {
@@ -78,15 +83,23 @@ impl Adam {
     }
 
     pub fn load(&mut self, path: &Path) -> Result<()> {
-        let loaded = Tensor::read_safetensors(path).map_err(|e| anyhow!("{}: not an optimizer state: {e}", path.display()))?;
+        let loaded =
+            Tensor::read_safetensors(path).map_err(|e| anyhow!("{}: not an optimizer state: {e}", path.display()))?;
         let map: std::collections::HashMap<String, Tensor> = loaded.into_iter().collect();
         let step = map.get("step").ok_or_else(|| anyhow!("{}: no step count", path.display()))?;
         self.step = step.int64_value(&[]);
         for (n, t, m, v) in &mut self.vars {
             for (prefix, moment) in [("m", &mut *m), ("v", &mut *v)] {
-                let saved = map.get(&format!("{prefix}/{n}")).ok_or_else(|| anyhow!("{}: no {prefix} for {n}", path.display()))?;
+                let saved = map
+                    .get(&format!("{prefix}/{n}"))
+                    .ok_or_else(|| anyhow!("{}: no {prefix} for {n}", path.display()))?;
                 if saved.size() != t.size() {
-                    bail!("{}: {prefix}/{n} has shape {:?}, the model has {:?}", path.display(), saved.size(), t.size());
+                    bail!(
+                        "{}: {prefix}/{n} has shape {:?}, the model has {:?}",
+                        path.display(),
+                        saved.size(),
+                        t.size()
+                    );
                 }
                 tch::no_grad(|| moment.copy_(saved));
             }

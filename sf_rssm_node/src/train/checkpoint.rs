@@ -9,14 +9,14 @@
 //! Files are written to a temporary name and renamed, so a killed trainer never leaves a half checkpoint.
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context as _, Result};
+use anyhow::{Context as _, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
-use tch::nn::VarStore;
 use tch::Device;
+use tch::nn::VarStore;
 
 use super::adam::Adam;
-use crate::model::behavior::{Behavior, BehaviorState};
 use crate::config::Config;
+use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::world_model::WorldModel;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -78,7 +78,14 @@ fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()
 }
 
 /// Saves config, weights, each named optimiser and the progress; `snapshot` also keeps a numbered copy.
-pub fn save(run: &RunDir, vs: &VarStore, optimizers: &[(&str, &Adam)], config: &Config, progress: &Progress, snapshot: bool) -> Result<()> {
+pub fn save(
+    run: &RunDir,
+    vs: &VarStore,
+    optimizers: &[(&str, &Adam)],
+    config: &Config,
+    progress: &Progress,
+    snapshot: bool,
+) -> Result<()> {
     std::fs::create_dir_all(run.0.join("checkpoints")).with_context(|| format!("creating {}", run.0.display()))?;
     atomically(&run.config(), |p| std::fs::write(p, config.to_yaml()?).with_context(|| p.display().to_string()))?;
     atomically(&run.model(), |p| vs.save(p).map_err(|e| anyhow!("{}: {e}", p.display())))?;
@@ -95,7 +102,8 @@ pub fn save(run: &RunDir, vs: &VarStore, optimizers: &[(&str, &Adam)], config: &
 }
 
 pub fn load_progress(run: &RunDir) -> Result<Progress> {
-    let text = std::fs::read_to_string(run.progress()).with_context(|| format!("{}: not a run folder", run.0.display()))?;
+    let text =
+        std::fs::read_to_string(run.progress()).with_context(|| format!("{}: not a run folder", run.0.display()))?;
     serde_json::from_str(&text).map_err(|e| anyhow!("{}: corrupt progress: {e}", run.progress().display()))
 }
 
@@ -106,24 +114,39 @@ pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<()> {
 
 /// Like [`load_weights`], but variables that `may_be_missing` accepts may be absent from the file: they keep
 /// their initial values and their names are returned.
-pub fn load_weights_except(vs: &mut VarStore, path: &Path, may_be_missing: impl Fn(&str) -> bool) -> Result<Vec<String>> {
+pub fn load_weights_except(
+    vs: &mut VarStore,
+    path: &Path,
+    may_be_missing: impl Fn(&str) -> bool,
+) -> Result<Vec<String>> {
     if !path.is_file() {
         bail!("{}: no such checkpoint", path.display());
     }
-    let saved = tch::Tensor::read_safetensors(path).map_err(|e| anyhow!("{}: not a safetensors checkpoint: {e}", path.display()))?;
+    let saved = tch::Tensor::read_safetensors(path)
+        .map_err(|e| anyhow!("{}: not a safetensors checkpoint: {e}", path.display()))?;
     let saved: std::collections::HashMap<String, tch::Tensor> = saved.into_iter().collect();
     let mut vars: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     let (allowed, missing): (Vec<&String>, Vec<&String>) =
         vars.iter().map(|(n, _)| n).filter(|n| !saved.contains_key(*n)).partition(|n| may_be_missing(n));
     if !missing.is_empty() {
-        bail!("{}: checkpoint does not match the config: {} parameters missing (first: {})", path.display(), missing.len(), missing[0]);
+        bail!(
+            "{}: checkpoint does not match the config: {} parameters missing (first: {})",
+            path.display(),
+            missing.len(),
+            missing[0]
+        );
     }
     let kept: Vec<String> = allowed.into_iter().cloned().collect();
     for (name, var) in vars.iter_mut() {
         let Some(value) = saved.get(name.as_str()) else { continue };
         if value.size() != var.size() {
-            bail!("{}: checkpoint does not match the config: {name} is {:?} in the file, {:?} in the model", path.display(), value.size(), var.size());
+            bail!(
+                "{}: checkpoint does not match the config: {name} is {:?} in the file, {:?} in the model",
+                path.display(),
+                value.size(),
+                var.size()
+            );
         }
         tch::no_grad(|| var.copy_(value));
     }
@@ -142,8 +165,13 @@ pub struct LoadedModel {
 }
 
 pub fn load_run(path: &Path, device: Device) -> Result<LoadedModel> {
-    let (run, weights) = if path.is_dir() { (RunDir(path.to_path_buf()), RunDir(path.to_path_buf()).model()) } else {
-        let run_dir = path.parent().and_then(Path::parent).ok_or_else(|| anyhow!("{}: not inside a run folder", path.display()))?;
+    let (run, weights) = if path.is_dir() {
+        (RunDir(path.to_path_buf()), RunDir(path.to_path_buf()).model())
+    } else {
+        let run_dir = path
+            .parent()
+            .and_then(Path::parent)
+            .ok_or_else(|| anyhow!("{}: not inside a run folder", path.display()))?;
         (RunDir(run_dir.to_path_buf()), path.to_path_buf())
     };
     let config = Config::from_yaml_file(&run.config())?;

@@ -6,7 +6,7 @@
 //! the mean prior-posterior KL of the fast branch over the whole window (posterior throughout).
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context as _, Result};
+use anyhow::{Context as _, Result, bail};
 use tch::{Device, Kind, Tensor};
 
 use super::checkpoint::load_run;
@@ -60,7 +60,11 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
     let length = options.context + options.horizon;
     let starts = window_starts(&dataset, length, options.windows);
     if starts.is_empty() {
-        bail!("no episode in the bags is {length} steps long (context {} + horizon {})", options.context, options.horizon);
+        bail!(
+            "no episode in the bags is {length} steps long (context {} + horizon {})",
+            options.context,
+            options.horizon
+        );
     }
     let batch = to_tensors(&dataset.windows(&starts, length), dataset.height, dataset.width, options.device);
     let (c, h) = (options.context as i64, options.horizon as i64);
@@ -82,8 +86,13 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
         let predicted = Tensor::stack(&predicted_frames, 1); // [b, h, 64, 64, 3] in [0, 1]
         let real = batch.images.narrow(1, c, h).to_kind(Kind::Float) / 255.0;
         let mse = (&predicted - &real).square().mean_dim([0, 2, 3, 4].as_slice(), false, Kind::Float); // [h]
-        let image_mse = HORIZONS.iter().filter(|&&k| k <= options.horizon).map(|&k| (k, mse.double_value(&[k as i64 - 1]))).collect();
-        let reward_error = (Tensor::stack(&rewards, 1) - batch.rewards.narrow(1, c, h)).abs().mean(Kind::Float).double_value(&[]);
+        let image_mse = HORIZONS
+            .iter()
+            .filter(|&&k| k <= options.horizon)
+            .map(|&k| (k, mse.double_value(&[k as i64 - 1])))
+            .collect();
+        let reward_error =
+            (Tensor::stack(&rewards, 1) - batch.rewards.narrow(1, c, h)).abs().mean(Kind::Float).double_value(&[]);
         std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
         write_strip(&options.out.join("openloop.png"), &real.get(0), &predicted.get(0))?;
         Ok(EvalReport {

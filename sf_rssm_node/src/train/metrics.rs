@@ -4,7 +4,7 @@ use std::io::Write;
 use std::path::Path;
 use std::sync::OnceLock;
 
-use anyhow::{anyhow, Context as _, Result};
+use anyhow::{Context as _, Result, anyhow};
 use plotters::prelude::*;
 
 /// Appends one JSON object per line.
@@ -14,7 +14,11 @@ pub struct MetricsLog {
 
 impl MetricsLog {
     pub fn open(path: &Path) -> Result<Self> {
-        let file = std::fs::OpenOptions::new().create(true).append(true).open(path).with_context(|| format!("opening {}", path.display()))?;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
         Ok(MetricsLog { file })
     }
 
@@ -22,7 +26,8 @@ impl MetricsLog {
         let mut object = serde_json::Map::new();
         object.insert("step".into(), step.into());
         for (k, v) in values {
-            object.insert(k.clone(), serde_json::Number::from_f64(*v).map(Into::into).unwrap_or(serde_json::Value::Null));
+            object
+                .insert(k.clone(), serde_json::Number::from_f64(*v).map(Into::into).unwrap_or(serde_json::Value::Null));
         }
         writeln!(self.file, "{}", serde_json::Value::Object(object))?;
         self.file.flush()?;
@@ -58,7 +63,8 @@ fn font_available() -> bool {
 /// Plots the named series of a metrics file into a PNG, one panel each.
 pub fn plot(metrics: &Path, png: &Path, names: &[&str]) -> Result<()> {
     let series = read_series(metrics)?;
-    let panels: Vec<(&str, &Vec<(f64, f64)>)> = names.iter().filter_map(|n| series.get(*n).map(|s| (*n, s))).filter(|(_, s)| !s.is_empty()).collect();
+    let panels: Vec<(&str, &Vec<(f64, f64)>)> =
+        names.iter().filter_map(|n| series.get(*n).map(|s| (*n, s))).filter(|(_, s)| !s.is_empty()).collect();
     if panels.is_empty() {
         return Ok(());
     }
@@ -73,13 +79,23 @@ pub fn plot(metrics: &Path, png: &Path, names: &[&str]) -> Result<()> {
         let hi = points.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
         let pad = ((hi - lo) * 0.05).max(1e-6);
         let mut builder = ChartBuilder::on(area);
-        builder.margin(8).x_label_area_size(if with_text { 24 } else { 0 }).y_label_area_size(if with_text { 48 } else { 0 });
+        builder.margin(8).x_label_area_size(if with_text { 24 } else { 0 }).y_label_area_size(if with_text {
+            48
+        } else {
+            0
+        });
         if with_text {
             builder.caption(name, ("sans-serif", 16));
         }
         let mut chart = builder.build_cartesian_2d(x0..x1, (lo - pad)..(hi + pad)).map_err(|e| anyhow!("plot: {e}"))?;
         if with_text {
-            chart.configure_mesh().x_labels(4).y_labels(4).label_style(("sans-serif", 11)).draw().map_err(|e| anyhow!("plot: {e}"))?;
+            chart
+                .configure_mesh()
+                .x_labels(4)
+                .y_labels(4)
+                .label_style(("sans-serif", 11))
+                .draw()
+                .map_err(|e| anyhow!("plot: {e}"))?;
         }
         chart.draw_series(LineSeries::new(points.iter().copied(), &BLUE)).map_err(|e| anyhow!("plot: {e}"))?;
     }

@@ -6,7 +6,7 @@ pub mod evaluate;
 pub mod metrics;
 pub mod trainer;
 
-use anyhow::{bail, Result};
+use anyhow::{Result, bail};
 
 /// `cpu`, `cuda` or `cuda:N`, checked against the devices this machine has.
 pub fn parse_device(text: &str) -> Result<tch::Device> {
@@ -18,10 +18,10 @@ pub fn parse_device(text: &str) -> Result<tch::Device> {
             None => bail!("--device {text:?}: use cpu, cuda or cuda:N"),
         },
     };
-    if let tch::Device::Cuda(n) = device {
-        if !tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize {
-            bail!("--device {text}: no such CUDA device (this machine has {})", tch::Cuda::device_count());
-        }
+    if let tch::Device::Cuda(n) = device
+        && (!tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize)
+    {
+        bail!("--device {text}: no such CUDA device (this machine has {})", tch::Cuda::device_count());
     }
     Ok(device)
 }

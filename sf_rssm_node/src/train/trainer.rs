@@ -4,11 +4,11 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use anyhow::{bail, Context as _, Result};
+use anyhow::{Context as _, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use rand::rngs::StdRng;
 use rand::SeedableRng;
-use tch::{nn::VarStore, Device, Tensor};
+use rand::rngs::StdRng;
+use tch::{Device, Tensor, nn::VarStore};
 
 use super::adam::Adam;
 use super::checkpoint::{self, Progress, RunDir};
@@ -17,8 +17,8 @@ use crate::config::Config;
 use crate::data::dataset::{Batch, Dataset};
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
+use crate::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel, fast_features};
 use crate::vehicle::VehicleLimits;
-use crate::model::world_model::{fast_features, SequenceBatch, WorldModel, MEASUREMENTS};
 
 /// Actor, critic and slow critic variables: trained by their own optimisers, never by the world model's.
 pub fn is_behavior(name: &str) -> bool {
@@ -37,8 +37,26 @@ pub fn set_world_model_trainable(vs: &VarStore, trainable: bool) {
 
 /// The curves drawn into `losses.png`.
 pub const PLOTTED: &[&str] = &[
-    "loss", "image", "measurements", "reward", "cont", "dyn_fast", "rep_fast", "dyn_slow", "cross", "slow_image", "h_fast_norm", "grad_norm",
-    "updates_per_s", "actor_loss", "critic_loss", "imagined_return", "curiosity", "return_scale", "actor_entropy", "cloning_loss",
+    "loss",
+    "image",
+    "measurements",
+    "reward",
+    "cont",
+    "dyn_fast",
+    "rep_fast",
+    "dyn_slow",
+    "cross",
+    "slow_image",
+    "h_fast_norm",
+    "grad_norm",
+    "updates_per_s",
+    "actor_loss",
+    "critic_loss",
+    "imagined_return",
+    "curiosity",
+    "return_scale",
+    "actor_entropy",
+    "cloning_loss",
 ];
 
 #[derive(Debug, Clone)]
@@ -107,7 +125,8 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     super::allocator::keep_buffers();
     let run = RunDir(options.out.clone());
     let (config, start_step) = if options.resume {
-        let mut config = Config::from_yaml_file(&run.config()).with_context(|| format!("resuming {}", run.0.display()))?;
+        let mut config =
+            Config::from_yaml_file(&run.config()).with_context(|| format!("resuming {}", run.0.display()))?;
         if !options.configs.is_empty() {
             bail!("--resume continues with the run's saved config; give only --set overrides (e.g. train.steps=2000)");
         }
@@ -119,7 +138,11 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         }
         (Config::resolve(&options.configs, &options.overrides)?, 0)
     };
-    let dataset = Dataset::load(&options.bags, &options.role, Some((config.model.image_size as u32, config.model.image_size as u32)))?;
+    let dataset = Dataset::load(
+        &options.bags,
+        &options.role,
+        Some((config.model.image_size as u32, config.model.image_size as u32)),
+    )?;
     dataset.check_max_steer(config.action.max_steer)?;
     if dataset.len() < config.train.length {
         bail!("the bags hold {} aligned steps, fewer than one sequence of {}", dataset.len(), config.train.length);
@@ -145,7 +168,10 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             actor_adam.load(&run.optimizer("actor"))?;
             critic_adam.load(&run.optimizer("critic"))?;
         } else if behavior.is_some() {
-            eprintln!("[sf-rssm train] {} has no actor or critic yet: behaviour learning starts from scratch", run.0.display());
+            eprintln!(
+                "[sf-rssm train] {} has no actor or critic yet: behaviour learning starts from scratch",
+                run.0.display()
+            );
         }
         let progress = checkpoint::load_progress(&run)?;
         if let Some(state) = progress.behavior {
@@ -167,7 +193,10 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         None => config.train.steps,
     };
     let bar = if options.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
-    bar.set_style(ProgressStyle::with_template("train {bar:30} {pos}/{len} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_style(
+        ProgressStyle::with_template("train {bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     bar.set_position(start_step);
     eprintln!(
         "[sf-rssm train] {} steps in {} episodes from {} bags; {} parameters; {} -> {}",
@@ -208,7 +237,8 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
                 let starts = losses.observed.starts();
                 let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
                 let env_steps = dataset.len() as f64;
-                let bl = behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
+                let bl =
+                    behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
                 critic_adam.step(&bl.critic);
                 actor_loss = Some(bl.actor);
                 behavior_terms = bl.terms;
@@ -218,7 +248,9 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
                 let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
                 let labelled = Tensor::from_slice(&labelled).to_device(options.device);
                 let features = fast_features(&losses.observed).flatten(0, 1);
-                let cloning = behavior.cloning_loss(&model, &features, &tensors.measurements.flatten(0, 1), &targets, &labelled) * b.bc_weight;
+                let cloning =
+                    behavior.cloning_loss(&model, &features, &tensors.measurements.flatten(0, 1), &targets, &labelled)
+                        * b.bc_weight;
                 behavior_terms.push(("cloning_loss", cloning.double_value(&[]) / b.bc_weight));
                 actor_loss = Some(match actor_loss {
                     Some(imagined) => imagined + cloning,
@@ -242,12 +274,16 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         bar.set_position(step);
         if step % config.train.log_every == 0 || step == total {
             let rate = window_steps as f64 / window_start.elapsed().as_secs_f64();
-            let mut values: BTreeMap<String, f64> = losses.terms.iter().map(|(n, v)| (n.to_string(), v.double_value(&[]))).collect();
+            let mut values: BTreeMap<String, f64> =
+                losses.terms.iter().map(|(n, v)| (n.to_string(), v.double_value(&[]))).collect();
             values.insert("grad_norm".into(), grad_norm);
             values.extend(behavior_terms.iter().map(|(n, v)| (n.to_string(), *v)));
             values.insert("updates_per_s".into(), rate);
             log.write(step, &values)?;
-            bar.set_message(format!("loss {loss:.2} image {:.2} dyn {:.3} | {rate:.2} upd/s", values["image"], values["dyn_fast"]));
+            bar.set_message(format!(
+                "loss {loss:.2} image {:.2} dyn {:.3} | {rate:.2} upd/s",
+                values["image"], values["dyn_fast"]
+            ));
             window_start = Instant::now();
             window_steps = 0;
         }
@@ -265,15 +301,24 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     }
     if step % config.train.checkpoint_every != 0 && step != total {
         // Interrupted: keep what was done.
-        let progress =
-            Progress { step, bags, behavior: behavior.is_some().then_some(behavior_state), env_steps: dataset.len() as u64 };
+        let progress = Progress {
+            step,
+            bags,
+            behavior: behavior.is_some().then_some(behavior_state),
+            env_steps: dataset.len() as u64,
+        };
         let optimizers = [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
         checkpoint::save(&run, &vs, &optimizers, &config, &progress, false)?;
         metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
     }
     bar.finish_and_clear();
     let done = step - start_step;
-    Ok(TrainSummary { steps: step, first_loss, last_loss, updates_per_s: done as f64 / started.elapsed().as_secs_f64().max(1e-9) })
+    Ok(TrainSummary {
+        steps: step,
+        first_loss,
+        last_loss,
+        updates_per_s: done as f64 / started.elapsed().as_secs_f64().max(1e-9),
+    })
 }
 
 #[cfg(test)]

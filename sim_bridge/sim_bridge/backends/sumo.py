@@ -321,7 +321,9 @@ class SumoBackend:
 
     def _leaves_by_changing(self, lane_id):
         """A lane with no continuation beside one that goes on (the network's last lanes end nowhere)."""
-        return not lane_id.startswith(":") and not libsumo.lane.getLinks(lane_id) and bool(self._lanes_going_on(lane_id))
+        if lane_id.startswith(":") or libsumo.lane.getLinks(lane_id):
+            return False
+        return bool(self._lanes_going_on(lane_id))
 
     def _neighbours(self, lane_id, leaders):
         """The leader (or the follower) on `lane_id`, a neighbour of the ego's lane in SUMO: [(gap bumper to bumper
