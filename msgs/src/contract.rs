@@ -1,15 +1,14 @@
-//! The contract's topics and their types, for one ego role. The README's contract page mirrors this file;
-//! the node, the recorder and the bag tools all read it from here.
-use crate::RosMessage;
-use crate::diagnostic_msgs::DiagnosticArray;
-use crate::geometry_msgs::TwistStamped;
-use crate::nav_msgs::Odometry;
-use crate::rosgraph_msgs::Clock;
-use crate::sensor_msgs::{Image, Joy};
-use crate::std_msgs::Float32;
+//! The contract's topics and their types, for one ego role, read from `msgs/contract.json`: the bridge
+//! (`sim_bridge.contract`) reads the same file, so both sides name every topic from one place. The README's
+//! topic table mirrors it; the node, the recorder and the bag tools all take their names from here.
+use std::collections::BTreeMap;
+use std::sync::OnceLock;
+
+const CONTRACT_JSON: &str = include_str!("../contract.json");
 
 /// Who publishes a topic.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Origin {
     Bridge,
     Node,
@@ -20,6 +19,29 @@ pub struct TopicSpec {
     pub name: String,
     pub type_name: &'static str,
     pub origin: Origin,
+}
+
+#[derive(serde::Deserialize)]
+struct Entry {
+    /// The topic's name, with `{role}` for the ego's role.
+    name: String,
+    #[serde(rename = "type")]
+    type_name: String,
+    origin: Origin,
+}
+
+#[derive(serde::Deserialize)]
+struct Contract {
+    topics: BTreeMap<String, Entry>,
+}
+
+fn contract() -> &'static Contract {
+    static CONTRACT: OnceLock<Contract> = OnceLock::new();
+    CONTRACT.get_or_init(|| serde_json::from_str(CONTRACT_JSON).expect("msgs/contract.json parses"))
+}
+
+fn entry(key: &str) -> &'static Entry {
+    contract().topics.get(key).unwrap_or_else(|| panic!("msgs/contract.json names no topic {key:?}"))
 }
 
 /// Topic names for one ego role (`ego` by default).
@@ -36,39 +58,89 @@ pub struct Topics {
     pub diagnostics: String,
 }
 
+/// The contract file's keys, in the order [`Topics::all`] lists them.
+const KEYS: [&str; 9] =
+    ["clock", "camera", "odometry", "sim_status", "cmd_vel", "action", "curiosity", "prediction", "diagnostics"];
+
 impl Topics {
     pub fn for_role(role: &str) -> Self {
+        let name = |key| entry(key).name.replace("{role}", role);
         Topics {
-            clock: "/clock".into(),
-            camera: format!("/{role}/camera/image_raw"),
-            odometry: format!("/{role}/odom"),
-            sim_status: "/sim/status".into(),
-            cmd_vel: format!("/{role}/cmd_vel"),
-            action: "/sf_rssm/action".into(),
-            curiosity: "/sf_rssm/curiosity".into(),
-            prediction: "/sf_rssm/prediction".into(),
-            diagnostics: "/sf_rssm/diagnostics".into(),
+            clock: name("clock"),
+            camera: name("camera"),
+            odometry: name("odometry"),
+            sim_status: name("sim_status"),
+            cmd_vel: name("cmd_vel"),
+            action: name("action"),
+            curiosity: name("curiosity"),
+            prediction: name("prediction"),
+            diagnostics: name("diagnostics"),
         }
+    }
+
+    fn names(&self) -> [&String; 9] {
+        [
+            &self.clock,
+            &self.camera,
+            &self.odometry,
+            &self.sim_status,
+            &self.cmd_vel,
+            &self.action,
+            &self.curiosity,
+            &self.prediction,
+            &self.diagnostics,
+        ]
     }
 
     /// Every contract topic with its ROS type and publisher.
     pub fn all(&self) -> Vec<TopicSpec> {
-        let spec = |name: &String, type_name, origin| TopicSpec { name: name.clone(), type_name, origin };
-        vec![
-            spec(&self.clock, Clock::TYPE_NAME, Origin::Bridge),
-            spec(&self.camera, Image::TYPE_NAME, Origin::Bridge),
-            spec(&self.odometry, Odometry::TYPE_NAME, Origin::Bridge),
-            spec(&self.sim_status, DiagnosticArray::TYPE_NAME, Origin::Bridge),
-            spec(&self.cmd_vel, TwistStamped::TYPE_NAME, Origin::Node),
-            spec(&self.action, Joy::TYPE_NAME, Origin::Node),
-            spec(&self.curiosity, Float32::TYPE_NAME, Origin::Node),
-            spec(&self.prediction, Image::TYPE_NAME, Origin::Node),
-            spec(&self.diagnostics, DiagnosticArray::TYPE_NAME, Origin::Node),
-        ]
+        KEYS.iter()
+            .zip(self.names())
+            .map(|(key, name)| {
+                let entry = entry(key);
+                TopicSpec { name: name.clone(), type_name: entry.type_name.as_str(), origin: entry.origin }
+            })
+            .collect()
     }
 
     /// The spec of a topic name, if it is part of the contract.
     pub fn find(&self, name: &str) -> Option<TopicSpec> {
         self.all().into_iter().find(|t| t.name == name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::RosMessage;
+    use crate::diagnostic_msgs::DiagnosticArray;
+    use crate::geometry_msgs::TwistStamped;
+    use crate::nav_msgs::Odometry;
+    use crate::rosgraph_msgs::Clock;
+    use crate::sensor_msgs::{Image, Joy};
+    use crate::std_msgs::Float32;
+
+    #[test]
+    fn the_contract_files_types_are_the_message_structs_types() {
+        let topics = Topics::for_role("car7");
+        let type_of = |name: &String| topics.find(name).expect("in the contract").type_name;
+        let expected = [
+            (&topics.clock, Clock::TYPE_NAME, Origin::Bridge),
+            (&topics.camera, Image::TYPE_NAME, Origin::Bridge),
+            (&topics.odometry, Odometry::TYPE_NAME, Origin::Bridge),
+            (&topics.sim_status, DiagnosticArray::TYPE_NAME, Origin::Bridge),
+            (&topics.cmd_vel, TwistStamped::TYPE_NAME, Origin::Node),
+            (&topics.action, Joy::TYPE_NAME, Origin::Node),
+            (&topics.curiosity, Float32::TYPE_NAME, Origin::Node),
+            (&topics.prediction, Image::TYPE_NAME, Origin::Node),
+            (&topics.diagnostics, DiagnosticArray::TYPE_NAME, Origin::Node),
+        ];
+        for (name, type_name, origin) in expected {
+            assert_eq!(type_of(name), type_name, "{name}");
+            assert_eq!(topics.find(name).map(|t| t.origin), Some(origin), "{name}");
+        }
+        assert_eq!(contract().topics.len(), KEYS.len(), "every topic in the file is a field of Topics");
+        assert_eq!(topics.camera, "/car7/camera/image_raw");
+        assert_eq!(topics.sim_status, "/sim/status", "shared by every role");
     }
 }

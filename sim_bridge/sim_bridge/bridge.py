@@ -24,6 +24,7 @@ from sensor_msgs.msg import Image
 from . import messages
 from .backends import SpawnError
 from .conditions import Condition
+from .contract import topic
 from .rewards import CarlaReward, rewarder
 from .vehicle import command_to_controls
 
@@ -110,11 +111,11 @@ class Bridge(Node):
         self.config, self.backend = config, backend
         role = config.role
         self.camera_frame, self.child_frame = f"{role}/camera", role
-        self.pub_clock = self.create_publisher(Clock, "/clock", CONTRACT_QOS)
-        self.pub_status = self.create_publisher(DiagnosticArray, "/sim/status", CONTRACT_QOS)
-        self.pub_odom = self.create_publisher(Odometry, f"/{role}/odom", CONTRACT_QOS)
-        self.pub_camera = self.create_publisher(Image, f"/{role}/camera/image_raw", CONTRACT_QOS)
-        self.sub_cmd = self.create_subscription(TwistStamped, f"/{role}/cmd_vel", self._on_command, CONTRACT_QOS)
+        self.pub_clock = self.create_publisher(Clock, topic("clock", role), CONTRACT_QOS)
+        self.pub_status = self.create_publisher(DiagnosticArray, topic("sim_status", role), CONTRACT_QOS)
+        self.pub_odom = self.create_publisher(Odometry, topic("odometry", role), CONTRACT_QOS)
+        self.pub_camera = self.create_publisher(Image, topic("camera", role), CONTRACT_QOS)
+        self.sub_cmd = self.create_subscription(TwistStamped, topic("cmd_vel", role), self._on_command, CONTRACT_QOS)
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
         # Every command ever received, counted by stamp: the lockstep check of the e2e test reads this.
@@ -282,10 +283,11 @@ def run_bridge(config, backend):
     try:
         log = bridge.get_logger()
         if config.lockstep:
-            log.info(f"waiting up to {config.wait_for_node_s:.0f} s for a node on /{config.role}/cmd_vel")
+            cmd_vel, camera = topic("cmd_vel", config.role), topic("camera", config.role)
+            log.info(f"waiting up to {config.wait_for_node_s:.0f} s for a node on {cmd_vel}")
             if not bridge.wait_for_node():
                 raise TimeoutError(
-                    f"no node subscribed to /{config.role}/camera/image_raw and publishing /{config.role}/cmd_vel "
+                    f"no node subscribed to {camera} and publishing {cmd_vel} "
                     f"within {config.wait_for_node_s:.0f} s: is `sf-rssm drive` running with the same ROS_DOMAIN_ID?")
         log.info(f"running {config.scenario} ({'lockstep' if config.lockstep else 'free-running'}), seed {config.seed}")
         bridge.run(state)
