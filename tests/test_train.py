@@ -48,7 +48,8 @@ def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(fixtur
     assert (split / "optimizer.safetensors").read_bytes() == (straight / "optimizer.safetensors").read_bytes()
 
 
-@pytest.mark.parametrize("preset", ABLATIONS)
+# dynamics: the actor learns by backpropagating through the imagined dynamics (and the critic's values).
+@pytest.mark.parametrize("preset", [*ABLATIONS, "dynamics"])
 def test_every_ablation_preset_trains(fixture_run, tmp_path, preset):
     out, _ = fixture_run
     proc = train("--bags", out / "bags", "--configs", f"debug,{preset}", "--set", "train.steps=3",

@@ -233,13 +233,14 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             let imagine = step >= b.start_after;
             set_world_model_trainable(&vs, false);
             let mut actor_loss = None;
+            let mut critic_loss = None;
             if imagine {
                 let starts = losses.observed.starts();
                 let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
                 let env_steps = dataset.len() as f64;
                 let bl =
                     behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
-                critic_adam.step(&bl.critic);
+                critic_loss = Some(bl.critic);
                 actor_loss = Some(bl.actor);
                 behavior_terms = bl.terms;
             }
@@ -257,8 +258,14 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
                     None => cloning,
                 });
             }
+            // The actor steps first: backpropagating through the imagined dynamics reads the critic's values, whose
+            // weights the critic's in-place step would change under the actor's graph. The critic's loss is on
+            // detached features and returns, so the actor's step leaves it intact.
             if let Some(loss) = actor_loss {
                 actor_adam.step(&loss);
+            }
+            if let Some(loss) = critic_loss {
+                critic_adam.step(&loss);
             }
             set_world_model_trainable(&vs, true);
             if imagine {
