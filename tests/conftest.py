@@ -2,11 +2,10 @@
 import itertools
 import os
 import sys
-import time
 from pathlib import Path
 
 import pytest
-from sim_bridge.launch import NODE_BIN, local_env, run_lockstep, start_bridge, start_node  # noqa: F401
+from sim_bridge.launch import local_env
 
 # One machine: loopback only, as a single-host sim setup should run (and about four times cheaper per publish).
 # Set here so the in-process rclpy peers and every child process agree.
@@ -22,15 +21,6 @@ def domain_env():
 
 def next_domain_env():
     return local_env(next(_domains))
-
-
-def wait_until(predicate, timeout, interval=0.05):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(interval)
-    return predicate()
 
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))

@@ -2,7 +2,6 @@
 import math
 
 import numpy as np
-from conftest import start_node
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -10,6 +9,7 @@ from rclpy_peer import RclpyPeer
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Joy
 from sim_bridge.backends import EgoState
+from sim_bridge.launch import start_node
 
 from sim_bridge import messages
 

@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import FIXTURE_STEPS as STEPS
-from conftest import NODE_BIN, next_domain_env, start_bridge, start_node
+from conftest import next_domain_env
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader, AnyReaderError
+from sim_bridge.launch import NODE_BIN, start_bridge, start_node
 
 
 def bags_of(out):

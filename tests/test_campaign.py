@@ -5,10 +5,11 @@ import math
 import subprocess
 
 import pytest
-from conftest import NODE_BIN, next_domain_env, start_bridge, start_node
+from conftest import next_domain_env
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy_peer import RclpyPeer
 from sensor_msgs.msg import Image
+from sim_bridge.launch import NODE_BIN, start_bridge, start_node
 from std_msgs.msg import Float32
 
 

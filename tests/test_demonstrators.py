@@ -2,9 +2,10 @@
 the privileged expert drives, the zero action goes straight, and a noisy demonstrator records what it executed."""
 import statistics
 
-from conftest import next_domain_env, run_lockstep
+from conftest import next_domain_env
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from sim_bridge.launch import run_lockstep
 
 HIGHWAY = ["--scenario", "highway-fast-v0", "--reward", "carla", "--episode-steps", "150"]
 

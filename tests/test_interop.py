@@ -2,12 +2,12 @@
 import subprocess
 
 import pytest
-from conftest import NODE_BIN, start_bridge, start_node
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy_peer import RclpyPeer
 from sensor_msgs.msg import Joy
+from sim_bridge.launch import NODE_BIN, start_bridge, start_node
 from std_msgs.msg import Float32
 
 

@@ -1,7 +1,7 @@
 """End to end: the real bridge (highway-env) and the real node, separate processes, real DDS, in lockstep."""
 from statistics import mean
 
-from conftest import run_lockstep
+from sim_bridge.launch import run_lockstep
 
 STEPS = 300
 BRIDGE_ARGS = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps", "100", "--max-steps", str(STEPS)]

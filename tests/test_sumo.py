@@ -5,9 +5,9 @@ import math
 import subprocess
 from pathlib import Path
 
-from conftest import NODE_BIN, run_lockstep
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from sim_bridge.launch import NODE_BIN, run_lockstep
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = 300

@@ -4,7 +4,7 @@ import json
 import subprocess
 
 import pytest
-from conftest import NODE_BIN
+from sim_bridge.launch import NODE_BIN
 
 ABLATIONS = ["full", "no_slow", "no_residual", "no_cross", "no_curiosity", "single_scale", "fast_fast"]
 

@@ -2,7 +2,7 @@
 backend has its own end-to-end test). The scripted driver steers from /sim/status, not from the camera, so runs
 that differ only in the condition drive the same trajectory and differ only in their pixels."""
 import numpy as np
-from conftest import run_lockstep
+from sim_bridge.launch import run_lockstep
 
 STEPS = 30
 

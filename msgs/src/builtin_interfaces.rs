@@ -23,10 +23,6 @@ impl Time {
     pub fn nanos(self) -> i64 {
         self.sec as i64 * 1_000_000_000 + self.nanosec as i64
     }
-
-    pub fn secs_f64(self) -> f64 {
-        self.sec as f64 + self.nanosec as f64 * 1e-9
-    }
 }
 
 crate::ros_message!(Time => "builtin_interfaces/msg/Time");

@@ -27,12 +27,6 @@ impl Default for Quaternion {
 }
 
 impl Quaternion {
-    /// A rotation about +z (REP-103: counter-clockwise seen from above).
-    pub fn from_yaw(yaw: f64) -> Self {
-        let (s, c) = (yaw / 2.0).sin_cos();
-        Quaternion { x: 0.0, y: 0.0, z: s, w: c }
-    }
-
     /// The yaw of this rotation, in (-pi, pi].
     pub fn yaw(&self) -> f64 {
         let siny = 2.0 * (self.w * self.z + self.x * self.y);
