@@ -3,7 +3,8 @@
 //!
 //! `node` holds the ROS 2 runtime (topics, step assembly, watchdog, diagnostics, recorder, echo); `policy` the
 //! decision makers that turn one assembled step into an action; `vehicle` the mapping from the normalised
-//! action to the contract's drive command; `data` the bags and the training steps read from them; `model` the
+//! action to the contract's drive command; `steps` the step assembly and episode rule that the node and the
+//! dataset share; `data` the bags and the training steps read from them; `model` the
 //! dual-branch world model and behaviour learning; `train` the trainer, checkpoints and evaluation; `campaign`
 //! the collect-train-evaluate loop over bridge and node processes.
 
@@ -14,5 +15,6 @@ pub mod model;
 pub mod node;
 pub mod observation;
 pub mod policy;
+pub mod steps;
 pub mod train;
 pub mod vehicle;

@@ -3,10 +3,10 @@
 //! A step is the camera, odometry and `/sim/status` the bridge stamped t, and the `/sf_rssm/action` the node
 //! stamped t in answer: DreamerV3's layout, where step t holds o_t, the action a_t chosen at o_t, and the
 //! reward r_t received on arriving at o_t. A stamp missing any part is dropped and counted, never filled in.
-//! Parts may arrive out of order within a window of [`WINDOW`] stamps; steps come out in stamp order.
-use std::collections::BTreeMap;
-
+//! The node's own assembler ([`crate::steps::StampAssembler`]) groups the parts, in stamp order
+//! ([`Emit::InOrder`]): parts may arrive out of order within a window of [`WINDOW`] stamps.
 use crate::observation::{CameraFrame, EgoOdometry, Reject, SimStatus, validate_odometry, validate_status};
+use crate::steps::{Emit, Parts, StampAssembler};
 use msgs::diagnostic_msgs::DiagnosticArray;
 use msgs::nav_msgs::Odometry;
 use msgs::sensor_msgs::{Image, Joy};
@@ -32,18 +32,16 @@ struct Partial {
     action: Option<[f32; 2]>,
 }
 
-impl Partial {
-    fn complete(self, stamp_ns: i64) -> Option<AlignedStep> {
-        match self {
-            Partial { camera: Some(camera), odometry: Some(odometry), status: Some(status), action: Some(action) } => {
-                Some(AlignedStep { stamp_ns, camera, odometry, status, action })
-            }
-            _ => None,
-        }
-    }
+impl Parts for Partial {
+    type Step = AlignedStep;
 
     fn is_complete(&self) -> bool {
         self.camera.is_some() && self.odometry.is_some() && self.status.is_some() && self.action.is_some()
+    }
+
+    fn into_step(self, stamp_ns: i64) -> Option<AlignedStep> {
+        let (camera, odometry, status, action) = (self.camera?, self.odometry?, self.status?, self.action?);
+        Some(AlignedStep { stamp_ns, camera, odometry, status, action })
     }
 }
 
@@ -62,21 +60,29 @@ pub struct AlignStats {
 pub struct Aligner {
     width: u32,
     height: u32,
-    pending: BTreeMap<i64, Partial>,
-    /// Stamps up to this one are settled.
-    settled: Option<i64>,
-    pub stats: AlignStats,
+    assembler: StampAssembler<Partial>,
+    steps: u64,
+    rejected_parts: u64,
 }
 
 impl Aligner {
     /// An aligner that accepts camera frames of `width` x `height`; `None` takes the size of the first frame.
     pub fn new(size: Option<(u32, u32)>) -> Self {
         let (width, height) = size.unwrap_or((0, 0));
-        Aligner { width, height, pending: BTreeMap::new(), settled: None, stats: AlignStats::default() }
+        Aligner { width, height, assembler: StampAssembler::new(Emit::InOrder, WINDOW), steps: 0, rejected_parts: 0 }
     }
 
     pub fn image_size(&self) -> Option<(u32, u32)> {
         (self.width > 0).then_some((self.width, self.height))
+    }
+
+    pub fn stats(&self) -> AlignStats {
+        AlignStats {
+            steps: self.steps,
+            dropped_steps: self.assembler.dropped,
+            rejected_parts: self.rejected_parts,
+            late_parts: self.assembler.late,
+        }
     }
 
     pub fn camera(&mut self, image: Image, out: &mut Vec<AlignedStep>) {
@@ -107,45 +113,21 @@ impl Aligner {
     }
 
     fn add(&mut self, stamp: i64, part: Result<impl FnOnce(&mut Partial), Reject>, out: &mut Vec<AlignedStep>) {
-        let Ok(fill) = part else {
-            self.stats.rejected_parts += 1;
-            return;
-        };
-        if self.settled.is_some_and(|s| stamp <= s) {
-            self.stats.late_parts += 1;
-            return;
-        }
-        fill(self.pending.entry(stamp).or_default());
-        self.emit_ready(out);
-    }
-
-    /// Emits complete steps from the oldest end, and settles the oldest stamps beyond the window.
-    fn emit_ready(&mut self, out: &mut Vec<AlignedStep>) {
-        while let Some(entry) = self.pending.first_entry() {
-            if !(entry.get().is_complete() || self.pending.len() > WINDOW) {
-                break;
+        match part {
+            Ok(fill) => {
+                let before = out.len();
+                self.assembler.add(stamp, fill, out);
+                self.steps += (out.len() - before) as u64;
             }
-            let (stamp, partial) = self.pending.pop_first().expect("non-empty");
-            self.settle(stamp, partial, out);
-        }
-    }
-
-    fn settle(&mut self, stamp: i64, partial: Partial, out: &mut Vec<AlignedStep>) {
-        self.settled = Some(stamp);
-        match partial.complete(stamp) {
-            Some(step) => {
-                self.stats.steps += 1;
-                out.push(step);
-            }
-            None => self.stats.dropped_steps += 1,
+            Err(_) => self.rejected_parts += 1,
         }
     }
 
     /// Settles everything still open (end of input).
     pub fn finish(&mut self, out: &mut Vec<AlignedStep>) {
-        while let Some((stamp, partial)) = self.pending.pop_first() {
-            self.settle(stamp, partial, out);
-        }
+        let before = out.len();
+        self.assembler.finish(out);
+        self.steps += (out.len() - before) as u64;
     }
 }
 
@@ -194,7 +176,7 @@ mod tests {
         assert_eq!(out.iter().map(|s| s.stamp_ns).collect::<Vec<_>>(), vec![1]);
         a.finish(&mut out);
         assert_eq!(out.iter().map(|s| s.stamp_ns).collect::<Vec<_>>(), vec![1, 3]);
-        assert_eq!(a.stats, AlignStats { steps: 2, dropped_steps: 1, rejected_parts: 0, late_parts: 0 });
+        assert_eq!(a.stats(), AlignStats { steps: 2, dropped_steps: 1, rejected_parts: 0, late_parts: 0 });
         assert_eq!(out[1].camera.rgb, vec![3; 6], "the camera of stamp 3, not of another stamp");
         assert_eq!(out[0].action, [0.5, -0.5]);
     }
@@ -217,6 +199,6 @@ mod tests {
         feed(&mut a, 1, "soca", &mut out);
         a.finish(&mut out);
         assert!(out.is_empty());
-        assert_eq!((a.stats.rejected_parts, a.stats.dropped_steps), (1, 1));
+        assert_eq!((a.stats().rejected_parts, a.stats().dropped_steps), (1, 1));
     }
 }

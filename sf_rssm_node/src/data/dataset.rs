@@ -1,8 +1,8 @@
 //! Bags -> episodes of aligned steps in memory -> uniformly sampled training sequences.
 //!
 //! All steps of all episodes sit back to back in flat arrays, images as uint8 (`[n, h, w, 3]`), so memory stays
-//! near the raw pixel bytes. Episodes start where the status's episode number changes, its step counter does
-//! not advance, or a new bag file begins; `is_first` marks each start. `is_last` is set on a step whose status
+//! near the raw pixel bytes. Episodes start where the node's rule says ([`EpisodeStarts`]: after an end, a new
+//! episode number, a step counter that does not advance) or a new bag file begins; `is_first` marks each start. `is_last` is set on a step whose status
 //! says terminated or truncated; `is_terminal` only on terminated (a time limit is not terminal).
 use std::path::PathBuf;
 
@@ -13,6 +13,7 @@ use rand::Rng;
 use super::align::{AlignStats, AlignedStep, Aligner};
 use super::bag::{Bag, BagError, Decoded, bag_files, decode_any};
 use crate::model::world_model::{Measurements, measurements_of};
+use crate::steps::EpisodeStarts;
 
 /// The status fields kept per step beside the training tensors.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
@@ -98,8 +99,8 @@ pub struct Dataset {
     /// Each file's steering range from its recording metadata (highway-env's pi/4 for a file recorded before
     /// the range was a setting; None for a cut-off file, whose metadata cannot be found).
     pub max_steer: Vec<(PathBuf, Option<f64>)>,
-    /// Set at a file boundary: the next step starts a new episode.
-    boundary: bool,
+    /// Where episodes start; a new file interrupts it.
+    episode_starts: EpisodeStarts,
     /// Whether the file being loaded was recorded by a demonstrator.
     loading_demo: bool,
 }
@@ -247,9 +248,9 @@ impl Dataset {
             }
             aligner.finish(&mut steps);
             dataset.append(&mut steps);
-            dataset.boundary = true;
+            dataset.episode_starts.interrupt();
             size = size.or(aligner.image_size());
-            let a = aligner.stats;
+            let a = aligner.stats();
             let s = &mut dataset.stats.align;
             s.steps += a.steps;
             s.dropped_steps += a.dropped_steps;
@@ -281,14 +282,7 @@ impl Dataset {
                 (self.width, self.height) = (step.camera.width, step.camera.height);
             }
             let status = &step.status;
-            let new_episode = match self.info.last() {
-                None => true,
-                Some(prev) => {
-                    let ended = self.steps.is_last[self.len() - 1];
-                    self.boundary || ended || prev.episode != status.episode || status.step <= prev.step
-                }
-            };
-            self.boundary = false;
+            let new_episode = self.episode_starts.starts(status);
             if new_episode {
                 self.stats.episodes += 1;
                 if status.step != 0 {

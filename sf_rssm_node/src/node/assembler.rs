@@ -1,14 +1,12 @@
-//! Groups the camera, odometry and status that share a stamp into one [`Step`] (sans-io).
-//!
-//! Parts may arrive in any order. A step is handed out the moment its third part arrives. Older stamps that
-//! never completed (a part was lost or rejected) are dropped and counted when a newer step completes, or
-//! when more than [`MAX_PENDING`] stamps are open, so memory stays bounded whatever the network does.
-use std::collections::BTreeMap;
+//! The node's step assembly: camera, odometry and status of one stamp become one [`Step`] the moment the third
+//! part arrives ([`Emit::Eager`] on the shared [`StampAssembler`]); older stamps still open are dropped then, and
+//! at most [`MAX_PENDING`] stamps stay open.
 use std::time::SystemTime;
 
 use msgs::builtin_interfaces::Time;
 
 use crate::observation::{CameraFrame, EgoOdometry, SimStatus, Step};
+use crate::steps::{Emit, Parts, StampAssembler};
 
 pub const MAX_PENDING: usize = 16;
 
@@ -21,10 +19,29 @@ pub enum Part {
 }
 
 #[derive(Default)]
-struct Pending {
+struct LiveParts {
     camera: Option<CameraFrame>,
     odometry: Option<EgoOdometry>,
     status: Option<SimStatus>,
+    last_received: Option<SystemTime>,
+}
+
+impl Parts for LiveParts {
+    type Step = Assembled;
+
+    fn is_complete(&self) -> bool {
+        self.camera.is_some() && self.odometry.is_some() && self.status.is_some()
+    }
+
+    fn into_step(self, stamp_ns: i64) -> Option<Assembled> {
+        let step = Step {
+            stamp: Time::from_nanos(stamp_ns),
+            camera: self.camera?,
+            odometry: self.odometry?,
+            status: self.status?,
+        };
+        Some(Assembled { step, last_part_received: self.last_received? })
+    }
 }
 
 /// A complete step and the time its last part was received (for the control latency).
@@ -34,57 +51,46 @@ pub struct Assembled {
     pub last_part_received: SystemTime,
 }
 
-#[derive(Default)]
 pub struct StepAssembler {
-    pending: BTreeMap<i64, Pending>,
-    /// Stamps dropped with some but not all of their parts.
-    pub partial_steps_dropped: u64,
-    /// Parts that arrived for a stamp already completed or older than one (late or duplicated).
-    pub late_parts: u64,
-    newest_completed: Option<i64>,
+    inner: StampAssembler<LiveParts>,
+    ready: Vec<Assembled>,
+}
+
+impl Default for StepAssembler {
+    fn default() -> Self {
+        StepAssembler { inner: StampAssembler::new(Emit::Eager, MAX_PENDING), ready: Vec::new() }
+    }
 }
 
 impl StepAssembler {
     /// Adds a part; returns the step it completes, if any.
     pub fn add(&mut self, stamp: Time, part: Part, received: SystemTime) -> Option<Assembled> {
-        let key = stamp.nanos();
-        if self.newest_completed.is_some_and(|newest| key <= newest) {
-            self.late_parts += 1;
-            return None;
-        }
-        let entry = self.pending.entry(key).or_default();
-        match part {
-            Part::Camera(c) => entry.camera = Some(c),
-            Part::Odometry(o) => entry.odometry = Some(o),
-            Part::Status(s) => entry.status = Some(s),
-        }
-        if entry.camera.is_some() && entry.odometry.is_some() && entry.status.is_some() {
-            let done = self.pending.remove(&key)?;
-            self.drop_older_than(key);
-            self.newest_completed = Some(key);
-            let (Some(camera), Some(odometry), Some(status)) = (done.camera, done.odometry, done.status) else {
-                return None;
-            };
-            return Some(Assembled { step: Step { stamp, camera, odometry, status }, last_part_received: received });
-        }
-        while self.pending.len() > MAX_PENDING {
-            self.pending.pop_first();
-            self.partial_steps_dropped += 1;
-        }
-        None
+        let fill = move |p: &mut LiveParts| {
+            match part {
+                Part::Camera(c) => p.camera = Some(c),
+                Part::Odometry(o) => p.odometry = Some(o),
+                Part::Status(s) => p.status = Some(s),
+            }
+            p.last_received = Some(received);
+        };
+        self.inner.add(stamp.nanos(), fill, &mut self.ready);
+        // Eager: a part completes at most its own stamp.
+        self.ready.pop()
     }
 
     /// Forgets open stamps, e.g. when the sim clock jumps back (a restarted bridge).
     pub fn clear(&mut self) {
-        self.partial_steps_dropped += self.pending.len() as u64;
-        self.pending.clear();
-        self.newest_completed = None;
+        self.inner.clear();
     }
 
-    fn drop_older_than(&mut self, key: i64) {
-        let newer = self.pending.split_off(&key);
-        self.partial_steps_dropped += self.pending.len() as u64;
-        self.pending = newer;
+    /// Stamps dropped with some but not all of their parts.
+    pub fn partial_steps_dropped(&self) -> u64 {
+        self.inner.dropped
+    }
+
+    /// Parts that arrived for a stamp already completed or dropped (late or duplicated).
+    pub fn late_parts(&self) -> u64 {
+        self.inner.late
     }
 }
 
@@ -128,10 +134,10 @@ mod tests {
         assert!(a.add(t(200), c.clone(), now).is_none());
         assert!(a.add(t(200), o, now).is_none());
         assert!(a.add(t(200), s, now).is_some());
-        assert_eq!(a.partial_steps_dropped, 1);
+        assert_eq!(a.partial_steps_dropped(), 1);
         // A late camera for 100 is counted, not assembled.
         assert!(a.add(t(100), c, now).is_none());
-        assert_eq!(a.late_parts, 1);
+        assert_eq!(a.late_parts(), 1);
     }
 
     #[test]
@@ -141,7 +147,7 @@ mod tests {
         for i in 0..100 {
             a.add(t(i), o.clone(), SystemTime::now());
         }
-        assert_eq!(a.pending.len(), MAX_PENDING);
-        assert_eq!(a.partial_steps_dropped, 100 - MAX_PENDING as u64);
+        assert_eq!(a.inner.open_stamps(), MAX_PENDING);
+        assert_eq!(a.partial_steps_dropped(), 100 - MAX_PENDING as u64);
     }
 }

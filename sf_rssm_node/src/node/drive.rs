@@ -31,6 +31,7 @@ use super::watchdog::{Watchdog, WatchdogState};
 use crate::data::MAX_STEER_KEY;
 use crate::observation::{Reject, validate_image, validate_odometry, validate_status};
 use crate::policy::{LearnedPolicy, Policy, PolicyKind, make_policy};
+use crate::steps::EpisodeStarts;
 use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
 const CLOCK: Token = Token(0);
@@ -117,6 +118,8 @@ struct Driver {
     policy: Box<dyn Policy>,
     limits: VehicleLimits,
     assembler: StepAssembler,
+    /// The dataset's episode rule, so the policy's state resets where training's episodes start.
+    episode_starts: EpisodeStarts,
     watchdog: Watchdog,
     stats: NodeStats,
     clock: Time,
@@ -195,6 +198,7 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
         recorder,
         limits: VehicleLimits::with_max_steer(options.max_steer),
         assembler: StepAssembler::default(),
+        episode_starts: EpisodeStarts::default(),
         watchdog: Watchdog::new(options.stale_after),
         stats: NodeStats::default(),
         clock: Time::default(),
@@ -302,6 +306,7 @@ impl Driver {
             if clock.clock.nanos() + CLOCK_RESET_NS < self.clock.nanos() {
                 eprintln!("[sf-rssm] /clock went back from {:?} to {:?}: simulator restarted", self.clock, clock.clock);
                 self.assembler.clear();
+                self.episode_starts.interrupt();
                 self.stats.clock_resets += 1;
             }
             self.clock = clock.clock;
@@ -331,8 +336,8 @@ impl Driver {
                 }
             }
         }
-        self.stats.partial_steps_dropped = self.assembler.partial_steps_dropped;
-        self.stats.late_parts = self.assembler.late_parts;
+        self.stats.partial_steps_dropped = self.assembler.partial_steps_dropped();
+        self.stats.late_parts = self.assembler.late_parts();
     }
 
     fn reject(&mut self, reason: Reject, stamp: Time) {
@@ -352,8 +357,7 @@ impl Driver {
     fn answer(&mut self, assembled: Assembled, outputs: &Outputs) {
         let step = &assembled.step;
         let status = &step.status;
-        let new_episode = self.stats.episodes.last().is_none_or(|e| e.episode != status.episode);
-        if new_episode {
+        if self.episode_starts.starts(status) {
             self.policy.reset();
             self.stats.episodes.push(EpisodeSummary { episode: status.episode, ..Default::default() });
         }
