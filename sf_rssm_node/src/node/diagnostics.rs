@@ -6,7 +6,7 @@ use msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use msgs::std_msgs::Header;
 use serde::Serialize;
 
-use crate::observation::Reject;
+use crate::observation::{Reject, SimStatus};
 
 /// Latencies kept for the percentiles: the most recent ones, so the figure follows the current load.
 const LATENCY_WINDOW: usize = 10_000;
@@ -53,6 +53,30 @@ pub fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 impl NodeStats {
+    /// Opens the summary of an episode that starts with this step.
+    pub fn begin_episode(&mut self, status: &SimStatus) {
+        self.episodes.push(EpisodeSummary { episode: status.episode, ..Default::default() });
+    }
+
+    /// Counts an answered step into its episode's summary; says so when the episode ends.
+    pub fn count_step(&mut self, status: &SimStatus) {
+        self.steps += 1;
+        let Some(episode) = self.episodes.last_mut() else { return };
+        episode.steps = status.step;
+        episode.episode_return += status.reward;
+        episode.terminated = status.terminated;
+        episode.truncated = status.truncated;
+        if status.terminated || status.truncated {
+            eprintln!(
+                "[sf-rssm] episode {} ended after {} steps ({}), return {:.2}",
+                episode.episode,
+                episode.steps,
+                if status.terminated { "terminated" } else { "time limit" },
+                episode.episode_return
+            );
+        }
+    }
+
     pub fn reject(&mut self, reason: Reject) {
         *self.rejected.entry(reason).or_default() += 1;
     }

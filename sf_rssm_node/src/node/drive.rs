@@ -13,17 +13,18 @@ use anyhow::{Context as _, Result};
 use msgs::RosMessage;
 use msgs::builtin_interfaces::Time;
 use msgs::diagnostic_msgs::DiagnosticArray;
-use msgs::geometry_msgs::{Twist, TwistStamped, Vector3};
+use msgs::geometry_msgs::TwistStamped;
 use msgs::nav_msgs::Odometry;
 use msgs::rosgraph_msgs::Clock;
 use msgs::sensor_msgs::{Image, Joy};
-use msgs::std_msgs::{Float32, Header};
+use msgs::std_msgs::Float32;
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
 use ros2_client::{MessageInfo, Publisher, Subscription};
 use serde::Serialize;
 
 use super::assembler::{Assembled, Part, StepAssembler};
 use super::diagnostics::{EpisodeSummary, LatencySummary, NodeStats};
+use super::outgoing;
 use super::recorder::{Recorder, RecorderOptions};
 use super::ros;
 use super::topics::{CONTRACT_QOS, LISTEN_ANY_QOS, Topics};
@@ -359,7 +360,7 @@ impl Driver {
         let status = &step.status;
         if self.episode_starts.starts(status) {
             self.policy.reset();
-            self.stats.episodes.push(EpisodeSummary { episode: status.episode, ..Default::default() });
+            self.stats.begin_episode(status);
         }
         let action = self.policy.act(step);
         let command = self.limits.command(action, step.odometry.speed, status.dt.unwrap_or(DEFAULT_DT));
@@ -372,51 +373,23 @@ impl Driver {
             let topic = self.topics.curiosity.clone();
             self.emit(&outputs.curiosity, &topic, step.stamp, Float32 { data: insight.curiosity });
             if let Some(frame) = insight.prediction {
-                let image = Image {
-                    header: Header { stamp: step.stamp, frame_id: format!("{}/camera", self.frame_id) },
-                    height: frame.height,
-                    width: frame.width,
-                    encoding: "rgb8".into(),
-                    is_bigendian: 0,
-                    step: frame.width * 3,
-                    data: frame.rgb,
-                };
+                let image = outgoing::prediction(step.stamp, format!("{}/camera", self.frame_id), frame);
                 let topic = self.topics.prediction.clone();
                 self.emit(&outputs.prediction, &topic, step.stamp, image);
             }
         }
-        self.stats.steps += 1;
+        self.stats.count_step(status);
         self.watchdog.step_arrived(Instant::now());
-        if let Some(episode) = self.stats.episodes.last_mut() {
-            episode.steps = status.step;
-            episode.episode_return += status.reward;
-            episode.terminated = status.terminated;
-            episode.truncated = status.truncated;
-            if status.terminated || status.truncated {
-                eprintln!(
-                    "[sf-rssm] episode {} ended after {} steps ({}), return {:.2}",
-                    episode.episode,
-                    episode.steps,
-                    if status.terminated { "terminated" } else { "time limit" },
-                    episode.episode_return
-                );
-            }
-        }
     }
 
     fn publish_command(&mut self, outputs: &Outputs, stamp: Time, command: DriveCommand, action: Option<Action>) {
-        let header = Header { stamp, frame_id: self.frame_id.clone() };
-        let twist = Twist {
-            linear: Vector3 { x: command.speed, ..Default::default() },
-            angular: Vector3 { z: command.yaw_rate, ..Default::default() },
-        };
         let topic = self.topics.cmd_vel.clone();
-        if self.emit(&outputs.cmd_vel, &topic, stamp, TwistStamped { header: header.clone(), twist }) {
+        if self.emit(&outputs.cmd_vel, &topic, stamp, outgoing::command(stamp, &self.frame_id, command)) {
             self.stats.commands += 1;
         }
         if let Some(action) = action {
             let topic = self.topics.action.clone();
-            self.emit(&outputs.action, &topic, stamp, Joy { header, axes: action.axes().to_vec(), buttons: vec![] });
+            self.emit(&outputs.action, &topic, stamp, outgoing::action(stamp, &self.frame_id, action));
         }
     }
 

@@ -1,8 +1,10 @@
-//! The ROS 2 runtime of the node: contract topics, step assembly, watchdog, diagnostics, `drive` and `echo`.
+//! The ROS 2 runtime of the node: contract topics, step assembly, watchdog, diagnostics, the outgoing messages,
+//! `drive` and `echo`.
 pub mod assembler;
 pub mod diagnostics;
 pub mod drive;
 pub mod echo;
+pub mod outgoing;
 pub mod recorder;
 pub mod ros;
 pub mod topics;

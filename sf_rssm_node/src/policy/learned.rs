@@ -2,7 +2,9 @@
 //!
 //! On the control path, per step: encode the camera, the fast branch's posterior step, the actor (mode or
 //! sample). After the command is out (`after_act`): the slow branch's step at its ticks, the online curiosity
-//! from the distance between the branches, and the decoded one-step prior prediction. Every second it looks at
+//! from the distance between the branches, and the decoded one-step prior prediction. `act` hands its half-done
+//! step to `after_act` explicitly (`Pending`); a caller that never calls `after_act` gets the slow branch's step
+//! done at the start of the next `act`, so the recurrent state advances either way. Every second it looks at
 //! the run's progress file; a newer checkpoint is loaded on a background thread and swapped in between steps,
 //! starting from the initial state at its first step.
 use std::path::{Path, PathBuf};
@@ -23,16 +25,19 @@ use crate::vehicle::Action;
 /// Seconds between looks at the run for a newer checkpoint.
 const RELOAD_CHECK: Duration = Duration::from_secs(1);
 
+/// The recurrent state between steps: the state after the last complete step, and the action taken there.
 struct Carry {
     state: State,
     prev_action: Tensor,
 }
 
-/// What `act` leaves for `after_act`.
+/// What `act` leaves for `after_act`: the step with its fast branch done and its slow branch still to do, and
+/// the action `act` took.
 struct Pending {
     mid: State,
     embed: Tensor,
     prior: Tensor,
+    action: Tensor,
 }
 
 pub struct LearnedPolicy {
@@ -126,6 +131,15 @@ impl LearnedPolicy {
     fn frame_tensor(&self, camera: &CameraFrame) -> Tensor {
         Tensor::from_slice(&camera.rgb).view([1, camera.height as i64, camera.width as i64, 3])
     }
+
+    /// Completes a pending step: the slow branch's update, after which its state is the one carried. Returns
+    /// the pending step (for the insight) and the distance between the branches.
+    fn complete(&mut self, pending: Pending) -> (Pending, Option<f64>) {
+        let (next, ..) = tch::no_grad(|| self.brain.model.rssm.update_slow(&pending.mid, &pending.embed, true));
+        let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
+        self.carry = Some(Carry { state: next, prev_action: pending.action.shallow_clone() });
+        (pending, distance)
+    }
 }
 
 impl Policy for LearnedPolicy {
@@ -150,6 +164,9 @@ impl Policy for LearnedPolicy {
             );
             return Action::BRAKE;
         }
+        if let Some(pending) = self.pending.take() {
+            self.complete(pending);
+        }
         let action = tch::no_grad(|| {
             let model = &self.brain.model;
             let initial = &self.initial;
@@ -165,8 +182,7 @@ impl Policy for LearnedPolicy {
                 model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
             let action = actor.act(&model.actor_input(&mid.fast.features(), Some(&measured)), self.greedy); // [1, 2]
-            self.pending = Some(Pending { mid, embed, prior });
-            self.carry = Some(Carry { state: carry.state, prev_action: action.shallow_clone() });
+            self.pending = Some(Pending { mid, embed, prior, action: action.shallow_clone() });
             action
         });
         self.episode_start = false;
@@ -180,10 +196,9 @@ impl Policy for LearnedPolicy {
 
     fn after_act(&mut self) -> Option<Insight> {
         let pending = self.pending.take()?;
+        let (pending, distance) = self.complete(pending);
         let insight = tch::no_grad(|| {
             let model = &self.brain.model;
-            let (next, ..) = model.rssm.update_slow(&pending.mid, &pending.embed, true);
-            let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
             let config = &self.brain.config.curiosity;
             let curiosity = match (distance, self.brain.progress.behavior) {
                 (Some(d), Some(state)) if config.enabled && state.maxima.intrinsic > 1e-8 => {
@@ -198,9 +213,6 @@ impl Policy for LearnedPolicy {
             let frame = (model.decode(&features).clamp(0.0, 1.0) * 255.0).to_kind(Kind::Uint8).contiguous();
             let size = self.brain.config.model.image_size as u32;
             let rgb = Vec::<u8>::try_from(frame.flatten(0, -1)).unwrap_or_default();
-            if let Some(carry) = self.carry.as_mut() {
-                carry.state = next;
-            }
             Insight {
                 curiosity: curiosity as f32,
                 branch_distance: distance.unwrap_or(0.0) as f32,
@@ -209,5 +221,72 @@ impl Policy for LearnedPolicy {
         });
         self.poll_reload();
         Some(insight)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::model::behavior::Behavior;
+    use crate::model::world_model::WorldModel;
+    use crate::observation::tests::{GOOD_STATUS, status_array};
+    use crate::observation::{EgoOdometry, validate_status};
+    use crate::train::checkpoint::{Progress, save};
+    use msgs::builtin_interfaces::Time;
+    use tch::nn::VarStore;
+
+    /// A run folder holding an untrained debug world model and actor.
+    fn untrained_run(dir: &Path) {
+        let config = Config::resolve(&["debug".to_string()], &[]).expect("the debug preset");
+        tch::manual_seed(0);
+        let vs = VarStore::new(Device::Cpu);
+        let _model = WorldModel::new(&vs.root(), &config.model);
+        let _behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
+        save(
+            &RunDir(dir.to_path_buf()),
+            &vs,
+            &[],
+            &config,
+            &Progress { step: 0, bags: vec![], behavior: None, env_steps: 0 },
+            false,
+        )
+        .expect("saved");
+    }
+
+    /// Step `i` of one episode: a camera and a speed of its own.
+    fn step(i: u8) -> Step {
+        let status = validate_status(&status_array(GOOD_STATUS)).expect("valid");
+        let camera = CameraFrame { width: 64, height: 64, rgb: vec![i.wrapping_mul(37); 64 * 64 * 3] };
+        let odometry = EgoOdometry { x: 0.0, y: 0.0, yaw: 0.0, speed: 10.0 + f64::from(i), yaw_rate: 0.0 };
+        Step { stamp: Time::from_nanos(i64::from(i)), camera, odometry, status }
+    }
+
+    fn max_difference(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    #[test]
+    fn the_state_advances_whether_or_not_the_caller_runs_after_act() {
+        let dir = tempfile::tempdir().expect("a temp dir");
+        untrained_run(dir.path());
+        let mut split = LearnedPolicy::load(dir.path(), true).expect("loads");
+        let mut act_only = LearnedPolicy::load(dir.path(), true).expect("loads");
+        for i in 0..10 {
+            split.act(&step(i));
+            assert!(split.after_act().is_some(), "after_act finishes the step act began");
+            act_only.act(&step(i));
+        }
+        split.act(&step(10));
+        act_only.act(&step(10));
+        // Both now hold step 10 half done on top of steps 0-9 complete (act_only's each completed by the next act).
+        // The latents are sampled, so the two differ in value; what must agree is how far each has advanced.
+        for policy in [&split, &act_only] {
+            let mid = &policy.pending.as_ref().expect("step 10 is pending").mid;
+            assert_eq!(i64::try_from(&mid.counter).ok(), Some(10), "ten steps completed");
+            assert!(max_difference(&mid.fast.h, &policy.initial.fast.h) > 1e-4, "the fast branch moved");
+            let (slow, initial) = (mid.slow.as_ref().expect("full model"), policy.initial.slow.as_ref().expect("full"));
+            assert!(max_difference(&slow.h, &initial.h) > 1e-4, "the slow branch ticked");
+        }
     }
 }

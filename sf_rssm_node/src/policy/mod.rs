@@ -36,7 +36,8 @@ pub trait Policy {
     fn reset(&mut self);
     /// The action for this step: the only work on the control path.
     fn act(&mut self, step: &Step) -> Action;
-    /// Work that may wait until the command is published.
+    /// Work that may wait until the command is published. Optional: a policy whose state advances here
+    /// finishes that at its next `act` when no one called it.
     fn after_act(&mut self) -> Option<Insight> {
         None
     }
