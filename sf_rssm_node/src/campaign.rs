@@ -24,7 +24,7 @@ use tch::Device;
 use crate::config::Config;
 use crate::data::bag::bag_files;
 use crate::policy::PolicyKind;
-use crate::train::checkpoint::{self, RunDir};
+use crate::run::{self, RunDir};
 use crate::train::metrics::{self, MetricsLog};
 use crate::train::parse_device;
 use crate::train::trainer::{TrainOptions, train};
@@ -407,7 +407,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
             std::fs::write(&collected, "")?;
         }
         let target = options.pretrain_updates + options.train_updates * (round as u64 + 1);
-        let done = checkpoint::load_progress(&run).map(|p| p.step).unwrap_or(0);
+        let done = run::load_progress(&run).map(|p| p.step).unwrap_or(0);
         if options.train_ratio.is_some() || done < target {
             let resume = run.progress().exists();
             let mut overrides = if resume { vec![] } else { options.overrides.clone() };
@@ -445,7 +445,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         let summary = phase.drive(&format!("round{round:03}_eval"), &node_args, &bridge_args)?;
         let eval = evaluation(&summary);
         let (return_mean, return_std) = mean_std(&eval.returns);
-        let progress = checkpoint::load_progress(&run)?;
+        let progress = run::load_progress(&run)?;
         let result = RoundResult {
             round,
             collector,

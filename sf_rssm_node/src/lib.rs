@@ -5,7 +5,8 @@
 //! decision makers that turn one assembled step into an action; `vehicle` the mapping from the normalised
 //! action to the contract's drive command; `steps` the step assembly and episode rule that the node and the
 //! dataset share; `data` the bags and the training steps read from them; `model` the
-//! dual-branch world model and behaviour learning; `train` the trainer, checkpoints and evaluation; `campaign`
+//! dual-branch world model and behaviour learning; `run` a training run's folder (config, checkpoints, progress)
+//! that the trainer writes and the node and campaign read; `train` the trainer and evaluation; `campaign`
 //! the collect-train-evaluate loop over bridge and node processes.
 
 pub mod campaign;
@@ -15,6 +16,7 @@ pub mod model;
 pub mod node;
 pub mod observation;
 pub mod policy;
+pub mod run;
 pub mod steps;
 pub mod train;
 pub mod vehicle;

@@ -3,7 +3,7 @@
 use sf_rssm_node::config::Config;
 use sf_rssm_node::model::rssm::State;
 use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel};
-use sf_rssm_node::train::checkpoint;
+use sf_rssm_node::run as checkpoint;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 

@@ -12,6 +12,7 @@ use rand::Rng;
 
 use super::align::{AlignStats, AlignedStep, Aligner};
 use super::bag::{Bag, BagError, Decoded, bag_files, decode_any};
+pub use super::batch::Batch;
 use crate::model::world_model::{Measurements, measurements_of};
 use crate::steps::EpisodeStarts;
 
@@ -134,14 +135,6 @@ fn first_frame_bytes(bag: &Bag, camera_topic: &str) -> usize {
         .and_then(|m| msgs::decode::<msgs::sensor_msgs::Image>(&m.data).ok())
         .map(|image| image.width as usize * image.height as usize * 3)
         .unwrap_or(0)
-}
-
-/// A batch of sequences, `[batch, length, ...]` row-major.
-#[derive(Debug, Clone)]
-pub struct Batch {
-    pub batch: usize,
-    pub length: usize,
-    pub steps: Steps,
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -4,6 +4,7 @@
 //! sequences without touching files.
 pub mod align;
 pub mod bag;
+pub mod batch;
 pub mod dataset;
 pub mod inspect;
 pub mod npy;

@@ -19,7 +19,7 @@ use crate::model::dists::mode_onehot;
 use crate::model::rssm::State;
 use crate::model::world_model::{MEASUREMENTS, measurements_of};
 use crate::observation::{CameraFrame, Step};
-use crate::train::checkpoint::{LoadedModel, RunDir, load_run};
+use crate::run::{LoadedModel, RunDir, load_run};
 use crate::vehicle::Action;
 
 /// Seconds between looks at the run for a newer checkpoint.
@@ -232,7 +232,7 @@ mod tests {
     use crate::model::world_model::WorldModel;
     use crate::observation::tests::{GOOD_STATUS, status_array};
     use crate::observation::{EgoOdometry, validate_status};
-    use crate::train::checkpoint::{Progress, save};
+    use crate::run::{Progress, save};
     use msgs::builtin_interfaces::Time;
     use tch::nn::VarStore;
 

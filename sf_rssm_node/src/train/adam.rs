@@ -107,3 +107,9 @@ impl Adam {
         Ok(())
     }
 }
+
+impl crate::run::OptimizerState for Adam {
+    fn save(&self, path: &Path) -> Result<()> {
+        Adam::save(self, path)
+    }
+}

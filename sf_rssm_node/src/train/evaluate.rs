@@ -9,10 +9,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context as _, Result, bail};
 use tch::{Device, Kind, Tensor};
 
-use super::checkpoint::load_run;
-use super::trainer::to_tensors;
 use crate::data::dataset::Dataset;
 use crate::model::dists::categorical_kl;
+use crate::run::load_run;
 
 pub const HORIZONS: [usize; 4] = [1, 5, 15, 50];
 
@@ -66,7 +65,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             options.horizon
         );
     }
-    let batch = to_tensors(&dataset.windows(&starts, length), dataset.height, dataset.width, options.device);
+    let batch = dataset.windows(&starts, length).to_tensors(dataset.height, dataset.width, options.device);
     let (c, h) = (options.context as i64, options.horizon as i64);
     let report = tch::no_grad(|| -> Result<EvalReport> {
         // KL over the whole window with the posterior.

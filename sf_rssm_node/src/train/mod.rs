@@ -1,7 +1,6 @@
 //! Offline training of the world model from bags: the loop, its optimiser, checkpoints, metrics and plots.
 pub mod adam;
 pub mod allocator;
-pub mod checkpoint;
 pub mod evaluate;
 pub mod metrics;
 pub mod trainer;

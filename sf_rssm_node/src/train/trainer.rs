@@ -11,14 +11,13 @@ use rand::rngs::StdRng;
 use tch::{Device, Tensor, nn::VarStore};
 
 use super::adam::Adam;
-use super::checkpoint::{self, Progress, RunDir};
 use super::metrics::{self, MetricsLog};
 use crate::config::Config;
-use crate::data::dataset::{Batch, Dataset};
+use crate::data::dataset::Dataset;
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
-use crate::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel, fast_features};
-use crate::vehicle::VehicleLimits;
+use crate::model::world_model::{WorldModel, fast_features};
+use crate::run::{self, Progress, RunDir};
 
 /// Actor, critic and slow critic variables: trained by their own optimisers, never by the world model's.
 pub fn is_behavior(name: &str) -> bool {
@@ -84,43 +83,6 @@ pub struct TrainSummary {
     pub updates_per_s: f64,
 }
 
-/// The batch as tensors on `device`.
-pub fn to_tensors(batch: &Batch, height: u32, width: u32, device: Device) -> SequenceBatch {
-    let (b, t) = (batch.batch as i64, batch.length as i64);
-    let s = &batch.steps;
-    let actions: Vec<f32> = s.actions.iter().flatten().copied().collect();
-    let measurements: Vec<f32> = s.measurements.iter().flatten().copied().collect();
-    SequenceBatch {
-        images: Tensor::from_slice(&s.images).view([b, t, height as i64, width as i64, 3]).to_device(device),
-        actions: Tensor::from_slice(&actions).view([b, t, 2]).to_device(device),
-        rewards: Tensor::from_slice(&s.rewards).view([b, t]).to_device(device),
-        is_first: Tensor::from_slice(&s.is_first).view([b, t]).to_device(device),
-        is_terminal: Tensor::from_slice(&s.is_terminal).view([b, t]).to_device(device),
-        measurements: Tensor::from_slice(&measurements).view([b, t, MEASUREMENTS]).to_device(device),
-    }
-}
-
-/// What behaviour cloning imitates at each step of a batch, flattened: the privileged expert's action where the
-/// bridge's status carried one (a teacher that labels every state the car visits, the learned driver's own too,
-/// as in DAgger and CARLA's "learning by cheating"), else the executed action of a demonstrator's bag; and whether
-/// the step has a target at all.
-pub fn cloning_targets(batch: &Batch, max_steer: f64) -> (Vec<f32>, Vec<bool>) {
-    let limits = VehicleLimits::with_max_steer(max_steer);
-    let s = &batch.steps;
-    let mut targets = Vec::with_capacity(2 * s.actions.len());
-    let mut labelled = Vec::with_capacity(s.actions.len());
-    for ((action, [accel, steer]), demo) in s.actions.iter().zip(&s.expert).zip(&s.is_demo) {
-        let target = if accel.is_finite() && steer.is_finite() {
-            limits.normalise(*accel as f64, *steer as f64).axes()
-        } else {
-            *action
-        };
-        targets.extend(target);
-        labelled.push(*demo || accel.is_finite());
-    }
-    (targets, labelled)
-}
-
 pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
     super::allocator::keep_buffers();
     let run = RunDir(options.out.clone());
@@ -131,7 +93,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             bail!("--resume continues with the run's saved config; give only --set overrides (e.g. train.steps=2000)");
         }
         config = config.with_overrides(&options.overrides)?;
-        (config, checkpoint::load_progress(&run)?.step)
+        (config, run::load_progress(&run)?.step)
     } else {
         if run.progress().exists() {
             bail!("{} already holds a run: use --resume to continue it, or another --out", run.0.display());
@@ -162,7 +124,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     }
     if options.resume {
         // A world-model-only run resumed with behaviour switched on has no actor or critic yet: they start fresh.
-        let fresh = checkpoint::load_weights_except(&mut vs, &run.model(), is_behavior)?;
+        let fresh = run::load_weights_except(&mut vs, &run.model(), is_behavior)?;
         adam.load(&run.optimizer("world_model"))?;
         if behavior.is_some() && fresh.is_empty() {
             actor_adam.load(&run.optimizer("actor"))?;
@@ -173,7 +135,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
                 run.0.display()
             );
         }
-        let progress = checkpoint::load_progress(&run)?;
+        let progress = run::load_progress(&run)?;
         if let Some(state) = progress.behavior {
             behavior_state = state;
         }
@@ -219,7 +181,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         tch::manual_seed(step_seed as i64);
         let mut rng = StdRng::seed_from_u64(step_seed);
         let batch = dataset.sample(config.train.batch, config.train.length, &mut rng)?;
-        let tensors = to_tensors(&batch, dataset.height, dataset.width, options.device);
+        let tensors = batch.to_tensors(dataset.height, dataset.width, options.device);
         let losses = model.loss(&tensors, &config.loss);
         let loss = losses.total.double_value(&[]);
         if !loss.is_finite() {
@@ -245,7 +207,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
                 behavior_terms = bl.terms;
             }
             if b.bc_weight > 0.0 {
-                let (targets, labelled) = cloning_targets(&batch, config.action.max_steer);
+                let (targets, labelled) = batch.cloning_targets(config.action.max_steer);
                 let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
                 let labelled = Tensor::from_slice(&labelled).to_device(options.device);
                 let features = fast_features(&losses.observed).flatten(0, 1);
@@ -301,8 +263,9 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
                 behavior: behavior.is_some().then_some(behavior_state),
                 env_steps: dataset.len() as u64,
             };
-            let optimizers = [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
-            checkpoint::save(&run, &vs, &optimizers, &config, &progress, true)?;
+            let optimizers: [(&str, &dyn run::OptimizerState); 3] =
+                [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
+            run::save(&run, &vs, &optimizers, &config, &progress, true)?;
             metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
         }
     }
@@ -314,8 +277,9 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             behavior: behavior.is_some().then_some(behavior_state),
             env_steps: dataset.len() as u64,
         };
-        let optimizers = [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
-        checkpoint::save(&run, &vs, &optimizers, &config, &progress, false)?;
+        let optimizers: [(&str, &dyn run::OptimizerState); 3] =
+            [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
+        run::save(&run, &vs, &optimizers, &config, &progress, false)?;
         metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
     }
     bar.finish_and_clear();
@@ -326,27 +290,4 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         last_loss,
         updates_per_s: done as f64 / started.elapsed().as_secs_f64().max(1e-9),
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::data::dataset::Steps;
-
-    #[test]
-    fn cloning_prefers_the_experts_label_then_a_demonstrators_action() {
-        let nan = f32::NAN;
-        let steps = Steps {
-            actions: vec![[0.3, 0.1], [0.3, 0.1], [0.3, 0.1]],
-            // Labelled by the expert (steer 0.05 rad = half the 0.1 rad range, brake 2.5 m/s^2); a
-            // demonstrator's step without a label; a learned driver's step without one.
-            expert: vec![[-2.5, 0.05], [nan, nan], [nan, nan]],
-            is_demo: vec![false, true, false],
-            ..Default::default()
-        };
-        let batch = Batch { batch: 1, length: 3, steps };
-        let (targets, labelled) = cloning_targets(&batch, 0.1);
-        assert_eq!(targets[..4], [0.5, -0.5, 0.3, 0.1]);
-        assert_eq!(labelled, vec![true, true, false]);
-    }
 }

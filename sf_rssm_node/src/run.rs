@@ -1,4 +1,4 @@
-//! A run folder: the resolved config, the latest weights and optimiser state, numbered snapshots, metrics.
+//! A training run's folder: the resolved config, the latest weights and optimiser state, numbered snapshots, metrics.
 //!
 //! ```text
 //! RUN/config.yaml             the resolved config (the node reads model sizes from here)
@@ -14,7 +14,6 @@ use serde::{Deserialize, Serialize};
 use tch::Device;
 use tch::nn::VarStore;
 
-use super::adam::Adam;
 use crate::config::Config;
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::world_model::WorldModel;
@@ -77,11 +76,16 @@ fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
+/// An optimiser whose state a run keeps beside the weights.
+pub trait OptimizerState {
+    fn save(&self, path: &Path) -> Result<()>;
+}
+
 /// Saves config, weights, each named optimiser and the progress; `snapshot` also keeps a numbered copy.
 pub fn save(
     run: &RunDir,
     vs: &VarStore,
-    optimizers: &[(&str, &Adam)],
+    optimizers: &[(&str, &dyn OptimizerState)],
     config: &Config,
     progress: &Progress,
     snapshot: bool,
