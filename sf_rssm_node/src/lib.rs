@@ -7,9 +7,10 @@
 //! dataset share; `data` the bags and the training steps read from them; `model` the
 //! dual-branch world model and behaviour learning; `run` a training run's folder (config, checkpoints, progress)
 //! that the trainer writes and the node and campaign read; `train` the trainer and evaluation; `campaign`
-//! the collect-train-evaluate loop over bridge and node processes.
+//! the collect-train-evaluate loop over bridge and node processes; `cli` the subcommands' arguments.
 
 pub mod campaign;
+pub mod cli;
 pub mod config;
 pub mod data;
 pub mod model;

@@ -98,6 +98,29 @@ pub struct DriveSummary {
     pub bags: Vec<PathBuf>,
 }
 
+impl DriveSummary {
+    /// One line for the terminal: steps, episodes and how they ended, latency, what was rejected or dropped.
+    pub fn one_line(&self) -> String {
+        let ended: Vec<_> = self.episodes.iter().filter(|e| e.terminated || e.truncated).collect();
+        let crashes = ended.iter().filter(|e| e.terminated).count();
+        let mean_length = match ended.len() {
+            0 => "-".to_string(),
+            n => format!("{:.1}", ended.iter().map(|e| e.steps as f64).sum::<f64>() / n as f64),
+        };
+        format!(
+            "{} steps, {} commands, {} episodes ended ({crashes} terminated, mean length {mean_length}), control \
+             latency p50 {:.3} ms p99 {:.3} ms, {} inputs rejected, {} partial steps dropped",
+            self.steps,
+            self.commands,
+            ended.len(),
+            self.latency.p50_ms,
+            self.latency.p99_ms,
+            self.rejected.values().sum::<u64>(),
+            self.partial_steps_dropped
+        )
+    }
+}
+
 struct Inputs {
     clock: Subscription<Clock>,
     camera: Subscription<Image>,

@@ -1,0 +1,267 @@
+//! The command line of `sf-rssm`: one `clap::Args` struct per subcommand (the campaign's lives beside it in
+//! `campaign`), with value parsers that turn sizes, durations and devices into checked values, and the
+//! conversion of each into the library's options.
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Result, bail};
+
+use crate::node::drive::{DriveOptions, RecordSettings};
+use crate::node::echo::EchoOptions;
+use crate::policy::PolicyKind;
+use crate::train::evaluate::EvalOptions;
+use crate::train::parse_device;
+use crate::train::trainer::TrainOptions;
+use crate::vehicle::DEFAULT_MAX_STEER;
+
+/// `WIDTHxHEIGHT`, each 1 to 4096 pixels.
+pub fn parse_size(text: &str) -> Result<(u32, u32), String> {
+    let parsed = text.split_once(['x', 'X']).and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)));
+    match parsed {
+        Some((w, h)) if (1..=4096).contains(&w) && (1..=4096).contains(&h) => Ok((w, h)),
+        _ => Err(format!("{text:?} must look like 64x64 (1 to 4096 pixels each)")),
+    }
+}
+
+/// A positive, finite number of seconds.
+pub fn parse_seconds(text: &str) -> Result<Duration, String> {
+    match text.parse::<f64>() {
+        Ok(value) if value.is_finite() && value > 0.0 => Ok(Duration::from_secs_f64(value)),
+        _ => Err(format!("{text:?} is not a positive number of seconds")),
+    }
+}
+
+/// Drive the ego: answer every step of the bridge with a command, in lockstep.
+#[derive(Debug, clap::Args)]
+pub struct DriveArgs {
+    #[arg(long, value_enum, default_value = "scripted")]
+    policy: PolicyKind,
+    /// Topic namespace of the ego.
+    #[arg(long, default_value = "ego")]
+    role: String,
+    /// Seed of the random policy.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Expected camera size; frames of another size are rejected.
+    #[arg(long, default_value = "64x64", value_parser = parse_size)]
+    image_size: (u32, u32),
+    /// Stop after this many steps (0: run until Ctrl-C).
+    #[arg(long, default_value_t = 0)]
+    max_steps: u64,
+    /// Seconds without a complete step before the watchdog commands a stop.
+    #[arg(long, default_value = "2", value_parser = parse_seconds)]
+    stale_after: Duration,
+    /// Seconds between progress lines.
+    #[arg(long, default_value = "5", value_parser = parse_seconds)]
+    progress_every: Duration,
+    /// Write a JSON summary of the run here on exit.
+    #[arg(long)]
+    summary: Option<PathBuf>,
+    /// Record every subscribed and published topic to rosbag2-compatible MCAP files in this folder.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
+    /// Start a new bag file past this size (0: never).
+    #[arg(long, default_value_t = 1024)]
+    split_size_mb: u64,
+    /// Start a new bag file after this many minutes (0: never).
+    #[arg(long, default_value_t = 0.0)]
+    split_minutes: f64,
+    /// Seconds between chunk flushes: at most this much is lost if the node is killed.
+    #[arg(long, default_value = "1", value_parser = parse_seconds)]
+    flush_interval: Duration,
+    /// Drive with the world model and actor of this training run (a newer checkpoint is picked up live).
+    #[arg(long, value_name = "RUN")]
+    checkpoint: Option<PathBuf>,
+    /// With --checkpoint: take the actor's mode (the default samples).
+    #[arg(long)]
+    greedy: bool,
+    /// The steering angle [rad] of a normalised steer of 1 (recorded in bags; a checkpoint uses its run's).
+    #[arg(long, default_value_t = DEFAULT_MAX_STEER)]
+    max_steer: f64,
+    /// Record training data: each episode draws a noise level in [0, SIGMA] (and the lane keeper a target
+    /// speed), and every action gets Gaussian noise of that level (the executed action is recorded).
+    #[arg(long, value_name = "SIGMA", default_value_t = 0.0)]
+    action_noise: f64,
+}
+
+impl TryFrom<DriveArgs> for DriveOptions {
+    type Error = anyhow::Error;
+
+    fn try_from(a: DriveArgs) -> Result<DriveOptions> {
+        if !(a.max_steer > 0.0 && a.max_steer <= std::f64::consts::FRAC_PI_4) {
+            bail!("--max-steer must be in (0, pi/4] rad (the car's physical limit), got {}", a.max_steer);
+        }
+        if !(a.action_noise.is_finite() && a.action_noise >= 0.0) {
+            bail!("--action-noise must be a non-negative number, got {}", a.action_noise);
+        }
+        if !(a.split_minutes.is_finite() && a.split_minutes >= 0.0) {
+            bail!("--split-minutes must be a non-negative number of minutes, got {}", a.split_minutes);
+        }
+        let record = a.record.map(|dir| RecordSettings {
+            dir,
+            split_bytes: a.split_size_mb.saturating_mul(1 << 20),
+            split_duration: Duration::from_secs_f64(a.split_minutes * 60.0),
+            flush_interval: a.flush_interval,
+        });
+        Ok(DriveOptions {
+            role: a.role,
+            policy: a.policy,
+            seed: a.seed,
+            image_width: a.image_size.0,
+            image_height: a.image_size.1,
+            max_steps: a.max_steps,
+            stale_after: a.stale_after,
+            summary: a.summary,
+            progress_every: a.progress_every,
+            record,
+            checkpoint: a.checkpoint,
+            greedy: a.greedy,
+            max_steer: a.max_steer,
+            action_noise: a.action_noise,
+        })
+    }
+}
+
+/// Train the world model offline from bags.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Bag files or folders.
+    #[arg(long, required = true, num_args = 1..)]
+    bags: Vec<PathBuf>,
+    /// Presets (debug, cpu, small, full, no_slow, no_residual, no_cross, no_curiosity, single_scale,
+    /// fast_fast, dynamics, wide_steer) or YAML files, applied in order over configs/model/defaults.yaml.
+    #[arg(long, value_delimiter = ',')]
+    configs: Vec<String>,
+    /// Dotted overrides applied last, e.g. --set train.steps=2000 --set model.slow_k=8.
+    #[arg(long = "set")]
+    overrides: Vec<String>,
+    /// The run folder to create.
+    #[arg(long, required_unless_present = "resume")]
+    out: Option<PathBuf>,
+    /// Continue the run in this folder from its last checkpoint.
+    #[arg(long, conflicts_with = "out")]
+    resume: Option<PathBuf>,
+    /// cpu, cuda or cuda:N.
+    #[arg(long, default_value = "cpu", value_parser = parse_device)]
+    device: tch::Device,
+    #[arg(long, default_value = "ego")]
+    role: String,
+    /// Replayed steps per step in the bags (DreamerV3's train ratio): train to
+    /// ceil(ratio x steps / (batch x length)) updates instead of train.steps.
+    #[arg(long)]
+    train_ratio: Option<f64>,
+}
+
+impl TryFrom<TrainArgs> for TrainOptions {
+    type Error = anyhow::Error;
+
+    fn try_from(a: TrainArgs) -> Result<TrainOptions> {
+        if a.train_ratio.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
+            bail!("--train-ratio must be a positive number");
+        }
+        let (out, resume) = match (a.resume, a.out) {
+            (Some(run), _) => (run, true),
+            (None, Some(out)) => (out, false),
+            (None, None) => bail!("give --out RUN for a new run or --resume RUN"),
+        };
+        Ok(TrainOptions {
+            bags: a.bags,
+            configs: a.configs,
+            overrides: a.overrides,
+            resume,
+            out,
+            device: a.device,
+            role: a.role,
+            quiet: false,
+            train_ratio: a.train_ratio,
+        })
+    }
+}
+
+/// Evaluate a trained world model open loop on held-out bags (image error by horizon, reward error, KL).
+#[derive(Debug, clap::Args)]
+pub struct EvalWmArgs {
+    /// A run folder, or a snapshot inside its checkpoints/.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long, required = true, num_args = 1..)]
+    bags: Vec<PathBuf>,
+    /// Context steps observed with the posterior before imagining.
+    #[arg(long, default_value_t = 5)]
+    context: usize,
+    /// Imagined steps with the fast prior.
+    #[arg(long, default_value_t = 50)]
+    horizon: usize,
+    /// Evaluation windows, spread over the bags.
+    #[arg(long, default_value_t = 32)]
+    windows: usize,
+    /// Folder for eval.json, eval.md and openloop.png (default: RUN/eval).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long, default_value = "cpu", value_parser = parse_device)]
+    device: tch::Device,
+    #[arg(long, default_value = "ego")]
+    role: String,
+}
+
+impl TryFrom<EvalWmArgs> for EvalOptions {
+    type Error = anyhow::Error;
+
+    fn try_from(a: EvalWmArgs) -> Result<EvalOptions> {
+        let out = match a.out {
+            Some(out) => out,
+            None if a.checkpoint.is_dir() => a.checkpoint.join("eval"),
+            // A snapshot is RUN/checkpoints/model_N.safetensors: its run is two folders up.
+            None => match a.checkpoint.parent().and_then(|p| p.parent()).filter(|run| !run.as_os_str().is_empty()) {
+                Some(run) => run.join("eval"),
+                None => bail!("{}: not a run folder or a snapshot inside one; give --out", a.checkpoint.display()),
+            },
+        };
+        Ok(EvalOptions {
+            checkpoint: a.checkpoint,
+            bags: a.bags,
+            context: a.context,
+            horizon: a.horizon,
+            windows: a.windows,
+            out,
+            device: a.device,
+            role: a.role,
+        })
+    }
+}
+
+/// Print each message of a contract topic, like `ros2 topic echo`.
+#[derive(Debug, clap::Args)]
+pub struct EchoArgs {
+    topic: String,
+    #[arg(long, default_value = "ego")]
+    role: String,
+    /// Stop after N messages (0: until Ctrl-C).
+    #[arg(long, default_value_t = 0)]
+    count: u64,
+    /// Arrays longer than this are cut.
+    #[arg(long, default_value_t = 16)]
+    array_limit: usize,
+    /// Fail when nothing arrives for this many seconds.
+    #[arg(long, value_parser = parse_seconds)]
+    timeout: Option<Duration>,
+}
+
+impl From<EchoArgs> for EchoOptions {
+    fn from(a: EchoArgs) -> EchoOptions {
+        EchoOptions { topic: a.topic, role: a.role, count: a.count, array_limit: a.array_limit, timeout: a.timeout }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_and_seconds_are_checked_where_they_are_parsed() {
+        assert_eq!(parse_size("96x64"), Ok((96, 64)));
+        assert!(parse_size("64").is_err() && parse_size("0x64").is_err() && parse_size("64x9999").is_err());
+        assert_eq!(parse_seconds("0.5"), Ok(Duration::from_millis(500)));
+        assert!(parse_seconds("0").is_err() && parse_seconds("nan").is_err() && parse_seconds("-1").is_err());
+    }
+}
