@@ -6,7 +6,12 @@ use tch::{Kind, Tensor};
 /// `rewards`, `conts` and `values` are `[b, H + 1]`, index t belonging to state t (index 0 of rewards and
 /// conts is unused). Returns `[b, H]` for t = 0..H-1.
 pub fn lambda_returns(rewards: &Tensor, conts: &Tensor, values: &Tensor, gamma: f64, lambda: f64) -> Tensor {
-    let horizon = values.size()[1] - 1;
+    let (r, c, v) = (rewards.size(), conts.size(), values.size());
+    assert!(
+        v.len() == 2 && r == v && c == v && v[1] >= 2,
+        "lambda_returns wants rewards, conts and values of one shape [n, H + 1], H >= 1; got {r:?}, {c:?}, {v:?}"
+    );
+    let horizon = v[1] - 1;
     let mut next = values.select(1, horizon);
     let mut out = Vec::with_capacity(horizon as usize);
     for t in (0..horizon).rev() {
@@ -56,6 +61,15 @@ pub struct CuriosityMaxima {
     pub intrinsic: f64,
 }
 
+impl CuriosityMaxima {
+    /// Eq. 15-16's factor on the branch distance: `scale exp(-decay t) (r_e_max / r_i_max)`, 0 before any
+    /// distance was seen. Training and the node's online curiosity both use it.
+    pub fn weight(&self, scale: f64, decay: f64, t: f64) -> f64 {
+        let ratio = if self.intrinsic > 1e-8 { self.extrinsic / self.intrinsic } else { 0.0 };
+        scale * (-decay * t).exp() * ratio
+    }
+}
+
 /// Eq. 15-16: `r_i = scale exp(-decay t) ||h_slow - h_fast||_2 (r_e_max / r_i_max)` per state, under
 /// stop-gradient. `t` is the global env-step count; the maxima are updated with this batch first.
 pub fn curiosity(
@@ -70,8 +84,7 @@ pub fn curiosity(
     let distance = (h_slow.detach() - h_fast.detach()).norm_scalaropt_dim(2, [-1].as_slice(), false);
     maxima.extrinsic = maxima.extrinsic.max(extrinsic.detach().abs().max().double_value(&[]));
     maxima.intrinsic = maxima.intrinsic.max(distance.max().double_value(&[]));
-    let ratio = if maxima.intrinsic > 1e-8 { maxima.extrinsic / maxima.intrinsic } else { 0.0 };
-    distance * (scale * (-decay * t).exp() * ratio)
+    distance * maxima.weight(scale, decay, t)
 }
 
 #[cfg(test)]
@@ -80,6 +93,13 @@ mod tests {
 
     fn values(t: &Tensor) -> Vec<f64> {
         Vec::<f64>::try_from(t.flatten(0, -1).to_kind(Kind::Double)).unwrap()
+    }
+
+    #[test]
+    #[should_panic(expected = "lambda_returns wants rewards, conts and values of one shape")]
+    fn lambda_returns_names_mismatched_shapes() {
+        let values = Tensor::zeros([2, 4], (Kind::Float, tch::Device::Cpu));
+        let _ = lambda_returns(&values.narrow(1, 0, 3), &values, &values, 0.99, 0.95);
     }
 
     #[test]

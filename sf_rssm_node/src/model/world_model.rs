@@ -66,6 +66,23 @@ pub struct SequenceBatch {
 }
 
 impl SequenceBatch {
+    /// Panics, naming the shapes, when the tensors disagree on `[b, t]` or their trailing sizes are wrong: a
+    /// caller's bug, caught here rather than deep inside a matmul.
+    pub fn assert_shapes(&self) {
+        let images = self.images.size();
+        let [b, t, _, _, 3] = images[..] else { panic!("images must be [b, t, h, w, 3], got {images:?}") };
+        let expected = [
+            ("actions", self.actions.size(), vec![b, t, 2]),
+            ("rewards", self.rewards.size(), vec![b, t]),
+            ("is_first", self.is_first.size(), vec![b, t]),
+            ("is_terminal", self.is_terminal.size(), vec![b, t]),
+            ("measurements", self.measurements.size(), vec![b, t, MEASUREMENTS]),
+        ];
+        for (name, got, want) in expected {
+            assert_eq!(got, want, "{name} must be {want:?} beside images {images:?}");
+        }
+    }
+
     /// Steps `start..start + length` of every sequence.
     pub fn narrow(&self, start: i64, length: i64) -> SequenceBatch {
         let n = |x: &Tensor| x.narrow(1, start, length);
@@ -187,7 +204,13 @@ impl WorldModel {
         sample: bool,
     ) -> Observed {
         assert!(self.measurement_encoder.is_none(), "a model with measurements observes through observe_batch");
-        let (b, t) = (images.size()[0], images.size()[1]);
+        let (shape, action_shape, first_shape) = (images.size(), actions.size(), is_first.size());
+        let [b, t, _, _, 3] = shape[..] else { panic!("images must be [b, t, h, w, 3], got {shape:?}") };
+        assert!(
+            action_shape == [b, t, 2] && first_shape == [b, t],
+            "observe wants actions [{b}, {t}, 2] and is_first [{b}, {t}] beside images {shape:?}; got {action_shape:?} \
+             and {first_shape:?}"
+        );
         let embed = self.encoder.encode(&images.flatten(0, 1)).view([b, t, -1]); // [b, t, e]
         self.observe_embedded(&embed, actions, is_first, start, sample)
     }
@@ -280,6 +303,7 @@ impl WorldModel {
 
     /// Eq. 14: image, reward and continue losses, plus L_fast + L_slow + L_cross in place of DreamerV3's KL.
     pub fn loss(&self, batch: &SequenceBatch, weights: &LossConfig) -> Losses {
+        batch.assert_shapes();
         let obs = self.observe_batch(batch, true);
         let target = batch.images.to_kind(Kind::Float) / 255.0; // [b, t, h, w, 3]
         let fast_features = Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1).flatten(0, 1); // [b t, feat]

@@ -201,9 +201,9 @@ impl Policy for LearnedPolicy {
             let model = &self.brain.model;
             let config = &self.brain.config.curiosity;
             let curiosity = match (distance, self.brain.progress.behavior) {
-                (Some(d), Some(state)) if config.enabled && state.maxima.intrinsic > 1e-8 => {
+                (Some(d), Some(state)) if config.enabled => {
                     let t = (self.brain.progress.env_steps + self.steps) as f64;
-                    config.scale * (-config.decay * t).exp() * d * state.maxima.extrinsic / state.maxima.intrinsic
+                    d * state.maxima.weight(config.scale, config.decay, t)
                 }
                 _ => 0.0,
             };
