@@ -7,8 +7,6 @@ use anyhow::{Context as _, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use serde_yaml::Value;
 
-use crate::model::rssm::Transition;
-
 /// The presets shipped in `configs/model/`, embedded so the binary needs no files beside it.
 pub const PRESETS: &[(&str, &str)] = &[
     ("defaults", include_str!("../../configs/model/defaults.yaml")),
@@ -51,6 +49,16 @@ impl ActionConfig {
     fn legacy() -> Self {
         ActionConfig { max_steer: crate::vehicle::LEGACY_MAX_STEER }
     }
+}
+
+/// How a branch's deterministic state steps (`model::rssm` explains each): DreamerV3's GRU, SF-RSSM's residual
+/// fast update, or the residual ablation's plain candidate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transition {
+    Gru,
+    Residual,
+    NoResidual,
 }
 
 /// How the actor's gradient is estimated.

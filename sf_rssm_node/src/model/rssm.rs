@@ -17,14 +17,7 @@ use tch::{Kind, Tensor};
 
 use super::dists::{mode_onehot, straight_through_sample, unimix_logits};
 use super::nets::{Mlp, NormLinear};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Transition {
-    Gru,
-    Residual,
-    NoResidual,
-}
+use crate::config::Transition;
 
 /// Sizes of one branch.
 #[derive(Debug, Clone, Copy)]
