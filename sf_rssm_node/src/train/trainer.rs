@@ -174,7 +174,8 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     let mut window_start = Instant::now();
     let mut window_steps = 0u64;
     let mut step = start_step;
-    while step < total && !stop.load(Ordering::Relaxed) {
+    let mut stopping = stop.load(Ordering::Relaxed);
+    while step < total && !stopping {
         // Every update draws from generators seeded by (seed, step), so a resumed run continues exactly
         // as an uninterrupted one would.
         let step_seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(step);
@@ -256,7 +257,10 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             window_start = Instant::now();
             window_steps = 0;
         }
-        if step % config.train.checkpoint_every == 0 || step == total {
+        let at_checkpoint = step % config.train.checkpoint_every == 0 || step == total;
+        // A stop request ends the loop: keep what was done, without a numbered snapshot.
+        stopping = stop.load(Ordering::Relaxed);
+        if at_checkpoint || stopping {
             let progress = Progress {
                 step,
                 bags: bags.clone(),
@@ -265,22 +269,9 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             };
             let optimizers: [(&str, &dyn run::OptimizerState); 3] =
                 [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
-            run::save(&run, &vs, &optimizers, &config, &progress, true)?;
+            run::save(&run, &vs, &optimizers, &config, &progress, at_checkpoint)?;
             metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
         }
-    }
-    if step % config.train.checkpoint_every != 0 && step != total {
-        // Interrupted: keep what was done.
-        let progress = Progress {
-            step,
-            bags,
-            behavior: behavior.is_some().then_some(behavior_state),
-            env_steps: dataset.len() as u64,
-        };
-        let optimizers: [(&str, &dyn run::OptimizerState); 3] =
-            [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
-        run::save(&run, &vs, &optimizers, &config, &progress, false)?;
-        metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
     }
     bar.finish_and_clear();
     let done = step - start_step;
