@@ -184,5 +184,26 @@ pub fn load_run(path: &Path, device: Device) -> Result<LoadedModel> {
     let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model, &config.behavior));
     load_weights(&mut vs, &weights)?;
     let progress = load_progress(&run)?;
-    Ok(LoadedModel { id: run.model_id(progress.step), config, vs, model, behavior, progress })
+    // A snapshot is labelled with its own step (model_NNNNNNN), not the run's latest.
+    let step = if path.is_dir() { Some(progress.step) } else { snapshot_step(&weights) };
+    let id = step.map_or_else(|| format!("{}", weights.display()), |step| run.model_id(step));
+    Ok(LoadedModel { id, config, vs, model, behavior, progress })
+}
+
+/// The step of a snapshot file `model_NNNNNNN.safetensors`.
+fn snapshot_step(path: &Path) -> Option<u64> {
+    path.file_stem()?.to_str()?.strip_prefix("model_")?.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_snapshot_is_labelled_with_its_own_step() {
+        let run = RunDir(PathBuf::from("runs/r7"));
+        assert_eq!(snapshot_step(&run.snapshot(500)), Some(500));
+        assert_eq!(snapshot_step(&run.model()), None);
+        assert_eq!(run.model_id(500), "r7@500");
+    }
 }
