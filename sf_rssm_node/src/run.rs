@@ -9,7 +9,7 @@
 //! Files are written to a temporary name and renamed, so a killed trainer never leaves a half checkpoint.
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context as _, Result, anyhow, bail};
+use anyhow::{Context as _, Result, anyhow};
 use serde::{Deserialize, Serialize};
 use tch::Device;
 use tch::nn::VarStore;
@@ -111,8 +111,21 @@ pub fn load_progress(run: &RunDir) -> Result<Progress> {
     serde_json::from_str(&text).map_err(|e| anyhow!("{}: corrupt progress: {e}", run.progress().display()))
 }
 
+/// Why a weights file cannot be loaded into a model.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{}: no such checkpoint", .0.display())]
+    Missing(PathBuf),
+    #[error("{}: not a safetensors checkpoint: {detail}", path.display())]
+    NotSafetensors { path: PathBuf, detail: String },
+    #[error("{}: checkpoint does not match the config: {count} parameters missing (first: {first})", path.display())]
+    MissingParameters { path: PathBuf, count: usize, first: String },
+    #[error("{}: checkpoint does not match the config: {name} is {file:?} in the file, {model:?} in the model", path.display())]
+    WrongShape { path: PathBuf, name: String, file: Vec<i64>, model: Vec<i64> },
+}
+
 /// Loads weights into a model built from `config`, with a clear error when the file does not fit it.
-pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<()> {
+pub fn load_weights(vs: &mut VarStore, path: &Path) -> Result<(), CheckpointError> {
     load_weights_except(vs, path, |_| false).map(|_| ())
 }
 
@@ -122,35 +135,34 @@ pub fn load_weights_except(
     vs: &mut VarStore,
     path: &Path,
     may_be_missing: impl Fn(&str) -> bool,
-) -> Result<Vec<String>> {
+) -> Result<Vec<String>, CheckpointError> {
     if !path.is_file() {
-        bail!("{}: no such checkpoint", path.display());
+        return Err(CheckpointError::Missing(path.to_path_buf()));
     }
     let saved = tch::Tensor::read_safetensors(path)
-        .map_err(|e| anyhow!("{}: not a safetensors checkpoint: {e}", path.display()))?;
+        .map_err(|e| CheckpointError::NotSafetensors { path: path.to_path_buf(), detail: e.to_string() })?;
     let saved: std::collections::HashMap<String, tch::Tensor> = saved.into_iter().collect();
     let mut vars: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     let (allowed, missing): (Vec<&String>, Vec<&String>) =
         vars.iter().map(|(n, _)| n).filter(|n| !saved.contains_key(*n)).partition(|n| may_be_missing(n));
-    if !missing.is_empty() {
-        bail!(
-            "{}: checkpoint does not match the config: {} parameters missing (first: {})",
-            path.display(),
-            missing.len(),
-            missing[0]
-        );
+    if let Some(first) = missing.first() {
+        return Err(CheckpointError::MissingParameters {
+            path: path.to_path_buf(),
+            count: missing.len(),
+            first: first.to_string(),
+        });
     }
     let kept: Vec<String> = allowed.into_iter().cloned().collect();
     for (name, var) in vars.iter_mut() {
         let Some(value) = saved.get(name.as_str()) else { continue };
         if value.size() != var.size() {
-            bail!(
-                "{}: checkpoint does not match the config: {name} is {:?} in the file, {:?} in the model",
-                path.display(),
-                value.size(),
-                var.size()
-            );
+            return Err(CheckpointError::WrongShape {
+                path: path.to_path_buf(),
+                name: name.clone(),
+                file: value.size(),
+                model: var.size(),
+            });
         }
         tch::no_grad(|| var.copy_(value));
     }

@@ -3,7 +3,7 @@
 use sf_rssm_node::config::Config;
 use sf_rssm_node::model::rssm::State;
 use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel};
-use sf_rssm_node::run as checkpoint;
+use sf_rssm_node::run::{self as checkpoint, CheckpointError};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
@@ -312,22 +312,24 @@ fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
     std::fs::write(&garbage, b"not weights at all").unwrap();
     let mut target = VarStore::new(Device::Cpu);
     let _ = WorldModel::new(&target.root(), &debug_config(&[]).model);
-    let err = checkpoint::load_weights(&mut target, &garbage).unwrap_err().to_string();
-    assert!(err.contains("not a safetensors checkpoint"), "{err}");
-    let err = checkpoint::load_weights(&mut target, &dir.path().join("missing.safetensors")).unwrap_err().to_string();
-    assert!(err.contains("no such checkpoint"), "{err}");
+    let err = checkpoint::load_weights(&mut target, &garbage).unwrap_err();
+    assert!(matches!(err, CheckpointError::NotSafetensors { .. }), "{err}");
+    assert!(err.to_string().contains("not a safetensors checkpoint"), "{err}");
+    let err = checkpoint::load_weights(&mut target, &dir.path().join("missing.safetensors")).unwrap_err();
+    assert!(matches!(err, CheckpointError::Missing(_)) && err.to_string().contains("no such checkpoint"), "{err}");
     // A checkpoint of another size does not fit.
     let mut bigger = VarStore::new(Device::Cpu);
     let _ =
         WorldModel::new(&bigger.root(), &debug_config(&[]).with_overrides(&["model.deter=48".into()]).unwrap().model);
-    let err = checkpoint::load_weights(&mut bigger, &good).unwrap_err().to_string();
-    assert!(err.contains("does not match the config") && err.contains("in the file"), "{err}");
+    let err = checkpoint::load_weights(&mut bigger, &good).unwrap_err();
+    assert!(matches!(&err, CheckpointError::WrongShape { file, model, .. } if file != model), "{err}");
+    assert!(err.to_string().contains("does not match the config"), "{err}");
     // And a run without the slow branch misses parameters the full one has.
     let (single, _) = model(&debug_config(&["single_scale"]));
     let single_path = dir.path().join("single.safetensors");
     single.save(&single_path).unwrap();
-    let err = checkpoint::load_weights(&mut target, &single_path).unwrap_err().to_string();
-    assert!(err.contains("parameters missing") && err.contains("slow."), "{err}");
+    let err = checkpoint::load_weights(&mut target, &single_path).unwrap_err();
+    assert!(matches!(&err, CheckpointError::MissingParameters { first, .. } if first.starts_with("slow.")), "{err}");
     // Loading the good one restores every value exactly.
     checkpoint::load_weights(&mut target, &good).unwrap();
     for (name, t) in target.variables() {
