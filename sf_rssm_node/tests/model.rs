@@ -47,12 +47,14 @@ fn online_stepping_matches_the_batched_pass() {
     let batched = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
     let slow = batched.slow.as_ref().unwrap();
     // The node's way: one step at a time, each frame encoded on its own, the state carried explicitly.
-    let mut state: State = wm.rssm.initial(B);
+    let initial = wm.rssm.initial(B);
+    let mut state: State = initial.shallow_clone();
     let mut prev_action = Tensor::zeros([B, 2], (Kind::Float, Device::Cpu));
     for t in 0..T {
         let embed = tch::no_grad(|| wm.encoder.encode(&images.select(1, t)));
-        let (next, _) =
-            tch::no_grad(|| wm.rssm.observe_step(&state, &prev_action, &embed, &is_first.select(1, t), false));
+        let (next, _) = tch::no_grad(|| {
+            wm.rssm.observe_step(&initial, &state, &prev_action, &embed, &is_first.select(1, t), false)
+        });
         assert_same(&next.fast.h, &batched.fast_h.select(1, t), &format!("fast h at {t}"));
         assert_same(&next.fast.z, &batched.fast_z.select(1, t), &format!("fast z at {t}"));
         let s = next.slow.as_ref().unwrap();

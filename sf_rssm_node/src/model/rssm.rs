@@ -201,22 +201,10 @@ impl SfRssm {
         }
     }
 
-    /// One observed step: reset where `is_first` `[b]`, advance both branches with the previous action
-    /// `[b, action_dim]`, and take each posterior from the observation embedding `[b, embed]`.
+    /// One observed step: reset to `initial` (from [`Self::initial`], computed once by the caller) where
+    /// `is_first` `[b]`, advance both branches with the previous action `[b, action_dim]`, and take each
+    /// posterior from the observation embedding `[b, embed]`.
     pub fn observe_step(
-        &self,
-        state: &State,
-        prev_action: &Tensor,
-        embed: &Tensor,
-        is_first: &Tensor,
-        sample: bool,
-    ) -> (State, StepStats) {
-        let initial = self.initial(embed.size()[0]);
-        self.observe_step_from(&initial, state, prev_action, embed, is_first, sample)
-    }
-
-    /// [`Self::observe_step`] with the initial state computed once by the caller (a sequence loop).
-    pub fn observe_step_from(
         &self,
         initial: &State,
         state: &State,

@@ -231,7 +231,7 @@ impl WorldModel {
         let zero_action = actions.select(1, 0).zeros_like();
         for i in 0..t {
             let prev_action = if i == 0 { zero_action.shallow_clone() } else { actions.select(1, i - 1) };
-            let (next, stats) = self.rssm.observe_step_from(
+            let (next, stats) = self.rssm.observe_step(
                 &initial,
                 &state,
                 &prev_action,
