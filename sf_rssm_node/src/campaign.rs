@@ -324,9 +324,9 @@ fn mean_std(x: &[f64]) -> (f64, f64) {
 /// The run's config: the saved one once training has started, else the one the options resolve to.
 fn run_config(options: &CampaignOptions, run: &RunDir) -> Result<Config> {
     if run.config().exists() {
-        Config::from_yaml_file(&run.config())
+        Ok(Config::from_yaml_file(&run.config())?)
     } else {
-        Config::resolve(&options.configs, &options.overrides)
+        Ok(Config::resolve(&options.configs, &options.overrides)?)
     }
 }
 

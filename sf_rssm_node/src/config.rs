@@ -3,7 +3,6 @@
 //! saved beside every checkpoint, and the node reads model sizes from there, never from ROS parameters.
 use std::path::Path;
 
-use anyhow::{Context as _, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use serde_yaml::Value;
 
@@ -199,37 +198,60 @@ fn merge(base: &mut Value, over: Value) {
     }
 }
 
+/// Why a config cannot be built: the layer, override or value at fault, in the user's words.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("unknown config {layer:?}: neither a preset ({presets}) nor a YAML file")]
+    UnknownLayer { layer: String, presets: String },
+    #[error("reading config {}: {source}", path.display())]
+    Read { path: std::path::PathBuf, source: std::io::Error },
+    #[error("{context}: {source}")]
+    Yaml { context: String, source: serde_yaml::Error },
+    #[error("override {0:?} must look like train.batch=8")]
+    BadOverride(String),
+    /// A value out of its range, e.g. `model.image_size 60 must be a multiple of 16`.
+    #[error("{0}")]
+    OutOfRange(String),
+}
+
+fn yaml(context: impl Into<String>) -> impl FnOnce(serde_yaml::Error) -> ConfigError {
+    let context = context.into();
+    move |source| ConfigError::Yaml { context, source }
+}
+
+fn read(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })
+}
+
 impl Config {
     /// Builds the config from presets or YAML paths (in order) and `key.path=value` overrides.
-    pub fn resolve(layers: &[String], overrides: &[String]) -> Result<Config> {
-        let mut value: Value = serde_yaml::from_str(preset("defaults").expect("defaults preset"))?;
+    pub fn resolve(layers: &[String], overrides: &[String]) -> Result<Config, ConfigError> {
+        let mut value: Value =
+            serde_yaml::from_str(preset("defaults").expect("defaults preset")).map_err(yaml("the defaults preset"))?;
         for layer in layers {
             let text = match preset(layer) {
                 Some(text) => text.to_string(),
-                None if Path::new(layer).is_file() => {
-                    std::fs::read_to_string(layer).with_context(|| format!("reading config {layer}"))?
-                }
+                None if Path::new(layer).is_file() => read(Path::new(layer))?,
                 None => {
-                    let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
-                    bail!("unknown config {layer:?}: neither a preset ({}) nor a YAML file", names.join(", "));
+                    let presets = PRESETS.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ");
+                    return Err(ConfigError::UnknownLayer { layer: layer.clone(), presets });
                 }
             };
-            let layer_value: Value = serde_yaml::from_str(&text).with_context(|| format!("parsing config {layer}"))?;
+            let layer_value: Value = serde_yaml::from_str(&text).map_err(yaml(format!("parsing config {layer}")))?;
             merge(&mut value, layer_value);
         }
         Self::finish(value, overrides)
     }
 
     /// This config with `key.path=value` overrides applied (a resumed run's `--set`).
-    pub fn with_overrides(&self, overrides: &[String]) -> Result<Config> {
-        Self::finish(serde_yaml::to_value(self)?, overrides)
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<Config, ConfigError> {
+        Self::finish(serde_yaml::to_value(self).map_err(yaml("the run's config"))?, overrides)
     }
 
-    fn finish(mut value: Value, overrides: &[String]) -> Result<Config> {
+    fn finish(mut value: Value, overrides: &[String]) -> Result<Config, ConfigError> {
         for item in overrides {
-            let (path, raw) =
-                item.split_once('=').ok_or_else(|| anyhow!("override {item:?} must look like train.batch=8"))?;
-            let parsed: Value = serde_yaml::from_str(raw).with_context(|| format!("override {item:?}: bad value"))?;
+            let (path, raw) = item.split_once('=').ok_or_else(|| ConfigError::BadOverride(item.clone()))?;
+            let parsed: Value = serde_yaml::from_str(raw).map_err(yaml(format!("override {item:?}: bad value")))?;
             let mut nested = parsed;
             for key in path.rsplit('.') {
                 let mut m = serde_yaml::Mapping::new();
@@ -238,15 +260,19 @@ impl Config {
             }
             merge(&mut value, nested);
         }
-        let config: Config = serde_yaml::from_value(value).map_err(|e| anyhow!("invalid config: {e}"))?;
+        let config: Config = serde_yaml::from_value(value).map_err(yaml("invalid config"))?;
         config.validate()?;
         Ok(config)
     }
 
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let out_of_range = |message: String| Err(ConfigError::OutOfRange(message));
         let m = &self.model;
         if m.image_size % 16 != 0 || m.image_size < 16 {
-            bail!("model.image_size {} must be a multiple of 16 (four stride-2 stages)", m.image_size);
+            return out_of_range(format!(
+                "model.image_size {} must be a multiple of 16 (four stride-2 stages)",
+                m.image_size
+            ));
         }
         for (name, v) in [
             ("deter", m.deter),
@@ -257,38 +283,40 @@ impl Config {
             ("slow_k", m.slow_k),
         ] {
             if v < 1 {
-                bail!("model.{name} must be at least 1, got {v}");
+                return out_of_range(format!("model.{name} must be at least 1, got {v}"));
             }
         }
         if m.reward_bins < 3 {
-            bail!("model.reward_bins must be at least 3");
+            return out_of_range("model.reward_bins must be at least 3".into());
         }
         if !(self.action.max_steer > 0.0 && self.action.max_steer <= std::f64::consts::FRAC_PI_4) {
-            bail!(
+            return out_of_range(format!(
                 "action.max_steer must be in (0, pi/4] rad (the car's physical limit), got {}",
                 self.action.max_steer
-            );
+            ));
         }
         if !(self.behavior.init_std > 0.1 && self.behavior.init_std < 1.0) {
-            bail!("behavior.init_std must be in (0.1, 1) (the actor's std range), got {}", self.behavior.init_std);
+            return out_of_range(format!(
+                "behavior.init_std must be in (0.1, 1) (the actor's std range), got {}",
+                self.behavior.init_std
+            ));
         }
         if self.behavior.horizon < 2 {
-            bail!("behavior.horizon must be at least 2");
+            return out_of_range("behavior.horizon must be at least 2".into());
         }
         if self.train.batch == 0 || self.train.length < 2 {
-            bail!("train.batch must be at least 1 and train.length at least 2");
+            return out_of_range("train.batch must be at least 1 and train.length at least 2".into());
         }
         Ok(())
     }
 
-    pub fn to_yaml(&self) -> Result<String> {
-        Ok(serde_yaml::to_string(self)?)
+    pub fn to_yaml(&self) -> Result<String, ConfigError> {
+        serde_yaml::to_string(self).map_err(yaml("writing the config"))
     }
 
-    pub fn from_yaml_file(path: &Path) -> Result<Config> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    pub fn from_yaml_file(path: &Path) -> Result<Config, ConfigError> {
         let config: Config =
-            serde_yaml::from_str(&text).map_err(|e| anyhow!("{}: invalid config: {e}", path.display()))?;
+            serde_yaml::from_str(&read(path)?).map_err(yaml(format!("{}: invalid config", path.display())))?;
         config.validate()?;
         Ok(config)
     }
@@ -319,11 +347,15 @@ mod tests {
 
     #[test]
     fn unknown_keys_and_presets_are_errors() {
-        let err = Config::resolve(&[], &["model.deeper=3".into()]).unwrap_err().to_string();
-        assert!(err.contains("unknown field `deeper`"), "{err}");
-        let err = Config::resolve(&["huge".into()], &[]).unwrap_err().to_string();
-        assert!(err.contains("unknown config \"huge\""), "{err}");
-        assert!(Config::resolve(&[], &["train.batch".into()]).is_err());
+        let err = Config::resolve(&[], &["model.deeper=3".into()]).unwrap_err();
+        assert!(matches!(err, ConfigError::Yaml { .. }) && err.to_string().contains("unknown field `deeper`"), "{err}");
+        let err = Config::resolve(&["huge".into()], &[]).unwrap_err();
+        assert!(
+            matches!(&err, ConfigError::UnknownLayer { layer, presets } if layer == "huge" && presets.contains("cpu"))
+        );
+        assert!(matches!(Config::resolve(&[], &["train.batch".into()]), Err(ConfigError::BadOverride(_))));
+        let err = Config::resolve(&[], &["model.image_size=60".into()]).unwrap_err();
+        assert!(matches!(&err, ConfigError::OutOfRange(m) if m.contains("multiple of 16")), "{err}");
     }
 
     #[test]
