@@ -172,49 +172,11 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
             options.action_noise,
         ),
     };
-    let mut node = ros::create_node("sf_rssm")?;
-    let mut inputs = Inputs {
-        clock: ros::subscribe(&mut node, &topics.clock, &LISTEN_ANY_QOS)?,
-        camera: ros::subscribe(&mut node, &topics.camera, &CONTRACT_QOS)?,
-        odometry: ros::subscribe(&mut node, &topics.odometry, &CONTRACT_QOS)?,
-        status: ros::subscribe(&mut node, &topics.sim_status, &CONTRACT_QOS)?,
-    };
-    let outputs = Outputs {
-        cmd_vel: ros::advertise(&mut node, &topics.cmd_vel, &CONTRACT_QOS)?,
-        action: ros::advertise(&mut node, &topics.action, &CONTRACT_QOS)?,
-        diagnostics: ros::advertise(&mut node, &topics.diagnostics, &CONTRACT_QOS)?,
-        curiosity: ros::advertise(&mut node, &topics.curiosity, &CONTRACT_QOS)?,
-        prediction: ros::advertise(&mut node, &topics.prediction, &CONTRACT_QOS)?,
-    };
-    let mut poll = Poll::new().context("creating the poll")?;
-    poll.registry().register(&mut inputs.clock, CLOCK, Interest::READABLE)?;
-    poll.registry().register(&mut inputs.camera, CAMERA, Interest::READABLE)?;
-    poll.registry().register(&mut inputs.odometry, ODOMETRY, Interest::READABLE)?;
-    poll.registry().register(&mut inputs.status, STATUS, Interest::READABLE)?;
-
+    // The node must outlive its subscriptions and publishers: it is held until the loop ends.
+    let (_node, inputs, outputs, mut poll) = wire(&topics)?;
     let recorder = match &options.record {
         None => None,
-        Some(settings) => {
-            let metadata = BTreeMap::from([
-                ("sf_rssm_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-                ("policy".to_string(), policy.name().to_string()),
-                ("checkpoint".to_string(), policy.model_id()),
-                ("role".to_string(), options.role.clone()),
-                ("ros_domain_id".to_string(), ros::domain_id()?.to_string()),
-                (MAX_STEER_KEY.to_string(), options.max_steer.to_string()),
-                ("action_noise".to_string(), options.action_noise.to_string()),
-            ]);
-            let recorder = Recorder::start(RecorderOptions {
-                dir: settings.dir.clone(),
-                topics: topics.all(),
-                split_bytes: settings.split_bytes,
-                split_duration: settings.split_duration,
-                flush_interval: settings.flush_interval,
-                metadata,
-            })?;
-            eprintln!("[sf-rssm] recording every topic to {}", settings.dir.display());
-            Some(recorder)
-        }
+        Some(settings) => Some(start_recorder(settings, &topics, &options, policy.as_ref())?),
     };
     let mut driver = Driver {
         policy,
@@ -238,6 +200,58 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
         topics.cmd_vel
     );
     driver.run(&mut poll, &inputs, &outputs, stop)
+}
+
+/// The node's DDS side: its subscriptions, registered with one poll, and its publishers.
+fn wire(topics: &Topics) -> Result<(ros2_client::Node, Inputs, Outputs, Poll)> {
+    let mut node = ros::create_node("sf_rssm")?;
+    let mut inputs = Inputs {
+        clock: ros::subscribe(&mut node, &topics.clock, &LISTEN_ANY_QOS)?,
+        camera: ros::subscribe(&mut node, &topics.camera, &CONTRACT_QOS)?,
+        odometry: ros::subscribe(&mut node, &topics.odometry, &CONTRACT_QOS)?,
+        status: ros::subscribe(&mut node, &topics.sim_status, &CONTRACT_QOS)?,
+    };
+    let outputs = Outputs {
+        cmd_vel: ros::advertise(&mut node, &topics.cmd_vel, &CONTRACT_QOS)?,
+        action: ros::advertise(&mut node, &topics.action, &CONTRACT_QOS)?,
+        diagnostics: ros::advertise(&mut node, &topics.diagnostics, &CONTRACT_QOS)?,
+        curiosity: ros::advertise(&mut node, &topics.curiosity, &CONTRACT_QOS)?,
+        prediction: ros::advertise(&mut node, &topics.prediction, &CONTRACT_QOS)?,
+    };
+    let poll = Poll::new().context("creating the poll")?;
+    poll.registry().register(&mut inputs.clock, CLOCK, Interest::READABLE)?;
+    poll.registry().register(&mut inputs.camera, CAMERA, Interest::READABLE)?;
+    poll.registry().register(&mut inputs.odometry, ODOMETRY, Interest::READABLE)?;
+    poll.registry().register(&mut inputs.status, STATUS, Interest::READABLE)?;
+    Ok((node, inputs, outputs, poll))
+}
+
+/// Starts recording every contract topic, with what a trainer needs to know about the run in the metadata.
+fn start_recorder(
+    settings: &RecordSettings,
+    topics: &Topics,
+    options: &DriveOptions,
+    policy: &dyn Policy,
+) -> Result<Recorder> {
+    let metadata = BTreeMap::from([
+        ("sf_rssm_version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+        ("policy".to_string(), policy.name().to_string()),
+        ("checkpoint".to_string(), policy.model_id()),
+        ("role".to_string(), options.role.clone()),
+        ("ros_domain_id".to_string(), ros::domain_id()?.to_string()),
+        (MAX_STEER_KEY.to_string(), options.max_steer.to_string()),
+        ("action_noise".to_string(), options.action_noise.to_string()),
+    ]);
+    let recorder = Recorder::start(RecorderOptions {
+        dir: settings.dir.clone(),
+        topics: topics.all(),
+        split_bytes: settings.split_bytes,
+        split_duration: settings.split_duration,
+        flush_interval: settings.flush_interval,
+        metadata,
+    })?;
+    eprintln!("[sf-rssm] recording every topic to {}", settings.dir.display());
+    Ok(recorder)
 }
 
 impl Driver {
