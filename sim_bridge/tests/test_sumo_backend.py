@@ -302,3 +302,16 @@ def test_the_expert_steers_back_onto_the_lane_centre(empty_highway):
     assert states[1].lane_offset > 0.8, "the shift put it left of the centre"
     assert abs(states[-1].lane_offset) < 0.1 and abs(states[-1].heading_error) < 0.02
     assert min(s.lane_offset for s in states) > -0.3, "it overshoots onto the other side"
+
+
+def test_the_expert_survives_an_ego_that_left_every_lane(empty_highway):
+    """Whoever drives, the bridge computes the expert each tick: an ego off the road mid lane change (SUMO puts
+    it on no lane) must get an answer, not stop the bridge."""
+    empty_highway.reset(8)
+    empty_highway._expert_target = "accel_1"
+    empty_highway.y -= 40.0
+    empty_highway._place_ego()
+    libsumo.simulationStep()
+    assert libsumo.vehicle.getLaneID("ego") == "", "the ego is on no lane"
+    state = empty_highway.step(0.0, 0.0)
+    assert state.terminated and math.isfinite(state.expert_accel) and math.isfinite(state.expert_steer)

@@ -330,7 +330,8 @@ class SumoBackend:
         [m], closing speed [m/s], the follower's speed)], where closing is the follower's speed less its leader's.
         Empty when SUMO has the ego on `lane_id` already (the radar sees that leader)."""
         edge, index = lane_id.rsplit("_", 1)
-        ego_edge, ego_index = libsumo.vehicle.getLaneID(EGO).rsplit("_", 1)
+        # Off every lane (SUMO answers ""), the ego has no neighbours.
+        ego_edge, _, ego_index = libsumo.vehicle.getLaneID(EGO).rpartition("_")
         if ego_edge != edge or ego_index == index:
             return []
         found = []
