@@ -13,13 +13,9 @@ use anyhow::{Context as _, Result};
 use msgs::RosMessage;
 use msgs::builtin_interfaces::Time;
 use msgs::diagnostic_msgs::DiagnosticArray;
-use msgs::geometry_msgs::TwistStamped;
-use msgs::nav_msgs::Odometry;
-use msgs::rosgraph_msgs::Clock;
-use msgs::sensor_msgs::{Image, Joy};
 use msgs::std_msgs::Float32;
-use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
-use ros2_client::{MessageInfo, Publisher, Subscription};
+use ros2_client::Publisher;
+use ros2_client::dds::rustdds::mio1::{Events, Poll};
 use serde::Serialize;
 
 use super::assembler::{Assembled, Part, StepAssembler};
@@ -27,20 +23,15 @@ use super::diagnostics::{EpisodeSummary, LatencySummary, NodeStats};
 use super::outgoing;
 use super::recorder::{Recorder, RecorderOptions};
 use super::ros;
-use super::topics::{CONTRACT_QOS, LISTEN_ANY_QOS, Topics};
+use super::topics::Topics;
 use super::watchdog::{Watchdog, WatchdogState};
+use super::wiring::{Inputs, Outputs, take_all, wire};
 use crate::data::MAX_STEER_KEY;
 use crate::observation::{Reject, validate_image, validate_odometry, validate_status};
 use crate::policy::{LearnedPolicy, Policy, PolicyKind, make_policy};
 use crate::steps::EpisodeStarts;
 use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
-const CLOCK: Token = Token(0);
-const CAMERA: Token = Token(1);
-const ODOMETRY: Token = Token(2);
-const STATUS: Token = Token(3);
-/// Upper bound of messages taken from one subscription per wake, so one flooded topic cannot starve the rest.
-const MAX_TAKES_PER_WAKE: usize = 256;
 /// Used when the bridge's status carries no `dt`.
 const DEFAULT_DT: f64 = 0.2;
 /// A /clock jump back by more than this means the simulator restarted.
@@ -121,21 +112,6 @@ impl DriveSummary {
     }
 }
 
-struct Inputs {
-    clock: Subscription<Clock>,
-    camera: Subscription<Image>,
-    odometry: Subscription<Odometry>,
-    status: Subscription<DiagnosticArray>,
-}
-
-struct Outputs {
-    cmd_vel: Publisher<TwistStamped>,
-    action: Publisher<Joy>,
-    diagnostics: Publisher<DiagnosticArray>,
-    curiosity: Publisher<Float32>,
-    prediction: Publisher<Image>,
-}
-
 /// Everything the loop mutates, apart from DDS handles.
 struct Driver {
     options: DriveOptions,
@@ -200,30 +176,6 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
         topics.cmd_vel
     );
     driver.run(&mut poll, &inputs, &outputs, stop)
-}
-
-/// The node's DDS side: its subscriptions, registered with one poll, and its publishers.
-fn wire(topics: &Topics) -> Result<(ros2_client::Node, Inputs, Outputs, Poll)> {
-    let mut node = ros::create_node("sf_rssm")?;
-    let mut inputs = Inputs {
-        clock: ros::subscribe(&mut node, &topics.clock, &LISTEN_ANY_QOS)?,
-        camera: ros::subscribe(&mut node, &topics.camera, &CONTRACT_QOS)?,
-        odometry: ros::subscribe(&mut node, &topics.odometry, &CONTRACT_QOS)?,
-        status: ros::subscribe(&mut node, &topics.sim_status, &CONTRACT_QOS)?,
-    };
-    let outputs = Outputs {
-        cmd_vel: ros::advertise(&mut node, &topics.cmd_vel, &CONTRACT_QOS)?,
-        action: ros::advertise(&mut node, &topics.action, &CONTRACT_QOS)?,
-        diagnostics: ros::advertise(&mut node, &topics.diagnostics, &CONTRACT_QOS)?,
-        curiosity: ros::advertise(&mut node, &topics.curiosity, &CONTRACT_QOS)?,
-        prediction: ros::advertise(&mut node, &topics.prediction, &CONTRACT_QOS)?,
-    };
-    let poll = Poll::new().context("creating the poll")?;
-    poll.registry().register(&mut inputs.clock, CLOCK, Interest::READABLE)?;
-    poll.registry().register(&mut inputs.camera, CAMERA, Interest::READABLE)?;
-    poll.registry().register(&mut inputs.odometry, ODOMETRY, Interest::READABLE)?;
-    poll.registry().register(&mut inputs.status, STATUS, Interest::READABLE)?;
-    Ok((node, inputs, outputs, poll))
 }
 
 /// Starts recording every contract topic, with what a trainer needs to know about the run in the metadata.
@@ -499,32 +451,4 @@ impl Driver {
             bags: Vec::new(),
         }
     }
-}
-
-/// Takes what has arrived, with its receive time; undecodable samples are counted and skipped.
-fn take_all<M: serde::de::DeserializeOwned + 'static>(
-    sub: &Subscription<M>,
-    stats: &mut NodeStats,
-) -> Vec<(M, SystemTime)> {
-    let mut out = Vec::new();
-    for _ in 0..MAX_TAKES_PER_WAKE {
-        match sub.take() {
-            Ok(Some((msg, info))) => out.push((msg, received_at(&info))),
-            Ok(None) => break,
-            Err(e) => {
-                stats.reject(Reject::Undecodable);
-                if stats.rejected[&Reject::Undecodable].is_power_of_two() {
-                    eprintln!("[sf-rssm] undecodable sample: {e}");
-                }
-            }
-        }
-    }
-    out
-}
-
-fn received_at(info: &MessageInfo) -> SystemTime {
-    info.received_timestamp()
-        .and_then(|t| u64::try_from(t.to_nanos()).ok())
-        .map(|ns| SystemTime::UNIX_EPOCH + Duration::from_nanos(ns))
-        .unwrap_or_else(SystemTime::now)
 }

@@ -1,4 +1,5 @@
-//! The ROS 2 runtime of the node: contract topics, step assembly, watchdog, diagnostics, the outgoing messages,
+//! The ROS 2 runtime of the node: contract topics, step assembly, watchdog, diagnostics, the outgoing messages, the
+//! DDS wiring,
 //! `drive` and `echo`.
 pub mod assembler;
 pub mod diagnostics;
@@ -9,3 +10,4 @@ pub mod recorder;
 pub mod ros;
 pub mod topics;
 pub mod watchdog;
+pub mod wiring;
