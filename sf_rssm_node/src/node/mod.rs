@@ -1,6 +1,5 @@
-//! The ROS 2 runtime of the node: contract topics, step assembly, watchdog, diagnostics, the outgoing messages, the
-//! DDS wiring,
-//! `drive` and `echo`.
+//! The ROS 2 runtime of the node: contract topics, step assembly, watchdog, diagnostics, the outgoing messages,
+//! the DDS wiring, `drive` and `echo`.
 pub mod assembler;
 pub mod diagnostics;
 pub mod drive;
