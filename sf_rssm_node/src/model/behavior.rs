@@ -10,7 +10,7 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use super::dists::{bins, twohot_mean, twohot_nll};
-use super::nets::Mlp;
+use super::nets::{HeadSizes, Mlp};
 use super::returns::{CuriosityMaxima, ReturnNorm, curiosity, lambda_returns};
 use super::world_model::WorldModel;
 use crate::config::{ActorGradient, BehaviorConfig, CuriosityConfig, ModelConfig};
@@ -36,11 +36,11 @@ pub struct Actor {
 }
 
 impl Actor {
-    pub fn new(p: nn::Path, features: i64, config: &ModelConfig, init_std: f64) -> Self {
+    pub fn new(p: nn::Path, features: i64, head: HeadSizes, action_dim: i64, init_std: f64) -> Self {
         let unit = (init_std - 0.1) / 0.9;
         Actor {
-            net: Mlp::new(p, features, config.hidden, config.head_layers, 2 * config.action_dim, 0.01),
-            action_dim: config.action_dim,
+            net: Mlp::new(p, features, head.units, head.layers, 2 * action_dim, 0.01),
+            action_dim,
             std_offset: (unit / (1.0 - unit)).ln(),
         }
     }
@@ -83,10 +83,11 @@ pub struct Critic {
 }
 
 impl Critic {
-    pub fn new(p: nn::Path, features: i64, config: &ModelConfig) -> Self {
+    /// A two-hot critic over `bin_count` values from -20 to 20 (symlog space).
+    pub fn new(p: nn::Path, features: i64, head: HeadSizes, bin_count: i64) -> Self {
         Critic {
-            net: Mlp::new(p, features, config.hidden, config.head_layers, config.reward_bins, 0.0),
-            bins: bins(config.reward_bins, -20.0, 20.0),
+            net: Mlp::new(p, features, head.units, head.layers, bin_count, 0.0),
+            bins: bins(bin_count, -20.0, 20.0),
         }
     }
 
@@ -122,11 +123,12 @@ pub struct BehaviorState {
 impl Behavior {
     pub fn new(p: &nn::Path, config: &ModelConfig, behavior: &BehaviorConfig) -> Self {
         let features = config.deter + config.stoch * config.classes;
+        let head = HeadSizes { units: config.hidden, layers: config.head_layers };
         let actor_inputs = features + if config.measurements { super::world_model::MEASUREMENTS } else { 0 };
         Behavior {
-            actor: Actor::new(p / "actor", actor_inputs, config, behavior.init_std),
-            critic: Critic::new(p / "critic", features, config),
-            slow_critic: Critic::new(p / "slow_critic", features, config),
+            actor: Actor::new(p / "actor", actor_inputs, head, config.action_dim, behavior.init_std),
+            critic: Critic::new(p / "critic", features, head, config.reward_bins),
+            slow_critic: Critic::new(p / "slow_critic", features, head, config.reward_bins),
         }
     }
 

@@ -37,6 +37,13 @@ impl Module for NormLinear {
     }
 }
 
+/// The width and depth of an MLP head (actor, critic, reward, continuation).
+#[derive(Debug, Clone, Copy)]
+pub struct HeadSizes {
+    pub units: i64,
+    pub layers: usize,
+}
+
 /// `layers` NormLinear blocks of width `units`, then a plain Linear to `outputs` whose initial weights are
 /// scaled by `out_scale` (DreamerV3's `outscale`: 0 zero-initialises the reward and critic heads, 0.01 starts the
 /// actor near its zero mean; a scaled layer's bias starts at zero).
