@@ -1,6 +1,7 @@
 //! Baselines that a learned driver must beat or match: do nothing, hold a speed straight, and the privileged
 //! expert that the bridge computes from the simulator's true state.
 use super::Policy;
+use super::lane_keeping::SPEED_GAIN;
 use crate::observation::Step;
 use crate::vehicle::{Action, VehicleLimits};
 
@@ -32,7 +33,7 @@ impl Policy for Cruise {
     fn reset(&mut self) {}
 
     fn act(&mut self, step: &Step) -> Action {
-        Action::new(0.0, (0.2 * (self.speed - step.odometry.speed)) as f32)
+        Action::new(0.0, (SPEED_GAIN * (self.speed - step.odometry.speed)) as f32)
     }
 }
 

@@ -27,12 +27,15 @@ pub struct LaneKeeping {
 
 /// The plain lane keeper's speed [m/s].
 const CRUISE_SPEED: f64 = 22.0;
+/// Normalised throttle per m/s of speed error: full throttle (5 m/s^2) at 5 m/s too slow. The cruise baseline
+/// holds its speed with the same gain.
+pub const SPEED_GAIN: f64 = 0.2;
 
 impl LaneKeeping {
     pub fn new(limits: VehicleLimits, random_speed: bool, seed: u64) -> Self {
         LaneKeeping {
             target_speed: CRUISE_SPEED,
-            speed_gain: 0.2,
+            speed_gain: SPEED_GAIN,
             offset_gain: 1.0,
             heading_time_constant: 0.6,
             limits,
