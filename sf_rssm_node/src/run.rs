@@ -67,13 +67,21 @@ impl RunDir {
     }
 }
 
-/// Writes through a temporary file in the same folder, then renames. The temporary name keeps the
-/// extension: tch picks the weight format from it.
+/// Writes through a temporary file in the same folder, flushed to disk, then renames it over `path` and flushes
+/// the folder: a killed trainer or a power cut leaves the old file or the new one, never a torn one. The temporary
+/// name keeps the extension: tch picks the weight format from it.
 fn atomically(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let tmp = path.with_file_name(format!(".tmp-{name}"));
     write(&tmp)?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    std::fs::File::open(&tmp).and_then(|f| f.sync_all()).with_context(|| format!("flushing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    if let Some(folder) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::File::open(folder)
+            .and_then(|f| f.sync_all())
+            .with_context(|| format!("flushing {}", folder.display()))?;
+    }
+    Ok(())
 }
 
 /// An optimiser whose state a run keeps beside the weights.
