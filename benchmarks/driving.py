@@ -14,9 +14,11 @@ records the noisy expert (`--prefill-policy expert --prefill-noise 0.2`), the wo
 behaviour learning, and any later rounds collect with the learned actor (`cpu` preset plus the variant; curved
 scenarios add `wide_steer`, and their baselines use its range too).
 
-Means come with a 95% bootstrap interval over the pooled evaluation episodes (seeds x episodes). Every campaign and
-result is kept under --work (results.json), so an interrupted run resumes. One learning-curve PNG per scenario (CARLA
-return against env steps and against wall-clock hours) goes to benchmarks/results/.
+Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
+seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
+same traffic, and the baselines drive each seed's evaluation block. Every campaign and result is kept under --work
+(results.json), so an interrupted run resumes. One learning-curve PNG per scenario (CARLA return against env steps
+and against wall-clock hours) goes to benchmarks/results/.
 """
 import argparse
 import concurrent.futures
@@ -33,7 +35,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from report import write_section  # noqa: E402
+from report import SEEDS_PER_CAMPAIGN, campaign_eval_seed, write_section  # noqa: E402
 from sim_bridge.launch import NODE_BIN, local_env, run_lockstep  # noqa: E402
 
 EPISODE_STEPS = 150
@@ -54,11 +56,6 @@ def scenario_flags(name):
 EVAL_SEED_BASE = 2_000_000
 
 
-def eval_seed(seed, rounds):
-    """The first evaluation seed of a campaign's last round (campaign.rs: --eval-seed + seed + 100 round)."""
-    return EVAL_SEED_BASE + seed + 100 * (rounds - 1)
-
-
 def campaign_episodes(out, variant, scenario, seed, a, env):
     presets = f"cpu,{'wide_steer,' if scenario in WIDE_STEER else ''}{variant}"
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
@@ -74,7 +71,8 @@ def campaign_episodes(out, variant, scenario, seed, a, env):
 
 
 def baseline_episodes(work, policy, scenario, seed, a, env):
-    bridge_args = [*scenario_flags(scenario), "--reward", "carla", "--seed", str(eval_seed(seed, a.rounds)),
+    first = campaign_eval_seed(EVAL_SEED_BASE, seed, a.rounds - 1)
+    bridge_args = [*scenario_flags(scenario), "--reward", "carla", "--seed", str(first),
                    "--max-episodes", str(a.episodes), "--episode-steps", str(EPISODE_STEPS)]
     max_steer = str(WIDE_STEER.get(scenario, DEFAULT_MAX_STEER))
     run = run_lockstep(env, work, policy, bridge_args, node_args=["--seed", str(seed), "--max-steer", max_steer],
@@ -82,15 +80,24 @@ def baseline_episodes(work, policy, scenario, seed, a, env):
     return run.bridge["episodes"]
 
 
-def bootstrap_ci(values, rounds=2000, seed=0):
+def bootstrap_ci(per_seed, rounds=2000, seed=0):
+    """95% interval of the mean by a two-level bootstrap: seeds drawn with replacement, then episodes within each,
+    so the interval carries the spread between training seeds, not only between episodes."""
     rng = random.Random(seed)
-    means = sorted(statistics.fmean(rng.choices(values, k=len(values))) for _ in range(rounds))
+
+    def resampled_mean():
+        seeds = rng.choices(per_seed, k=len(per_seed))
+        return statistics.fmean([v for values in seeds for v in rng.choices(values, k=len(values))])
+
+    means = sorted(resampled_mean() for _ in range(rounds))
     return means[int(0.025 * rounds)], means[int(0.975 * rounds) - 1]
 
 
-def summarise(episodes):
+def summarise(per_seed):
+    """Driving metrics over the episodes of every seed (a list of episode lists, one per seed)."""
+    episodes = [e for seed_episodes in per_seed for e in seed_episodes]
     returns = [e["carla_return"] for e in episodes]
-    lo, hi = bootstrap_ci(returns)
+    lo, hi = bootstrap_ci([[e["carla_return"] for e in seed_episodes] for seed_episodes in per_seed])
     km = sum(e["distance_m"] for e in episodes) / 1000
     return {
         "return": statistics.fmean(returns), "ci": (lo, hi),
@@ -191,7 +198,8 @@ def main():
     if len(a.seeds) not in (1, len(scenarios)):
         p.error("--seeds takes one count, or one per scenario")
     seeds = dict(zip(scenarios, a.seeds * len(scenarios) if len(a.seeds) == 1 else a.seeds))
-    budget = f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}_s{EVAL_SEED_BASE}"
+    budget = (f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}"
+              f"_s{EVAL_SEED_BASE}_b{SEEDS_PER_CAMPAIGN}")
     work = a.work / budget
     work.mkdir(parents=True, exist_ok=True)
     done_file = work / "results.json"
@@ -207,7 +215,7 @@ def main():
         pooled = {name: [] for name in policies_of(variants)}
         for seed in range(seeds[scenario]):
             for name in pooled:
-                pooled[name].extend(done["episodes"][f"{scenario}/{name}/{seed}"])
+                pooled[name].append(done["episodes"][f"{scenario}/{name}/{seed}"])
         stats = {name: summarise(eps) for name, eps in pooled.items()}
         png = ROOT / "benchmarks" / "results" / f"driving_{scenario.replace(':', '_')}.png"
         plot_curves(work, scenario, variants, seeds[scenario], png)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from report import write_section  # noqa: E402
+from report import campaign_eval_seed, write_section  # noqa: E402
 from sim_bridge.launch import NODE_BIN, local_env, run_lockstep  # noqa: E402
 
 VARIANTS = {"full": "cpu,full", "single_scale": "cpu,single_scale", "no_curiosity": "cpu,no_curiosity"}
@@ -36,8 +36,7 @@ def campaign_return(out, presets, seed, a, env):
 
 
 def baseline_return(out_dir, policy, seed, a, env):
-    # The campaign's last evaluation seeds: 1_000_000 + seed + 100 * (rounds - 1).
-    eval_seed = 1_000_000 + seed + 100 * (a.rounds - 1)
+    eval_seed = campaign_eval_seed(1_000_000, seed, a.rounds - 1)  # the campaign's default --eval-seed
     run = run_lockstep(env, out_dir, policy, ["--seed", str(eval_seed), "--max-episodes", str(a.eval_episodes),
                                           "--episode-steps", "150"], node_args=["--seed", str(seed)],
                        name=f"{policy}{seed}")

@@ -1,4 +1,5 @@
-"""Writes one benchmark's section of BENCHMARKS.md, between markers, so reruns replace their own results."""
+"""What the benchmarks share: writing one benchmark's section of BENCHMARKS.md, between markers, so reruns replace
+their own results, and the evaluation seeds of an `sf-rssm campaign`, which baselines must drive too."""
 import os
 import platform
 import re
@@ -9,6 +10,14 @@ from pathlib import Path
 # SF_RSSM_BENCHMARKS points a smoke run of a benchmark at another file, so BENCHMARKS.md only gets real runs.
 BENCHMARKS = Path(os.environ.get("SF_RSSM_BENCHMARKS", Path(__file__).resolve().parents[1] / "BENCHMARKS.md"))
 HEADER = "# Benchmarks\n\nEach section is written by the command it names; rerun it to refresh the numbers.\n"
+
+# campaign.rs: SEEDS_PER_CAMPAIGN, the block of bridge seeds each campaign seed owns.
+SEEDS_PER_CAMPAIGN = 10_000
+
+
+def campaign_eval_seed(eval_base, seed, round_):
+    """The first bridge seed a campaign's round evaluates on (campaign.rs: bridge_seeds)."""
+    return eval_base + SEEDS_PER_CAMPAIGN * seed + 100 * round_
 
 
 def machine():

@@ -61,8 +61,8 @@ pub struct CampaignOptions {
     /// Greedy evaluation episodes per round, on held-out seeds.
     #[arg(long, default_value_t = 3)]
     pub eval_episodes: u32,
-    /// Round r evaluates on the bridge seeds from EVAL_SEED + seed + 100 r, disjoint from the collection seeds
-    /// (seed + 1000 r). Development looks at the default; a benchmark reports on seeds it was never tuned on.
+    /// Round r evaluates on the bridge seeds from EVAL_SEED + SEEDS_PER_CAMPAIGN seed + 100 r (see
+    /// `bridge_seeds`). Development looks at the default; a benchmark reports on seeds it was never tuned on.
     #[arg(long, default_value_t = 1_000_000)]
     pub eval_seed: u64,
     /// A YAML file of bridge settings (configs/bridge/*.yaml); the four flags below override it.
@@ -351,6 +351,24 @@ fn copy_prefill(paths: &[PathBuf], dir: &Path) -> Result<usize> {
     Ok(files.len())
 }
 
+/// Bridge seeds a campaign seed owns: episode i of a drive started with bridge seed S plays traffic seed S + i, so
+/// each campaign seed gets a block of its own and campaigns of different seeds share no traffic, neither in what
+/// they collect nor in what they are scored on (blocks stay disjoint for fewer than 10 collection rounds of fewer
+/// than 1000 episodes and evaluations of at most 100 episodes).
+pub const SEEDS_PER_CAMPAIGN: u64 = 10_000;
+
+/// The first bridge seed of a round's collection and of its evaluation.
+#[derive(Debug, PartialEq)]
+pub struct BridgeSeeds {
+    pub collect: u64,
+    pub eval: u64,
+}
+
+pub fn bridge_seeds(campaign_seed: u64, eval_base: u64, round: u32) -> BridgeSeeds {
+    let block = SEEDS_PER_CAMPAIGN * campaign_seed;
+    BridgeSeeds { collect: block + 1000 * round as u64, eval: eval_base + block + 100 * round as u64 }
+}
+
 /// How round 0 is made, as the CSV names it.
 fn prefill_collector(options: &CampaignOptions) -> String {
     let policy = format!("{:?}", options.prefill_policy).to_lowercase();
@@ -389,7 +407,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                 let files = copy_prefill(&options.prefill, &bags)?;
                 eprintln!("[campaign] round 0: prefill of {files} recorded bag files");
             } else {
-                let seed = options.seed + 1000 * round as u64;
+                let seed = bridge_seeds(options.seed, options.eval_seed, round).collect;
                 let mut node_args =
                     vec!["--record".to_string(), bags.display().to_string(), "--seed".into(), seed.to_string()];
                 if round == 0 {
@@ -438,7 +456,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
             train_with_all_rounds(&train_options, options, stop)?;
         }
         eprintln!("[campaign] round {round}: evaluating the greedy policy for {} episodes", options.eval_episodes);
-        let eval_seed = options.eval_seed + options.seed + 100 * round as u64;
+        let eval_seed = bridge_seeds(options.seed, options.eval_seed, round).eval;
         let node_args = ["--checkpoint".to_string(), run.0.display().to_string(), "--greedy".into()];
         let bridge_args =
             ["--seed".to_string(), eval_seed.to_string(), "--max-episodes".into(), options.eval_episodes.to_string()];
@@ -512,4 +530,28 @@ pub fn format_rounds(rounds: &[RoundResult]) -> String {
         let _ = writeln!(out, "| {} |", r.fields().join(" | "));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashSet;
+
+    use super::*;
+
+    /// Five campaign seeds of two rounds, ten episodes each: no traffic seed is collected or evaluated twice.
+    #[test]
+    fn campaign_seeds_share_no_traffic() {
+        let (rounds, episodes, eval_base) = (2, 10, 2_000_000);
+        let mut collected = HashSet::new();
+        let mut evaluated = HashSet::new();
+        for seed in 0..5 {
+            for round in 0..rounds {
+                let seeds = bridge_seeds(seed, eval_base, round);
+                assert!((0..500).all(|i| collected.insert(seeds.collect + i)), "seed {seed} round {round} collects");
+                assert!((0..episodes).all(|i| evaluated.insert(seeds.eval + i)), "seed {seed} round {round} evals");
+            }
+        }
+        assert!(collected.is_disjoint(&evaluated));
+        assert_eq!(bridge_seeds(1, eval_base, 1), BridgeSeeds { collect: 11_000, eval: 2_010_100 });
+    }
 }
