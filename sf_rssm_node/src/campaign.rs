@@ -21,12 +21,12 @@ use std::time::Duration;
 use anyhow::{Context as _, Result, anyhow, bail};
 use tch::Device;
 
+use crate::cli::parse_device;
 use crate::config::Config;
 use crate::data::bag::bag_files;
 use crate::policy::PolicyKind;
 use crate::run::{self, RunDir};
 use crate::train::metrics::{self, MetricsLog};
-use crate::train::parse_device;
 use crate::train::trainer::{TrainOptions, train};
 
 /// The options of `sf-rssm campaign`, as its command line takes them.

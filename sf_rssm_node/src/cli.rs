@@ -10,7 +10,6 @@ use crate::node::drive::{DriveOptions, RecordSettings};
 use crate::node::echo::EchoOptions;
 use crate::policy::PolicyKind;
 use crate::train::evaluate::EvalOptions;
-use crate::train::parse_device;
 use crate::train::trainer::TrainOptions;
 use crate::vehicle::DEFAULT_MAX_STEER;
 
@@ -29,6 +28,24 @@ pub fn parse_seconds(text: &str) -> Result<Duration, String> {
         Ok(value) if value.is_finite() && value > 0.0 => Ok(Duration::from_secs_f64(value)),
         _ => Err(format!("{text:?} is not a positive number of seconds")),
     }
+}
+
+/// `cpu`, `cuda` or `cuda:N`, checked against the devices this machine has.
+pub fn parse_device(text: &str) -> Result<tch::Device> {
+    let device = match text {
+        "cpu" => tch::Device::Cpu,
+        "cuda" => tch::Device::Cuda(0),
+        other => match other.strip_prefix("cuda:").and_then(|n| n.parse().ok()) {
+            Some(n) => tch::Device::Cuda(n),
+            None => bail!("--device {text:?}: use cpu, cuda or cuda:N"),
+        },
+    };
+    if let tch::Device::Cuda(n) = device
+        && (!tch::Cuda::is_available() || n >= tch::Cuda::device_count() as usize)
+    {
+        bail!("--device {text}: no such CUDA device (this machine has {})", tch::Cuda::device_count());
+    }
+    Ok(device)
 }
 
 /// Drive the ego: answer every step of the bridge with a command, in lockstep.
