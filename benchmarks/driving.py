@@ -18,7 +18,9 @@ Means come with a 95% bootstrap interval over seeds (seeds resampled, then each 
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
 same traffic, and the baselines drive each seed's evaluation block. Every campaign and result is kept under --work
 (results.json), so an interrupted run resumes. One learning-curve PNG per scenario (CARLA return against env steps
-and against wall-clock hours) goes to benchmarks/results/.
+and against wall-clock hours) goes to benchmarks/results/SECTION_SCENARIO.png. A section of other variants over
+the same --work reuses the campaigns and baselines already there (e.g. `--variants full,no_slow --seeds 2
+--section driving-ablations`).
 """
 import argparse
 import concurrent.futures
@@ -217,7 +219,7 @@ def main():
             for name in pooled:
                 pooled[name].append(done["episodes"][f"{scenario}/{name}/{seed}"])
         stats = {name: summarise(eps) for name, eps in pooled.items()}
-        png = ROOT / "benchmarks" / "results" / f"driving_{scenario.replace(':', '_')}.png"
+        png = ROOT / "benchmarks" / "results" / f"{a.section}_{scenario.replace(':', '_')}.png"
         plot_curves(work, scenario, variants, seeds[scenario], png)
         learned_hours = sum(h for k, h in done["hours"].items() if k.startswith(f"{scenario}/{variants[0]}/"))
         rows = [f"| {n} | {s['return']:.1f} [{s['ci'][0]:.1f}, {s['ci'][1]:.1f}] | {100 * s['crash_free']:.0f}% | "
