@@ -221,7 +221,7 @@ def main():
         stats = {name: summarise(eps) for name, eps in pooled.items()}
         png = ROOT / "benchmarks" / "results" / f"{a.section}_{scenario.replace(':', '_')}.png"
         plot_curves(work, scenario, variants, seeds[scenario], png)
-        learned_hours = sum(h for k, h in done["hours"].items() if k.startswith(f"{scenario}/{variants[0]}/"))
+        learned_hours = sum(done["hours"][f"{scenario}/{variants[0]}/{seed}"] for seed in range(seeds[scenario]))
         rows = [f"| {n} | {s['return']:.1f} [{s['ci'][0]:.1f}, {s['ci'][1]:.1f}] | {100 * s['crash_free']:.0f}% | "
                 f"{s['speed']:.1f} | {s['distance']:.0f} | {s['collisions_per_km']:.2f} | {s['offroad']} |"
                 for n, s in stats.items()]
