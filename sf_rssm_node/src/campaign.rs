@@ -398,6 +398,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
             continue;
         }
         let started = std::time::Instant::now();
+        let seeds = bridge_seeds(options.seed, options.eval_seed, round);
         let bags = options.out.join("bags").join(format!("round_{round:03}"));
         let collected = bags.join("done");
         let collector = if round == 0 { prefill_collector(options) } else { "learned".to_string() };
@@ -407,7 +408,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                 let files = copy_prefill(&options.prefill, &bags)?;
                 eprintln!("[campaign] round 0: prefill of {files} recorded bag files");
             } else {
-                let seed = bridge_seeds(options.seed, options.eval_seed, round).collect;
+                let seed = seeds.collect;
                 let mut node_args =
                     vec!["--record".to_string(), bags.display().to_string(), "--seed".into(), seed.to_string()];
                 if round == 0 {
@@ -456,10 +457,9 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
             train_with_all_rounds(&train_options, options, stop)?;
         }
         eprintln!("[campaign] round {round}: evaluating the greedy policy for {} episodes", options.eval_episodes);
-        let eval_seed = bridge_seeds(options.seed, options.eval_seed, round).eval;
         let node_args = ["--checkpoint".to_string(), run.0.display().to_string(), "--greedy".into()];
         let bridge_args =
-            ["--seed".to_string(), eval_seed.to_string(), "--max-episodes".into(), options.eval_episodes.to_string()];
+            ["--seed".to_string(), seeds.eval.to_string(), "--max-episodes".into(), options.eval_episodes.to_string()];
         let summary = phase.drive(&format!("round{round:03}_eval"), &node_args, &bridge_args)?;
         let eval = evaluation(&summary);
         let (return_mean, return_std) = mean_std(&eval.returns);

@@ -36,6 +36,8 @@ pub struct StampAssembler<P> {
     settled: Option<i64>,
     window: usize,
     emit: Emit,
+    /// Steps handed out.
+    pub emitted: u64,
     /// Stamps dropped with some but not all of their parts.
     pub dropped: u64,
     /// Parts that arrived for a stamp already settled (late or duplicated).
@@ -45,7 +47,15 @@ pub struct StampAssembler<P> {
 impl<P: Parts> StampAssembler<P> {
     /// An assembler that keeps at most `window` stamps open.
     pub fn new(emit: Emit, window: usize) -> Self {
-        StampAssembler { pending: BTreeMap::new(), settled: None, window: window.max(1), emit, dropped: 0, late: 0 }
+        StampAssembler {
+            pending: BTreeMap::new(),
+            settled: None,
+            window: window.max(1),
+            emit,
+            emitted: 0,
+            dropped: 0,
+            late: 0,
+        }
     }
 
     /// Adds a part to stamp `stamp_ns` with `fill`; pushes the steps this completes onto `out`.
@@ -91,7 +101,10 @@ impl<P: Parts> StampAssembler<P> {
     fn settle(&mut self, stamp: i64, parts: P, out: &mut Vec<P::Step>) {
         self.settled = Some(stamp);
         match parts.into_step(stamp) {
-            Some(step) => out.push(step),
+            Some(step) => {
+                self.emitted += 1;
+                out.push(step);
+            }
             None => self.dropped += 1,
         }
     }
@@ -174,7 +187,7 @@ mod tests {
         assert!(feed(&mut a, &[(1, 'a', 10), (2, 'a', 20), (2, 'b', 21)]).is_empty());
         let out = feed(&mut a, &[(1, 'b', 11)]);
         assert_eq!(out, vec![(1, 10, 11), (2, 20, 21)]);
-        assert_eq!((a.dropped, a.late), (0, 0));
+        assert_eq!((a.emitted, a.dropped, a.late), (2, 0, 0));
     }
 
     #[test]

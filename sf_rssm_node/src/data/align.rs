@@ -61,7 +61,6 @@ pub struct Aligner {
     width: u32,
     height: u32,
     assembler: StampAssembler<Partial>,
-    steps: u64,
     rejected_parts: u64,
 }
 
@@ -69,7 +68,7 @@ impl Aligner {
     /// An aligner that accepts camera frames of `width` x `height`; `None` takes the size of the first frame.
     pub fn new(size: Option<(u32, u32)>) -> Self {
         let (width, height) = size.unwrap_or((0, 0));
-        Aligner { width, height, assembler: StampAssembler::new(Emit::InOrder, WINDOW), steps: 0, rejected_parts: 0 }
+        Aligner { width, height, assembler: StampAssembler::new(Emit::InOrder, WINDOW), rejected_parts: 0 }
     }
 
     pub fn image_size(&self) -> Option<(u32, u32)> {
@@ -78,7 +77,7 @@ impl Aligner {
 
     pub fn stats(&self) -> AlignStats {
         AlignStats {
-            steps: self.steps,
+            steps: self.assembler.emitted,
             dropped_steps: self.assembler.dropped,
             rejected_parts: self.rejected_parts,
             late_parts: self.assembler.late,
@@ -114,20 +113,14 @@ impl Aligner {
 
     fn add(&mut self, stamp: i64, part: Result<impl FnOnce(&mut Partial), Reject>, out: &mut Vec<AlignedStep>) {
         match part {
-            Ok(fill) => {
-                let before = out.len();
-                self.assembler.add(stamp, fill, out);
-                self.steps += (out.len() - before) as u64;
-            }
+            Ok(fill) => self.assembler.add(stamp, fill, out),
             Err(_) => self.rejected_parts += 1,
         }
     }
 
     /// Settles everything still open (end of input).
     pub fn finish(&mut self, out: &mut Vec<AlignedStep>) {
-        let before = out.len();
         self.assembler.finish(out);
-        self.steps += (out.len() - before) as u64;
     }
 }
 

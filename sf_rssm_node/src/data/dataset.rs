@@ -2,8 +2,9 @@
 //!
 //! All steps of all episodes sit back to back in flat arrays, images as uint8 (`[n, h, w, 3]`), so memory stays
 //! near the raw pixel bytes. Episodes start where the node's rule says ([`EpisodeStarts`]: after an end, a new
-//! episode number, a step counter that does not advance) or a new bag file begins; `is_first` marks each start. `is_last` is set on a step whose status
-//! says terminated or truncated; `is_terminal` only on terminated (a time limit is not terminal).
+//! episode number, a step counter that does not advance) or a new bag file begins; `is_first` marks each start.
+//! `is_last` is set on a step whose status says terminated or truncated; `is_terminal` only on terminated (a time
+//! limit is not terminal).
 use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};

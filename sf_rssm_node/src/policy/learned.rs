@@ -133,12 +133,12 @@ impl LearnedPolicy {
     }
 
     /// Completes a pending step: the slow branch's update, after which its state is the one carried. Returns
-    /// the pending step (for the insight) and the distance between the branches.
-    fn complete(&mut self, pending: Pending) -> (Pending, Option<f64>) {
+    /// the distance between the branches.
+    fn complete(&mut self, pending: &Pending) -> Option<f64> {
         let (next, ..) = tch::no_grad(|| self.brain.model.rssm.update_slow(&pending.mid, &pending.embed, true));
         let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
         self.carry = Some(Carry { state: next, prev_action: pending.action.shallow_clone() });
-        (pending, distance)
+        distance
     }
 }
 
@@ -165,7 +165,7 @@ impl Policy for LearnedPolicy {
             return Action::BRAKE;
         }
         if let Some(pending) = self.pending.take() {
-            self.complete(pending);
+            self.complete(&pending);
         }
         let action = tch::no_grad(|| {
             let model = &self.brain.model;
@@ -196,7 +196,7 @@ impl Policy for LearnedPolicy {
 
     fn after_act(&mut self) -> Option<Insight> {
         let pending = self.pending.take()?;
-        let (pending, distance) = self.complete(pending);
+        let distance = self.complete(&pending);
         let insight = tch::no_grad(|| {
             let model = &self.brain.model;
             let config = &self.brain.config.curiosity;
