@@ -77,7 +77,8 @@ def test_dataset_round_trip_gives_back_what_the_bridge_published(fixture_run, tm
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     got = {name: np.load(export / f"{name}.npy") for name in
-           ("images", "actions", "rewards", "is_first", "is_last", "is_terminal", "stamps", "episodes", "steps")}
+           ("images", "actions", "rewards", "is_first", "is_last", "is_terminal", "stamps", "episodes", "steps",
+            "measurements", "expert")}
     truth = np.load(out / "bridge_steps.npz")
     assert len(got["images"]) == len(truth["image"]) == STEPS
     np.testing.assert_array_equal(got["stamps"], truth["stamp"])
@@ -89,6 +90,11 @@ def test_dataset_round_trip_gives_back_what_the_bridge_published(fixture_run, tm
     np.testing.assert_array_equal(got["is_last"], truth["terminated"] | truth["truncated"])
     np.testing.assert_array_equal(got["is_terminal"], truth["terminated"])
     assert got["is_first"].sum() == 3 and got["is_last"].sum() == 2
+    # The status's lane geometry and the privileged expert's proposal, as the trainer reads them.
+    np.testing.assert_allclose(got["measurements"][:, 1], truth["lane_offset"], atol=1e-5)
+    np.testing.assert_allclose(got["measurements"][:, 2], truth["heading_error"], atol=1e-6)
+    np.testing.assert_allclose(got["expert"], np.stack([truth["expert_accel"], truth["expert_steer"]], 1), atol=1e-5)
+    assert np.isfinite(got["expert"]).all(), "highway-env's expert labels every step"
     # Actions: the bridge inverts the command mapping, so its applied controls are the actions in physical units.
     applied = ~np.isnan(truth["accel"])
     np.testing.assert_allclose(got["actions"][applied, 1], truth["accel"][applied] / 5.0, atol=1e-5)

@@ -95,6 +95,9 @@ class StepDump:
     def tick(self, stamp_key, frame, state, episode, step):
         self.rows.append(dict(stamp=stamp_key, wall_ns=time.time_ns(), image=frame.copy(), reward=state.reward,
                               terminated=state.terminated, truncated=state.truncated, episode=episode, step=step,
+                              lane_offset=state.lane_offset, heading_error=state.heading_error,
+                              expert_accel=np.nan if state.expert_accel is None else state.expert_accel,
+                              expert_steer=np.nan if state.expert_steer is None else state.expert_steer,
                               accel=np.nan, steer=np.nan))
 
     def applied(self, accel, steer):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from highway_env.road.lane import CircularLane
 from highway_env.vehicle.kinematics import Vehicle
-from sim_bridge.backends import EgoState, make_backend
+from sim_bridge.backends import EgoState, idm, make_backend
 from sim_bridge.config import BridgeConfig
 from sim_bridge.vehicle import VehicleLimits
 
@@ -74,6 +74,22 @@ def test_the_expert_changes_lane_and_finishes_its_changes(highway_runs):
     changes = sum(lane_changes(lanes) for _, lanes in runs)
     assert changes >= 2, changes
     assert max(abs(s.lane_offset) for states, _ in runs for s in states) < 2.6, "never beyond the lane's half width"
+
+
+def test_a_driver_that_keeps_its_lane_gets_lane_keeping_labels():
+    """DAgger labels the learned driver's states with this expert: a lane change the driver does not follow is
+    dropped after a tick, not kept as full steering toward the other lane for the rest of the episode (MOBIL never
+    reconsiders a planned change; before the fix, over half of these ticks were labelled with one)."""
+    b = make_backend(BridgeConfig(scenario="highway-fast-v0", episode_steps=150).validate())
+    try:
+        runs = [drive(b, seed, lambda s: (s.expert_accel, idm.steering(s.lane_offset, s.heading_error, s.speed,
+                                                                         LIMITS)))
+                for seed in SEEDS]
+    finally:
+        b.close()
+    labels = [abs(s.expert_steer) / LIMITS.max_steer for states, _ in runs for s in states]
+    assert sum(lane_changes(lanes) for _, lanes in runs) == 0
+    assert np.mean([label > 0.3 for label in labels]) < 0.1, np.percentile(labels, [50, 90])
 
 
 @pytest.fixture

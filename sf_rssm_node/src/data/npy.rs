@@ -5,6 +5,8 @@ use std::path::Path;
 
 use anyhow::{Context as _, Result};
 
+use crate::model::world_model::MEASUREMENTS;
+
 /// Element types the exporter writes, with their NumPy descriptors.
 #[derive(Debug, Clone, Copy)]
 pub enum Dtype {
@@ -66,7 +68,8 @@ pub fn write(path: &Path, dtype: Dtype, shape: &[usize], data: &[u8]) -> Result<
 }
 
 /// Writes a dataset's arrays into `dir`: images `[n, h, w, 3]` u8, actions `[n, 2]` f32, rewards f32,
-/// is_first / is_last / is_terminal bool, stamps (ns) i64, episode and step numbers u64.
+/// is_first / is_last / is_terminal bool, stamps (ns) i64, episode and step numbers u64, the world model's
+/// measurements `[n, 5]` f32 and the privileged expert's (accel [m/s^2], steer [rad]) `[n, 2]` f32, NaN where none.
 pub fn export(dataset: &super::dataset::Dataset, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let n = dataset.len();
@@ -75,6 +78,9 @@ pub fn export(dataset: &super::dataset::Dataset, dir: &Path) -> Result<()> {
     let bools = |v: &[bool]| v.iter().map(|&b| b as u8).collect::<Vec<u8>>();
     write(&dir.join("images.npy"), Dtype::U8, &[n, h, w, 3], &dataset.steps.images)?;
     write(&dir.join("actions.npy"), Dtype::F32, &[n, 2], &f32s(&mut dataset.steps.actions.iter().flatten().copied()))?;
+    let measurements = f32s(&mut dataset.steps.measurements.iter().flatten().copied());
+    write(&dir.join("measurements.npy"), Dtype::F32, &[n, MEASUREMENTS as usize], &measurements)?;
+    write(&dir.join("expert.npy"), Dtype::F32, &[n, 2], &f32s(&mut dataset.steps.expert.iter().flatten().copied()))?;
     write(&dir.join("rewards.npy"), Dtype::F32, &[n], &f32s(&mut dataset.steps.rewards.iter().copied()))?;
     write(&dir.join("is_first.npy"), Dtype::Bool, &[n], &bools(&dataset.steps.is_first))?;
     write(&dir.join("is_last.npy"), Dtype::Bool, &[n], &bools(&dataset.steps.is_last))?;

@@ -19,6 +19,10 @@ import gymnasium as gym  # noqa: E402
 import highway_env  # noqa: E402,F401  (registers the environments)
 from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
 
+# A lane change the expert planned lives on only while the ego closes on the target lane by this much a tick [m]
+# (the expert's own change closes 0.2 m or more in its first tick at highway speeds).
+MIN_LANE_CHANGE_CLOSING_M = 0.02
+
 
 class HighwayBackend:
     name = "highway-env"
@@ -61,6 +65,7 @@ class HighwayBackend:
         self.env.reset(seed=seed)
         self._last_heading = self._vehicle.heading
         self._expert = self._make_expert()
+        self._target_lane_distance = None
         return self._state(reward=0.0, terminated=False, truncated=False, last_position=None)
 
     def step(self, accel, steer):
@@ -99,6 +104,7 @@ class HighwayBackend:
         expert.position = np.array(ego.position, dtype=float)
         expert.heading, expert.speed = ego.heading, ego.speed
         expert.lane_index, expert.lane = ego.lane_index, ego.lane
+        self._drop_unfollowed_lane_change()
         # Standing in for the ego among the vehicles, or its car-following would brake for the ego itself.
         vehicles = ego.road.vehicles
         i = vehicles.index(ego)
@@ -107,12 +113,30 @@ class HighwayBackend:
             expert.act()
         finally:
             vehicles[i] = ego
+        self._target_lane_distance = self._distance_to_target_lane()
         # highway-env's IDM brakes on through zero into reverse; the node's command (a speed setpoint, never below
         # 0) cannot ask for that, so the expert stops instead.
         min_accel = min(self.limits.max_accel, max(-self.limits.max_accel, -ego.speed / self.dt))
         accel = np.clip(expert.action["acceleration"], min_accel, self.limits.max_accel)
         steer = np.clip(-expert.action["steering"], -self.limits.max_steer, self.limits.max_steer)
         return float(accel), float(steer)
+
+    def _distance_to_target_lane(self):
+        """How far the ego is from the centre of the lane the expert is changing to [m]; None when it keeps its
+        lane."""
+        ego, target = self._vehicle, self._expert.target_lane_index
+        if target == ego.lane_index:
+            return None
+        return abs(ego.road.network.get_lane(target).local_coordinates(ego.position)[1])
+
+    def _drop_unfollowed_lane_change(self):
+        """Forgets a lane change the ego did not follow in the last tick. MOBIL never reconsiders a change once
+        planned, so under another driver (the learned one, whose states DAgger labels with this expert) an ignored
+        plan would label every later state with full steering toward that lane and braking for its traffic; the
+        expert's own changes close on the target every tick and are kept to the end."""
+        before, now = self._target_lane_distance, self._distance_to_target_lane()
+        if before is not None and now is not None and now > before - MIN_LANE_CHANGE_CLOSING_M:
+            self._expert.target_lane_index = self._vehicle.lane_index
 
     def _radar(self):
         """(lead_gap, lead_closing) of the vehicle ahead in the ego's lane (connected segments included where the
