@@ -66,6 +66,9 @@ behavior:
   # Behaviour cloning of demonstration steps in replay (bags recorded by the lane keeper or the expert), added to
   # the actor loss with this weight. 0 is DreamerV3's actor alone.
   bc_weight: 0.0
+  # Cloning also imitates the expert's label (in /sim/status) on the learned driver's own steps (DAgger); off,
+  # only the demonstration bags' steps.
+  dagger: true
   # The actor's initial std; DreamerV3's 0.9 sigmoid(s + 2) + 0.1 at s = 0.
   init_std: 0.8927
   horizon: 15

@@ -137,6 +137,10 @@ pub struct BehaviorConfig {
     /// Weight of behaviour cloning on demonstration steps in replay (0: DreamerV3's actor alone).
     #[serde(default)]
     pub bc_weight: f64,
+    /// Cloning also imitates the privileged expert's label on the steps other drivers recorded (the learned
+    /// one's, as in DAgger); off, it imitates the demonstration bags' steps only.
+    #[serde(default = "BehaviorConfig::yes")]
+    pub dagger: bool,
     /// The actor's standard deviation before training, in (0.1, 1).
     #[serde(default = "BehaviorConfig::dreamer_init_std")]
     pub init_std: f64,
@@ -168,6 +172,9 @@ pub struct TrainConfig {
 }
 
 impl BehaviorConfig {
+    fn yes() -> bool {
+        true
+    }
     fn reinforce() -> ActorGradient {
         ActorGradient::Reinforce
     }

@@ -34,8 +34,8 @@ impl Batch {
     /// What behaviour cloning imitates at each step of a batch, flattened: the privileged expert's action where the
     /// bridge's status carried one (a teacher that labels every state the car visits, the learned driver's own too,
     /// as in DAgger and CARLA's "learning by cheating"), else the executed action of a demonstrator's bag; and whether
-    /// the step has a target at all.
-    pub fn cloning_targets(&self, max_steer: f64) -> (Vec<f32>, Vec<bool>) {
+    /// the step has a target at all (without `dagger`, only a demonstrator's steps have one).
+    pub fn cloning_targets(&self, max_steer: f64, dagger: bool) -> (Vec<f32>, Vec<bool>) {
         let limits = VehicleLimits::with_max_steer(max_steer);
         let s = &self.steps;
         let mut targets = Vec::with_capacity(2 * s.actions.len());
@@ -47,7 +47,7 @@ impl Batch {
                 *action
             };
             targets.extend(target);
-            labelled.push(*demo || accel.is_finite());
+            labelled.push(*demo || (dagger && accel.is_finite()));
         }
         (targets, labelled)
     }
@@ -70,8 +70,10 @@ mod tests {
             ..Default::default()
         };
         let batch = Batch { batch: 1, length: 3, steps };
-        let (targets, labelled) = batch.cloning_targets(0.1);
+        let (targets, labelled) = batch.cloning_targets(0.1, true);
         assert_eq!(targets[..4], [0.5, -0.5, 0.3, 0.1]);
         assert_eq!(labelled, vec![true, true, false]);
+        let (_, labelled) = batch.cloning_targets(0.1, false);
+        assert_eq!(labelled, vec![false, true, false], "without DAgger only the demonstrator's steps");
     }
 }

@@ -208,7 +208,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
                 behavior_terms = bl.terms;
             }
             if b.bc_weight > 0.0 {
-                let (targets, labelled) = batch.cloning_targets(config.action.max_steer);
+                let (targets, labelled) = batch.cloning_targets(config.action.max_steer, b.dagger);
                 let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
                 let labelled = Tensor::from_slice(&labelled).to_device(options.device);
                 let features = fast_features(&losses.observed).flatten(0, 1);
