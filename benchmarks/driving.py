@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
         [--variants full,single_scale] [--seeds 5 | 5,3,3] [--episodes 10] [--pretrain-updates 300]
-        [--rounds 2] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--section driving]
+        [--rounds 3] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--section driving]
         [--work runs/bench-driving]
 
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
@@ -188,7 +188,7 @@ def main():
                    help="seeds per scenario: one count for all, or one per scenario (5,3,3)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--pretrain-updates", type=int, default=300)
-    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--collect-steps", type=int, default=1500)
     p.add_argument("--train-updates", type=int, default=300)
     p.add_argument("--jobs", type=int, default=1, help="tasks at a time (each campaign then trains on one thread)")
