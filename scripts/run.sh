@@ -2,14 +2,15 @@
 # The main job on the embedded default (highway-env, local bags): sets everything up, records the privileged
 # expert driving with exploration noise, pretrains the world model (CPU preset) on those bags, learns behaviour
 # (cloning the recordings and improving in imagination), evaluates, then drives with the learned model while its
-# curiosity is printed. About ten minutes on a 2-core CPU; a second run continues the campaign where it stopped.
-#   scripts/run.sh [--out runs/quickstart] [--rounds 2] [--collect-steps 1500] [--pretrain-updates 300]
+# curiosity is printed. About a quarter of an hour on a 2-core CPU; a second run continues the campaign where it
+# stopped.
+#   scripts/run.sh [--out runs/quickstart] [--rounds 3] [--collect-steps 1500] [--pretrain-updates 300]
 #                  [--train-updates 300]
 #   scripts/run.sh --baseline [--steps 1500]    # the scripted lane keeper in lockstep, no learning
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
-out=runs/quickstart rounds=2 collect=1500 pretrain=300 updates=300 baseline=0 steps=1500
+out=runs/quickstart rounds=3 collect=1500 pretrain=300 updates=300 baseline=0 steps=1500
 while [ $# -gt 0 ]; do
   case "$1" in
     --out) out=$2; shift 2 ;;
