@@ -2,8 +2,7 @@
 # The main job on the embedded default (highway-env, local bags): sets everything up, records the privileged
 # expert driving with exploration noise, pretrains the world model (CPU preset) on those bags, learns behaviour
 # (cloning the recordings and improving in imagination), evaluates, then drives with the learned model while its
-# curiosity is printed. About a quarter of an hour on a 2-core CPU; a second run continues the campaign where it
-# stopped.
+# curiosity is printed. About ten minutes on a 2-core CPU; a second run continues the campaign where it stopped.
 #   scripts/run.sh [--out runs/quickstart] [--rounds 3] [--collect-steps 1500] [--pretrain-updates 300]
 #                  [--train-updates 300]
 #   scripts/run.sh --baseline [--steps 1500]    # the scripted lane keeper in lockstep, no learning
