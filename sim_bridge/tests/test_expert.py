@@ -31,6 +31,12 @@ def expert(state):
     return state.expert_accel, state.expert_steer
 
 
+def lane_keeper(state):
+    """The expert's acceleration, steering for the centre of the lane the car is in: a driver that never changes
+    lane."""
+    return state.expert_accel, idm.steering(state.lane_offset, state.heading_error, state.speed, LIMITS)
+
+
 def ending(states):
     last = states[-1]
     return ("crash" if last.collision_impulse > 0 else "offroad") if last.terminated else "time limit"
@@ -82,9 +88,7 @@ def test_a_driver_that_keeps_its_lane_gets_lane_keeping_labels():
     reconsiders a planned change; before the fix, over half of these ticks were labelled with one)."""
     b = make_backend(BridgeConfig(scenario="highway-fast-v0", episode_steps=150).validate())
     try:
-        runs = [drive(b, seed, lambda s: (s.expert_accel, idm.steering(s.lane_offset, s.heading_error, s.speed,
-                                                                         LIMITS)))
-                for seed in SEEDS]
+        runs = [drive(b, seed, lane_keeper) for seed in SEEDS]
     finally:
         b.close()
     labels = [abs(s.expert_steer) / LIMITS.max_steer for states, _ in runs for s in states]
