@@ -6,6 +6,9 @@ prior and posterior with 1% unimix and straight-through samples, transposed-conv
 Bernoulli continue heads, KL balancing with free bits, Adam with global-norm clipping. Prints one JSON object.
 
     .venv/bin/python benchmarks/torch_world_model.py --deter 128 --hidden 128 --stoch 16 --classes 16 --depth 8
+
+`--profile` prints instead the ops of one update by their own CPU time (torch.profiler): sf-rssm's update runs the
+same libtorch ops, so the table says where its time goes too.
 """
 import argparse
 import json
@@ -142,6 +145,7 @@ def main():
                           ("head_layers", 1), ("bins", 255), ("batch", 8), ("length", 32), ("image", 64),
                           ("updates", 5)]:
         p.add_argument(f"--{name.replace('_', '-')}", type=int, default=default)
+    p.add_argument("--profile", action="store_true")
     a = p.parse_args()
     torch.manual_seed(0)
     model = WorldModel(a)
@@ -161,6 +165,11 @@ def main():
         opt.step()
 
     step()
+    if a.profile:
+        with torch.profiler.profile() as prof:
+            step()
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=30))
+        return
     start = time.perf_counter()
     for _ in range(a.updates):
         step()

@@ -5,7 +5,7 @@
 use std::time::Instant;
 
 use sf_rssm_node::config::Config;
-use sf_rssm_node::model::world_model::{SequenceBatch, WorldModel};
+use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel};
 use sf_rssm_node::train::adam::Adam;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -30,7 +30,7 @@ fn main() {
         rewards: Tensor::rand([b, t], (Kind::Float, Device::Cpu)),
         is_first,
         is_terminal: Tensor::zeros([b, t], (Kind::Bool, Device::Cpu)),
-        measurements: Tensor::randn([b, t, 3], (Kind::Float, Device::Cpu)),
+        measurements: Tensor::randn([b, t, MEASUREMENTS], (Kind::Float, Device::Cpu)),
     };
     let mut step = || {
         let losses = model.loss(&batch, &config.loss);
