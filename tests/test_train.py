@@ -1,7 +1,9 @@
 """`sf-rssm train` on bags recorded by the real bridge and node: the loss falls, resume is exact, every ablation
 preset trains, bad checkpoints and configs are clear errors."""
 import json
+import os
 import subprocess
+import sys
 
 import pytest
 from sim_bridge.launch import NODE_BIN
@@ -9,8 +11,9 @@ from sim_bridge.launch import NODE_BIN
 ABLATIONS = ["full", "no_slow", "no_residual", "no_cross", "no_curiosity", "single_scale", "fast_fast"]
 
 
-def train(*args, timeout=300):
-    return subprocess.run([NODE_BIN, "train", *map(str, args)], capture_output=True, text=True, timeout=timeout)
+def train(*args, timeout=300, env=None):
+    return subprocess.run([NODE_BIN, "train", *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          env=env)
 
 
 def metrics(run):
@@ -37,10 +40,12 @@ def test_debug_preset_lowers_the_world_model_loss_and_writes_its_run(fixture_run
 def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(fixture_run, tmp_path):
     out, _ = fixture_run
     straight, split = tmp_path / "straight", tmp_path / "split"
+    # A fixed thread count: libtorch's reductions may add in another order with another count.
     for steps, run in ((30, straight), (15, split)):
-        proc = train("--bags", out / "bags", "--configs", "debug", "--set", f"train.steps={steps}", "--out", run)
+        proc = train("--bags", out / "bags", "--configs", "debug", "--set", f"train.steps={steps}", "--out", run,
+                     "--threads", "1")
         assert proc.returncode == 0, proc.stderr
-    proc = train("--bags", out / "bags", "--set", "train.steps=30", "--resume", split)
+    proc = train("--bags", out / "bags", "--set", "train.steps=30", "--resume", split, "--threads", "1")
     assert proc.returncode == 0, proc.stderr
     assert "resuming at step 15" in proc.stderr
     assert [r["step"] for r in metrics(split)] == [5, 10, 15, 20, 25, 30]
@@ -128,3 +133,33 @@ def test_a_train_ratio_sets_the_update_count_and_bags_of_another_steering_range_
     proc = train("--bags", out / "bags", "--configs", "debug", "--set", "action.max_steer=0.3", "--out", tmp_path / "x")
     assert proc.returncode == 1, proc.stderr
     assert "recorded with a steering range of 0.1 rad, the run uses 0.3" in proc.stderr, proc.stderr
+
+
+
+def test_training_takes_one_thread_per_core_the_other_processes_leave_free(fixture_run, tmp_path):
+    """Two spinning OpenMP threads beside a busy core train five times slower than one (BENCHMARKS.md
+    `contention`): with a process spinning beside it the trainer drops to one thread; --threads fixes the count."""
+    out, _ = fixture_run
+    clean = {k: v for k, v in os.environ.items() if not k.startswith(("OMP_", "GOMP_"))}
+    cores = len(os.sched_getaffinity(0))
+
+    def run(name, *args):
+        run = tmp_path / name
+        proc = train("--bags", out / "bags", "--configs", "debug", "--set", "train.steps=30", "--set",
+                     "train.log_every=1", "--out", run, *args, env=clean)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stderr, metrics(run)
+
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        stderr, rows = run("busy")
+    finally:
+        hog.kill()
+        hog.wait()
+    if cores > 1:
+        assert "by the load" in stderr
+        assert rows[-1]["threads"] <= cores - 1, [r["threads"] for r in rows]
+    stderr, rows = run("fixed", "--threads", "1")
+    assert "1 intra-op thread;" in stderr and "threads" not in rows[-1]
+    proc = train("--bags", out / "bags", "--configs", "debug", "--threads", "0", "--out", tmp_path / "zero")
+    assert proc.returncode == 2 and "--threads" in proc.stderr

@@ -96,6 +96,9 @@ pub struct CampaignOptions {
     /// cpu, cuda or cuda:N
     #[arg(long, default_value = "cpu", value_parser = parse_device)]
     pub device: Device,
+    /// Intra-op threads of the training phases (default: one per core this process may use; README "Threads").
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
+    pub threads: Option<u16>,
 }
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -453,6 +456,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                 role: "ego".into(),
                 quiet: false,
                 train_ratio: options.train_ratio,
+                threads: options.threads.map(usize::from),
             };
             train_with_all_rounds(&train_options, options, stop)?;
         }

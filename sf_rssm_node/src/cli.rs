@@ -167,6 +167,9 @@ pub struct TrainArgs {
     /// ceil(ratio x steps / (batch x length)) updates instead of train.steps.
     #[arg(long)]
     train_ratio: Option<f64>,
+    /// Intra-op threads (default: one per core this process may use; README "Threads").
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Option<u16>,
 }
 
 impl TryFrom<TrainArgs> for TrainOptions {
@@ -191,6 +194,7 @@ impl TryFrom<TrainArgs> for TrainOptions {
             role: a.role,
             quiet: false,
             train_ratio: a.train_ratio,
+            threads: a.threads.map(usize::from),
         })
     }
 }

@@ -7,7 +7,8 @@
 //! dataset share; `data` the bags and the training steps read from them; `model` the
 //! dual-branch world model and behaviour learning; `run` a training run's folder (config, checkpoints, progress)
 //! that the trainer writes and the node and campaign read; `train` the trainer and evaluation; `campaign`
-//! the collect-train-evaluate loop over bridge and node processes; `cli` the subcommands' arguments.
+//! the collect-train-evaluate loop over bridge and node processes; `cli` the subcommands' arguments; `threads`
+//! how libtorch's threads wait.
 
 pub mod campaign;
 pub mod cli;
@@ -19,5 +20,6 @@ pub mod observation;
 pub mod policy;
 pub mod run;
 pub mod steps;
+pub mod threads;
 pub mod train;
 pub mod vehicle;

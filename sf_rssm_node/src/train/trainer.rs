@@ -18,6 +18,7 @@ use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
 use crate::model::world_model::{WorldModel, fast_features};
 use crate::run::{self, Progress, RunDir};
+use crate::threads::ThreadGovernor;
 
 /// Actor, critic and slow critic variables: trained by their own optimisers, never by the world model's.
 pub fn is_behavior(name: &str) -> bool {
@@ -73,6 +74,8 @@ pub struct TrainOptions {
     /// `updates x batch x length >= ratio x steps in the bags` instead of `train.steps`, after the
     /// `behavior.start_after` pretraining updates.
     pub train_ratio: Option<f64>,
+    /// Intra-op threads; `None` follows the machine's load (`threads`).
+    pub threads: Option<usize>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -85,6 +88,7 @@ pub struct TrainSummary {
 
 pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
     super::allocator::keep_buffers();
+    let mut threads = ThreadGovernor::new(options.threads);
     let run = RunDir(options.out.clone());
     let (config, start_step) = if options.resume {
         let mut config =
@@ -161,11 +165,12 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     );
     bar.set_position(start_step);
     eprintln!(
-        "[sf-rssm train] {} steps in {} episodes from {} bags; {} parameters; {} -> {}",
+        "[sf-rssm train] {} steps in {} episodes from {} bags; {} parameters; {}; {} -> {}",
         dataset.len(),
         dataset.stats.episodes,
         dataset.stats.files,
         vs.variables().values().map(|t| t.numel()).sum::<usize>(),
+        crate::threads::describe(threads.as_ref()),
         run.0.display(),
         if options.resume { format!("resuming at step {start_step}") } else { "new run".into() }
     );
@@ -178,6 +183,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     while step < total && !stopping {
         // Every update draws from generators seeded by (seed, step), so a resumed run continues exactly
         // as an uninterrupted one would.
+        let intra_op_threads = threads.as_mut().map(ThreadGovernor::adjust);
         let step_seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(step);
         tch::manual_seed(step_seed as i64);
         let mut rng = StdRng::seed_from_u64(step_seed);
@@ -249,6 +255,9 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             values.insert("grad_norm".into(), grad_norm);
             values.extend(behavior_terms.iter().map(|(n, v)| (n.to_string(), *v)));
             values.insert("updates_per_s".into(), rate);
+            if let Some(n) = intra_op_threads {
+                values.insert("threads".into(), n as f64);
+            }
             log.write(step, &values)?;
             bar.set_message(format!(
                 "loss {loss:.2} image {:.2} dyn {:.3} | {rate:.2} upd/s",
