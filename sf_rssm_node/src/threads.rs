@@ -6,11 +6,12 @@
 //! slice at every op, and two threads train five times slower than one (BENCHMARKS.md `contention`; a passive
 //! wait policy costs half the idle speed instead). So unless the user fixes the count (`--threads`, or
 //! `OMP_NUM_THREADS`), the trainer re-chooses it before each update: one thread per core that the other
-//! processes left idle over the last quarter second or more (read from `/proc/stat`, minus this process's own time).
+//! processes left idle over the last tenth of a second or more (read from `/proc/stat`, minus this process's own time).
 use std::time::{Duration, Instant};
 
-/// The shortest window the others' load is measured over: `/proc/stat` counts in 10 ms ticks.
-const MIN_WINDOW: Duration = Duration::from_millis(250);
+/// The shortest window the others' load is measured over: `/proc/stat` counts in 10 ms ticks, so a core's use
+/// reads to about 0.1 over it. Short enough that the first update, right after the bags are loaded, is counted right.
+const MIN_WINDOW: Duration = Duration::from_millis(100);
 /// A core counts as taken when others use more than this fraction of it (one spinning process ~ 1.0).
 const TAKEN_ABOVE: f64 = 0.7;
 
@@ -68,6 +69,7 @@ pub struct ThreadGovernor {
     cpus: Vec<usize>,
     last: Option<(Instant, Ticks)>,
     others: f64,
+    decided: bool,
 }
 
 impl ThreadGovernor {
@@ -83,11 +85,24 @@ impl ThreadGovernor {
         }
         let cpus = allowed_cpus();
         let ticks = read_ticks(&cpus)?;
-        (cpus.len() > 1).then(|| ThreadGovernor { cpus, last: Some((Instant::now(), ticks)), others: 0.0 })
+        (cpus.len() > 1).then(|| ThreadGovernor {
+            cpus,
+            last: Some((Instant::now(), ticks)),
+            others: 0.0,
+            decided: false,
+        })
     }
 
-    /// Re-chooses the thread count when at least [`MIN_WINDOW`] passed since the last look; returns it.
+    /// Re-chooses the thread count when at least [`MIN_WINDOW`] passed since the last look; returns it. The
+    /// first call waits out the rest of its window (at most [`MIN_WINDOW`], once): two threads beside a busy core
+    /// would make the first update several times slower than that wait.
     pub fn adjust(&mut self) -> usize {
+        if !self.decided
+            && let Some((at, _)) = self.last
+        {
+            std::thread::sleep(MIN_WINDOW.saturating_sub(at.elapsed()));
+            self.decided = true;
+        }
         let now = Instant::now();
         let due = self.last.is_none_or(|(at, _)| now.duration_since(at) >= MIN_WINDOW);
         if due && let Some(ticks) = read_ticks(&self.cpus) {
