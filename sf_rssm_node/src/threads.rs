@@ -6,12 +6,12 @@
 //! slice at every op, and two threads train five times slower than one (BENCHMARKS.md `contention`; a passive
 //! wait policy costs half the idle speed instead). So unless the user fixes the count (`--threads`, or
 //! `OMP_NUM_THREADS`), the trainer re-chooses it before each update: one thread per core that the other
-//! processes left idle over the last tenth of a second or more (read from `/proc/stat`, minus this process's own time).
+//! processes left idle over the last quarter second or more (read from `/proc/stat`, minus this process's own time).
 use std::time::{Duration, Instant};
 
-/// The shortest window the others' load is measured over: `/proc/stat` counts in 10 ms ticks, so a core's use
-/// reads to about 0.1 over it. Short enough that the first update, right after the bags are loaded, is counted right.
-const MIN_WINDOW: Duration = Duration::from_millis(100);
+/// The shortest window the others' load is measured over: `/proc/stat` counts in 10 ms ticks, and a shorter window
+/// (100 ms) let brief bursts of other processes cost about 7% of the idle speed (BENCHMARKS.md `contention`).
+const MIN_WINDOW: Duration = Duration::from_millis(250);
 /// A core counts as taken when others use more than this fraction of it (one spinning process ~ 1.0).
 const TAKEN_ABOVE: f64 = 0.7;
 
