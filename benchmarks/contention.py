@@ -86,15 +86,11 @@ def main():
                     if hogging:
                         hogging.kill()
                         hogging.wait()
-    rows, figures = [], {}
-    for name in SETTINGS:
-        idle, busy = statistics.median(rates[(name, False)]), statistics.median(rates[(name, True)])
-        rows.append(f"| {name} | {idle:.3f} | {busy:.3f} | {idle / busy:.3f} |")
-    def slowdown(name):
-        return statistics.median(rates[(name, False)]) / statistics.median(rates[(name, True)])
-
-    figures["contention_slowdown"] = round(slowdown("sf-rssm default"), 3)
-    figures["contention_slowdown_2_threads"] = round(slowdown("2 threads"), 3)
+    median = {key: statistics.median(values) for key, values in rates.items()}
+    rows = [f"| {name} | {median[(name, False)]:.3f} | {median[(name, True)]:.3f} | "
+            f"{median[(name, False)] / median[(name, True)]:.3f} |" for name in SETTINGS]
+    figures = {f"contention_slowdown{suffix}": round(median[(name, False)] / median[(name, True)], 3)
+               for suffix, name in (("", "sf-rssm default"), ("_2_threads", "2 threads"))}
     body = "\n".join([
         f"`sf-rssm train` (`cpu` preset, behaviour learning on) on 300 recorded steps, {a.seconds:.0f} s of training "
         f"per setting, idle and beside one spinning process, {a.rounds} rounds alternated; medians of the updates "

@@ -135,7 +135,6 @@ def test_a_train_ratio_sets_the_update_count_and_bags_of_another_steering_range_
     assert "recorded with a steering range of 0.1 rad, the run uses 0.3" in proc.stderr, proc.stderr
 
 
-
 def test_training_takes_one_thread_per_core_the_other_processes_leave_free(fixture_run, tmp_path):
     """Two spinning OpenMP threads beside a busy core train five times slower than one (BENCHMARKS.md
     `contention`): with a process spinning beside it the trainer drops to one thread; --threads fixes the count."""

@@ -8,7 +8,7 @@
 //! dual-branch world model and behaviour learning; `run` a training run's folder (config, checkpoints, progress)
 //! that the trainer writes and the node and campaign read; `train` the trainer and evaluation; `campaign`
 //! the collect-train-evaluate loop over bridge and node processes; `cli` the subcommands' arguments; `threads`
-//! how libtorch's threads wait.
+//! how many intra-op threads training takes.
 
 pub mod campaign;
 pub mod cli;

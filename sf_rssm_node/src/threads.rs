@@ -67,8 +67,9 @@ pub fn threads_for(cores: usize, others: f64) -> usize {
 /// Sets the intra-op threads before each update, from the load the other processes put on the machine.
 pub struct ThreadGovernor {
     cpus: Vec<usize>,
-    last: Option<(Instant, Ticks)>,
-    others: f64,
+    /// When the load was last read, and what it was.
+    last: (Instant, Ticks),
+    /// Whether the first window has been waited out.
     decided: bool,
 }
 
@@ -85,41 +86,28 @@ impl ThreadGovernor {
         }
         let cpus = allowed_cpus();
         let ticks = read_ticks(&cpus)?;
-        (cpus.len() > 1).then(|| ThreadGovernor {
-            cpus,
-            last: Some((Instant::now(), ticks)),
-            others: 0.0,
-            decided: false,
-        })
+        (cpus.len() > 1).then(|| ThreadGovernor { cpus, last: (Instant::now(), ticks), decided: false })
     }
 
     /// Re-chooses the thread count when at least [`MIN_WINDOW`] passed since the last look; returns it. The
     /// first call waits out the rest of its window (at most [`MIN_WINDOW`], once): two threads beside a busy core
     /// would make the first update several times slower than that wait.
     pub fn adjust(&mut self) -> usize {
-        if !self.decided
-            && let Some((at, _)) = self.last
-        {
+        let (at, before) = self.last;
+        if !self.decided {
             std::thread::sleep(MIN_WINDOW.saturating_sub(at.elapsed()));
             self.decided = true;
         }
         let now = Instant::now();
-        let due = self.last.is_none_or(|(at, _)| now.duration_since(at) >= MIN_WINDOW);
-        if due && let Some(ticks) = read_ticks(&self.cpus) {
-            if let Some((_, before)) = self.last {
-                let total = ticks.total.saturating_sub(before.total).max(1) as f64;
-                let others = ticks.busy.saturating_sub(before.busy).saturating_sub(ticks.own - before.own) as f64;
-                self.others = others / total * self.cpus.len() as f64;
-                tch::set_num_threads(threads_for(self.cpus.len(), self.others) as i32);
-            }
-            self.last = Some((now, ticks));
+        if now.duration_since(at) >= MIN_WINDOW
+            && let Some(ticks) = read_ticks(&self.cpus)
+        {
+            let total = ticks.total.saturating_sub(before.total).max(1) as f64;
+            let others = ticks.busy.saturating_sub(before.busy).saturating_sub(ticks.own - before.own) as f64;
+            tch::set_num_threads(threads_for(self.cpus.len(), others / total * self.cpus.len() as f64) as i32);
+            self.last = (now, ticks);
         }
         tch::get_num_threads() as usize
-    }
-
-    /// The cores other processes kept busy in the last window.
-    pub fn others(&self) -> f64 {
-        self.others
     }
 }
 

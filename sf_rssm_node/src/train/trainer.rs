@@ -181,9 +181,9 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     let mut step = start_step;
     let mut stopping = stop.load(Ordering::Relaxed);
     while step < total && !stopping {
+        let intra_op_threads = threads.as_mut().map(ThreadGovernor::adjust);
         // Every update draws from generators seeded by (seed, step), so a resumed run continues exactly
         // as an uninterrupted one would.
-        let intra_op_threads = threads.as_mut().map(ThreadGovernor::adjust);
         let step_seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(step);
         tch::manual_seed(step_seed as i64);
         let mut rng = StdRng::seed_from_u64(step_seed);
