@@ -39,7 +39,8 @@ def build_env():
 
 
 def tch_update(presets, updates):
-    out = subprocess.run(["cargo", "bench", "--quiet", "--bench", "update", "--", presets, str(updates)], cwd=ROOT,
+    out = subprocess.run(["cargo", "bench", "--quiet", "--bench", "update", "--", presets, str(updates),
+                          "behavior.enabled=false"], cwd=ROOT,
                          capture_output=True, text=True, check=True, env=build_env())
     return json.loads(out.stdout.strip().splitlines()[-1])
 

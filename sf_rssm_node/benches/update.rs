@@ -1,13 +1,14 @@
-//! World-model updates per second for a preset on random data (no bag reading): one update is the loss over a
-//! batch of sequences, backward, and an Adam step. Run by `benchmarks/world_model.py`; prints one JSON object.
+//! Updates per second for a preset on random data (no bag reading): one update is what `sf-rssm train` does per
+//! step (the world-model loss over a batch of sequences, backward, Adam; then, with `behavior.enabled`, the actor
+//! and critic in imagination). Run by `benchmarks/world_model.py` and `benchmarks/update_speed.py`; prints one JSON
+//! object.
 //!
-//!     cargo bench --bench update -- PRESET[,PRESET...] [UPDATES]
+//!     cargo bench --bench update -- PRESET[,PRESET...] [UPDATES] [KEY=VALUE ...]
 use std::time::Instant;
 
 use sf_rssm_node::config::Config;
-use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel};
-use sf_rssm_node::train::adam::Adam;
-use tch::nn::VarStore;
+use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch};
+use sf_rssm_node::train::trainer::Learner;
 use tch::{Device, Kind, Tensor};
 
 fn main() {
@@ -15,12 +16,10 @@ fn main() {
     let presets: Vec<String> =
         args.first().map(|p| p.split(',').map(String::from).collect()).unwrap_or_else(|| vec!["cpu".into()]);
     let updates: usize = args.get(1).and_then(|n| n.parse().ok()).unwrap_or(5);
-    let config = Config::resolve(&presets, &[]).expect("config");
+    let overrides: Vec<String> = args.iter().skip(2).cloned().collect();
+    let config = Config::resolve(&presets, &overrides).expect("config");
     sf_rssm_node::train::allocator::keep_buffers();
-    tch::manual_seed(0);
-    let vs = VarStore::new(Device::Cpu);
-    let model = WorldModel::new(&vs.root(), &config.model);
-    let mut adam = Adam::new(&vs, config.train.lr, config.train.eps, config.train.clip);
+    let mut learner = Learner::new(&config, Device::Cpu);
     let (b, t, s) = (config.train.batch as i64, config.train.length as i64, config.model.image_size);
     let is_first = Tensor::zeros([b, t], (Kind::Bool, Device::Cpu));
     let _ = is_first.narrow(1, 0, 1).fill_(1);
@@ -32,17 +31,18 @@ fn main() {
         is_terminal: Tensor::zeros([b, t], (Kind::Bool, Device::Cpu)),
         measurements: Tensor::randn([b, t, MEASUREMENTS], (Kind::Float, Device::Cpu)),
     };
-    let mut step = || {
-        let losses = model.loss(&batch, &config.loss);
-        adam.step(&losses.total);
+    let mut step = 0;
+    let mut update = || {
+        learner.update(&batch, None, 1e5, step).expect("a finite loss on random data");
+        step += 1;
     };
-    step(); // warm-up
+    update(); // warm-up
     let start = Instant::now();
     for _ in 0..updates {
-        step();
+        update();
     }
     let seconds = start.elapsed().as_secs_f64();
-    let params: usize = vs.variables().values().map(|t| t.numel()).sum();
+    let params: usize = learner.vs.variables().values().map(|t| t.numel()).sum();
     println!(
         "{{\"presets\": \"{}\", \"updates\": {updates}, \"seconds\": {seconds:.4}, \"updates_per_s\": {:.4}, \"parameters\": {params}, \"threads\": {}}}",
         presets.join(","),

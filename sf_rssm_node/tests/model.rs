@@ -53,7 +53,8 @@ fn online_stepping_matches_the_batched_pass() {
     for t in 0..T {
         let embed = tch::no_grad(|| wm.encoder.encode(&images.select(1, t)));
         let (next, _) = tch::no_grad(|| {
-            wm.rssm.observe_step(&initial, &state, &prev_action, &embed, &is_first.select(1, t), false)
+            let evidence = wm.rssm.evidence(&embed);
+            wm.rssm.observe_step(&initial, &state, &prev_action, &evidence, &is_first.select(1, t), false)
         });
         assert_same(&next.fast.h, &batched.fast_h.select(1, t), &format!("fast h at {t}"));
         assert_same(&next.fast.z, &batched.fast_z.select(1, t), &format!("fast z at {t}"));

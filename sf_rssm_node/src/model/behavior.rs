@@ -56,7 +56,12 @@ impl Actor {
     /// and scores its log-density as drawn.
     pub fn sample(&self, features: &Tensor) -> Tensor {
         let (mean, std) = self.distribution(features);
-        &mean + std * mean.randn_like()
+        Self::sample_of(&mean, &std)
+    }
+
+    /// A reparameterised sample of the distribution with `mean` and `std`.
+    pub fn sample_of(mean: &Tensor, std: &Tensor) -> Tensor {
+        mean + std * mean.randn_like()
     }
 
     /// The action to command: a sample (greedy: the mean), clamped to [-1, 1].
@@ -68,7 +73,12 @@ impl Actor {
     /// Log-density and entropy of `action` under the policy at `features`, summed over action dimensions.
     pub fn log_prob_entropy(&self, features: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
         let (mean, std) = self.distribution(features);
-        let z = (action - &mean) / &std;
+        Self::log_prob_entropy_of(&mean, &std, action)
+    }
+
+    /// [`Self::log_prob_entropy`] of the distribution with `mean` and `std` (from [`Self::distribution`]).
+    pub fn log_prob_entropy_of(mean: &Tensor, std: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
+        let z = (action - mean) / std;
         let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
         let log_prob = (z.square() * -0.5 - std.log() - half_log_2pi).sum_dim_intlist(-1, false, Kind::Float);
         let entropy = (std.log() + 0.5 + half_log_2pi).sum_dim_intlist(-1, false, Kind::Float);
@@ -91,13 +101,28 @@ impl Critic {
         }
     }
 
-    pub fn value(&self, features: &Tensor) -> Tensor {
-        twohot_mean(&features.apply(&self.net), &self.bins)
+    pub fn logits(&self, features: &Tensor) -> Tensor {
+        features.apply(&self.net)
     }
 
-    pub fn nll(&self, features: &Tensor, target: &Tensor) -> Tensor {
-        twohot_nll(&features.apply(&self.net), target, &self.bins)
+    pub fn value(&self, features: &Tensor) -> Tensor {
+        self.value_of(&self.logits(features))
     }
+
+    /// The value of the distribution with `logits` (from [`Self::logits`]).
+    pub fn value_of(&self, logits: &Tensor) -> Tensor {
+        twohot_mean(logits, &self.bins)
+    }
+
+    /// The negative log-likelihood of `target` under the distribution with `logits`.
+    pub fn nll(&self, logits: &Tensor, target: &Tensor) -> Tensor {
+        twohot_nll(logits, target, &self.bins)
+    }
+}
+
+/// Runs `f` under no-grad unless gradients must pass through the world model (`behavior.actor_grad: dynamics`).
+fn through_model<T>(dynamics: bool, f: impl FnOnce() -> T) -> T {
+    if dynamics { f() } else { tch::no_grad(f) }
 }
 
 pub struct Behavior {
@@ -149,17 +174,24 @@ impl Behavior {
     ) -> BehaviorLosses {
         let horizon = config.horizon;
         let dynamics = config.actor_grad == ActorGradient::Dynamics;
-        let rollout = || {
+        // With REINFORCE the world model runs under no-grad; the actor's distributions keep their graph either
+        // way, for the log-densities and the entropy, so the actor is not run again over the rollout.
+        let (features, actions, (means, stds), rewards, conts, fast_h, slow_h) = {
             let mut s = starts;
             let mut features = vec![s.fast.features()];
             let mut fast_h = vec![s.fast.h.detach()];
             let mut slow_h = s.slow.as_ref().map(|b| vec![b.h.detach()]);
-            let mut actions = Vec::new();
+            let (mut actions, mut means, mut stds) = (Vec::new(), Vec::new(), Vec::new());
             for _ in 0..horizon {
                 // The actor reads sg(features): its own gradient comes only through the actions it takes.
-                let action = self.actor.sample(&world.actor_input(&s.fast.features().detach(), None));
-                s = world.rssm.imagine_step(&s, &action, true);
+                let input = through_model(dynamics, || world.actor_input(&s.fast.features().detach(), None));
+                let (mean, std) = self.actor.distribution(&input);
+                let action = Actor::sample_of(&mean, &std);
+                let fed = if dynamics { action.shallow_clone() } else { action.detach() };
+                s = through_model(dynamics, || world.rssm.imagine_step(&s, &fed, true));
                 actions.push(action);
+                means.push(mean);
+                stds.push(std);
                 features.push(s.fast.features());
                 fast_h.push(s.fast.h.detach());
                 if let (Some(list), Some(b)) = (slow_h.as_mut(), s.slow.as_ref()) {
@@ -167,12 +199,12 @@ impl Behavior {
                 }
             }
             let features = Tensor::stack(&features, 1); // [n, H + 1, feat]
-            let rewards = world.reward_mean(&features);
-            let conts = features.apply(&world.cont).squeeze_dim(-1).sigmoid();
-            (features, Tensor::stack(&actions, 1), rewards, conts, fast_h, slow_h)
+            let (rewards, conts) = through_model(dynamics, || {
+                (world.reward_mean(&features), features.apply(&world.cont).squeeze_dim(-1).sigmoid())
+            });
+            let policy = (Tensor::stack(&means, 1), Tensor::stack(&stds, 1));
+            (features, Tensor::stack(&actions, 1), policy, rewards, conts, fast_h, slow_h)
         };
-        let (features, actions, rewards, conts, fast_h, slow_h) =
-            if dynamics { rollout() } else { tch::no_grad(rollout) };
         let intrinsic = match (&slow_h, curiosity_config.enabled) {
             (Some(slow), true) => Some(tch::no_grad(|| {
                 curiosity(
@@ -191,16 +223,20 @@ impl Behavior {
             Some(r_i) => &rewards + r_i,
             None => rewards.shallow_clone(),
         };
-        // With dynamics the values of later states are part of the differentiable target.
-        let values =
-            if dynamics { self.critic.value(&features) } else { tch::no_grad(|| self.critic.value(&features)) };
+        // With REINFORCE the imagined features carry no gradient: one critic pass gives the values of all H + 1
+        // states and the logits its loss reads at the first H. With dynamics the values are part of the
+        // differentiable target while the critic's loss reads detached features: two passes.
+        let shared_logits = (!dynamics).then(|| self.critic.logits(&features));
+        let values = match &shared_logits {
+            Some(logits) => self.critic.value_of(&logits.detach()),
+            None => self.critic.value(&features),
+        };
         let returns = lambda_returns(&total_reward, &conts, &values, config.gamma, config.lambda); // [n, H]
         let scale = state.returns.update(&returns);
         let weights = tch::no_grad(|| imagination_weights(start_cont, &conts, config.gamma));
         let start_features = features.narrow(1, 0, horizon).detach();
         let baseline = values.narrow(1, 0, horizon).detach();
-        let actor_input = world.actor_input(&start_features, None);
-        let (log_prob, entropy) = self.actor.log_prob_entropy(&actor_input, &actions.detach());
+        let (log_prob, entropy) = Actor::log_prob_entropy_of(&means, &stds, &actions.detach());
         let objective = if dynamics {
             (&returns - &baseline) / scale
         } else {
@@ -209,8 +245,12 @@ impl Behavior {
         let actor = -((objective + entropy.shallow_clone() * config.entropy) * &weights).mean(Kind::Float);
         let returns = returns.detach();
         let slow_values = tch::no_grad(|| self.slow_critic.value(&start_features));
-        let critic = ((self.critic.nll(&start_features, &returns)
-            + self.critic.nll(&start_features, &slow_values) * config.slow_critic_weight)
+        let start_logits = match shared_logits {
+            Some(logits) => logits.narrow(1, 0, horizon),
+            None => self.critic.logits(&start_features),
+        };
+        let critic = ((self.critic.nll(&start_logits, &returns)
+            + self.critic.nll(&start_logits, &slow_values) * config.slow_critic_weight)
             * &weights)
             .mean(Kind::Float);
         let mut terms = vec![
@@ -220,7 +260,7 @@ impl Behavior {
             ("imagined_reward", rewards.mean(Kind::Float).double_value(&[])),
             ("return_scale", scale),
             ("actor_entropy", entropy.mean(Kind::Float).double_value(&[])),
-            ("actor_std", self.actor.distribution(&actor_input.select(1, 0)).1.mean(Kind::Float).double_value(&[])),
+            ("actor_std", stds.select(1, 0).mean(Kind::Float).double_value(&[])),
         ];
         if let Some(r_i) = &intrinsic {
             terms.push(("curiosity", r_i.mean(Kind::Float).double_value(&[])));

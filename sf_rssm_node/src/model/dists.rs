@@ -66,11 +66,17 @@ pub fn unimix_logits(logits: &Tensor, mix: f64) -> Tensor {
 
 /// A one-hot sample of each categorical `[..., C]` with the gradient of its probabilities:
 /// `sg(onehot) + probs - sg(probs)`. Forward it is exactly one-hot.
+///
+/// Drawn by inverting the CDF with one uniform per categorical (the class is the number of cumulative
+/// probabilities below it): the same distribution as `multinomial`, about ten times faster on a CPU for the
+/// 16k categoricals of every imagined step.
 pub fn straight_through_sample(logits: &Tensor) -> Tensor {
     let probs = logits.softmax(-1, Kind::Float);
     let classes = *logits.size().last().expect("class axis");
     let flat = probs.detach().reshape([-1, classes]);
-    let index = flat.multinomial(1, true).squeeze_dim(-1);
+    let uniform = Tensor::rand([flat.size()[0], 1], (Kind::Float, flat.device()));
+    let below = flat.cumsum(-1, Kind::Float).lt_tensor(&uniform);
+    let index = below.sum_dim_intlist(-1, false, Kind::Int64).clamp_max(classes - 1);
     let onehot = index.one_hot(classes).to_kind(Kind::Float).view_as(&probs);
     onehot + &probs - probs.detach()
 }
@@ -159,6 +165,15 @@ mod tests {
         let expected = (logits2.softmax(-1, Kind::Float) * &w).sum(Kind::Float);
         let g2 = Tensor::run_backward(&[expected], &[&logits2], false, false).remove(0);
         close(&g, &Vec::<f64>::try_from(g2.flatten(0, -1).to_kind(Kind::Double)).unwrap(), 1e-6);
+    }
+
+    #[test]
+    fn samples_follow_the_categorical() {
+        tch::manual_seed(0);
+        let probs = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.4, 0.0]).view([1, 5]).expand([40_000, 5], true);
+        let samples = straight_through_sample(&probs.clamp_min(1e-12).log());
+        let frequencies = samples.mean_dim(0, false, Kind::Float);
+        close(&frequencies, &[0.1, 0.2, 0.3, 0.4, 0.0], 0.01);
     }
 
     #[test]

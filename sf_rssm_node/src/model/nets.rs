@@ -77,6 +77,20 @@ impl Mlp {
     }
 }
 
+impl Mlp {
+    /// The first block's Linear weight `[units, inputs]`, for callers that compute its product in parts.
+    pub fn first_weight(&self) -> &Tensor {
+        &self.blocks.first().expect("an MLP with a hidden layer").linear.ws
+    }
+
+    /// The MLP given `W x`, its first block's Linear output, computed by the caller (see [`Self::first_weight`]).
+    pub fn forward_after_first_linear(&self, first: &Tensor) -> Tensor {
+        let (head, rest) = self.blocks.split_first().expect("an MLP with a hidden layer");
+        let x = first.apply(&head.norm).silu();
+        rest.iter().fold(x, |h, b| h.apply(b)).apply(&self.out)
+    }
+}
+
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Tensor {
         self.blocks.iter().fold(x.shallow_clone(), |h, b| h.apply(b)).apply(&self.out)
@@ -153,12 +167,18 @@ impl ConvDecoder {
 
     /// `feat` `[n, features]` -> `[n, h, w, 3]` in [0, 1] units.
     pub fn decode(&self, feat: &Tensor) -> Tensor {
+        self.decode_centered(feat) + 0.5
+    }
+
+    /// The image less 0.5 (`[n, h, w, 3]`), which the loss compares with centred pixels: one pass fewer over
+    /// the largest activation.
+    pub fn decode_centered(&self, feat: &Tensor) -> Tensor {
         let n = feat.size()[0];
         let x = feat.apply(&self.input).view([n, 8 * self.depth, self.side, self.side]);
         let x = self.deconvs.iter().fold(x, |x, (deconv, norm)| match norm {
             Some(norm) => x.apply(deconv).apply(norm).silu(),
             None => x.apply(deconv),
         });
-        x.permute([0, 2, 3, 1]) + 0.5
+        x.permute([0, 2, 3, 1])
     }
 }

@@ -120,14 +120,120 @@ impl Branch {
         self.categorical(h.apply(&self.prior))
     }
 
-    /// Unimixed posterior log-probabilities from h and the observation embedding.
-    pub fn posterior_logits(&self, h: &Tensor, embed: &Tensor) -> Tensor {
-        self.categorical(Tensor::cat(&[h, embed], -1).apply(&self.posterior))
+    /// The observation's share of this branch's posterior, for embeddings `[..., embed]` of any number of steps.
+    pub fn evidence(&self, embed: &Tensor) -> Evidence {
+        let weight = self.posterior.first_weight();
+        let deter = self.sizes.deter;
+        let embedded = embed.matmul(&weight.narrow(1, deter, self.sizes.embed).tr());
+        Evidence { recurrent_weight: weight.narrow(1, 0, deter), embedded }
+    }
+
+    /// Unimixed posterior log-probabilities from h `[b, deter]` and the evidence of the same step `[b, ...]`.
+    pub fn posterior_logits(&self, h: &Tensor, evidence: &Evidence) -> Tensor {
+        let first = h.matmul(&evidence.recurrent_weight.tr()) + &evidence.embedded;
+        self.categorical(self.posterior.forward_after_first_linear(&first))
+    }
+
+    /// One tick on the rows of `ticking` from their held state and action input, z drawn from the posterior
+    /// of `evidence` where given, else from the prior (imagination). Returns the new state (the held one on the
+    /// other rows) and the ticking rows' logits z was drawn from.
+    fn tick(
+        &self,
+        held: &BranchState,
+        actions: &Tensor,
+        ticking: &Ticking,
+        evidence: Option<&Evidence>,
+        sample: bool,
+    ) -> (BranchState, Tensor) {
+        let rows = BranchState { h: ticking.take(&held.h), z: ticking.take(&held.z) };
+        let h = self.advance(&rows, &ticking.take(actions));
+        let logits = match evidence {
+            Some(e) => self.posterior_logits(&h, &e.rows(ticking)),
+            None => self.prior_logits(&h),
+        };
+        let z = draw(&logits, sample);
+        (BranchState { h: ticking.put(&held.h, &h), z: ticking.put(&held.z, &z) }, logits)
     }
 
     fn categorical(&self, flat: Tensor) -> Tensor {
         let b = flat.size()[0];
         unimix_logits(&flat.view([b, self.sizes.stoch, self.sizes.classes]), self.unimix)
+    }
+}
+
+/// The observation's share of a branch's posterior input. The posterior is an MLP on `[h, e]`, whose first
+/// Linear splits as `W_h h + W_e e`: `embedded` is `W_e e`, computed for a whole sequence in one matmul before
+/// the time loop (instead of a concatenation and a narrow matmul per step), and `recurrent_weight` is `W_h`,
+/// narrowed once so that its gradient gathers in one piece.
+#[derive(Debug)]
+pub struct Evidence {
+    recurrent_weight: Tensor,
+    pub embedded: Tensor,
+}
+
+impl Evidence {
+    /// The evidence of step `t` of a sequence's `[b, t, ...]`.
+    pub fn step(&self, t: i64) -> Evidence {
+        Evidence { recurrent_weight: self.recurrent_weight.shallow_clone(), embedded: self.embedded.select(1, t) }
+    }
+
+    fn rows(&self, ticking: &Ticking) -> Evidence {
+        Evidence { recurrent_weight: self.recurrent_weight.shallow_clone(), embedded: ticking.take(&self.embedded) }
+    }
+}
+
+/// The evidence of both branches for the same embeddings.
+#[derive(Debug)]
+pub struct StepEvidence {
+    pub fast: Evidence,
+    pub slow: Option<Evidence>,
+}
+
+impl StepEvidence {
+    pub fn step(&self, t: i64) -> StepEvidence {
+        StepEvidence { fast: self.fast.step(t), slow: self.slow.as_ref().map(|e| e.step(t)) }
+    }
+
+    fn batch(&self) -> i64 {
+        self.fast.embedded.size()[0]
+    }
+}
+
+/// Which rows of a batch the slow branch ticks on at a step. Only those rows are computed: in training all rows
+/// tick together except around episode starts, in imagination the starts' counters differ and about 1/k of the
+/// rows tick at each step.
+enum Ticking {
+    None,
+    All,
+    Rows(Tensor),
+}
+
+impl Ticking {
+    /// From a `[b]` bool mask (one host read).
+    fn of(tick: &Tensor) -> Ticking {
+        let count = tick.sum(Kind::Int64).int64_value(&[]);
+        match count {
+            0 => Ticking::None,
+            n if n == tick.size()[0] => Ticking::All,
+            _ => Ticking::Rows(tick.nonzero().squeeze_dim(-1)),
+        }
+    }
+
+    /// The ticking rows of `x` `[b, ...]`.
+    fn take(&self, x: &Tensor) -> Tensor {
+        match self {
+            Ticking::Rows(rows) => x.index_select(0, rows),
+            _ => x.shallow_clone(),
+        }
+    }
+
+    /// `held` with the ticking rows replaced by `values` (the rows of [`Self::take`]).
+    fn put(&self, held: &Tensor, values: &Tensor) -> Tensor {
+        match self {
+            Ticking::None => held.shallow_clone(),
+            Ticking::All => values.shallow_clone(),
+            Ticking::Rows(rows) => held.index_copy(0, rows, values),
+        }
     }
 }
 
@@ -165,12 +271,11 @@ impl State {
     }
 }
 
-/// What one observed step produced besides the new state.
+/// What one observed step produced besides the new state. The priors are functions of the new h alone
+/// (`Branch::prior_logits`): a caller computes them when it needs them, the training pass for all steps at once.
 #[derive(Debug)]
 pub struct StepStats {
-    pub fast_prior: Tensor,
     pub fast_posterior: Tensor,
-    pub slow_prior: Option<Tensor>,
     pub slow_posterior: Option<Tensor>,
     /// Whether the slow branch ticked at this step `[b]`.
     pub tick: Option<Tensor>,
@@ -184,6 +289,11 @@ pub struct SfRssm {
 }
 
 impl SfRssm {
+    /// Both branches' evidence from embeddings `[b, e]` (one step) or `[b, t, e]` (a sequence).
+    pub fn evidence(&self, embed: &Tensor) -> StepEvidence {
+        StepEvidence { fast: self.fast.evidence(embed), slow: self.slow.as_ref().map(|s| s.evidence(embed)) }
+    }
+
     pub fn initial(&self, batch: i64) -> State {
         let fast = self.fast.initial(batch);
         let slow = self.slow.as_ref().map(|s| s.initial(batch));
@@ -203,39 +313,37 @@ impl SfRssm {
 
     /// One observed step: reset to `initial` (from [`Self::initial`], computed once by the caller) where
     /// `is_first` `[b]`, advance both branches with the previous action `[b, action_dim]`, and take each
-    /// posterior from the observation embedding `[b, embed]`.
+    /// posterior from the observation's evidence ([`Self::evidence`] of its embedding `[b, embed]`).
     pub fn observe_step(
         &self,
         initial: &State,
         state: &State,
         prev_action: &Tensor,
-        embed: &Tensor,
+        evidence: &StepEvidence,
         is_first: &Tensor,
         sample: bool,
     ) -> (State, StepStats) {
-        let (mid, fast_prior, fast_posterior) = self.observe_fast(initial, state, prev_action, embed, is_first, sample);
-        let (next, slow_prior, slow_posterior, tick) = self.update_slow(&mid, embed, sample);
-        (next, StepStats { fast_prior, fast_posterior, slow_prior, slow_posterior, tick })
+        let (mid, fast_posterior) = self.observe_fast(initial, state, prev_action, evidence, is_first, sample);
+        let (next, slow_posterior, tick) = self.update_slow(&mid, evidence, sample);
+        (next, StepStats { fast_posterior, slow_posterior, tick })
     }
 
-    /// The control path: resets, then the fast branch's prior and posterior step. The returned state has the
-    /// new fast state and action buffer; the slow branch is still held and the counter not yet advanced, which
-    /// [`Self::update_slow`] does (off the control path, in the node). Returns (state, prior, posterior).
+    /// The control path: resets, then the fast branch's posterior step. The returned state has the new fast
+    /// state and action buffer; the slow branch is still held and the counter not yet advanced, which
+    /// [`Self::update_slow`] does (off the control path, in the node). Returns (state, posterior).
     pub fn observe_fast(
         &self,
         initial: &State,
         state: &State,
         prev_action: &Tensor,
-        embed: &Tensor,
+        evidence: &StepEvidence,
         is_first: &Tensor,
         sample: bool,
-    ) -> (State, Tensor, Tensor) {
-        let batch = embed.size()[0];
-        let (state, prev_action) = self.reset(initial, state, prev_action, is_first, batch);
+    ) -> (State, Tensor) {
+        let (state, prev_action) = self.reset(initial, state, prev_action, is_first, evidence.batch());
         let action = clip_action(&prev_action);
         let h = self.fast.advance(&state.fast, &action);
-        let fast_prior = self.fast.prior_logits(&h);
-        let fast_posterior = self.fast.posterior_logits(&h, embed);
+        let fast_posterior = self.fast.posterior_logits(&h, &evidence.fast);
         let fast = BranchState { z: draw(&fast_posterior, sample), h };
         let mid = State {
             fast,
@@ -244,38 +352,41 @@ impl SfRssm {
             recent_actions: self.push_action(&state.recent_actions, &action),
             counter: state.counter,
         };
-        (mid, fast_prior, fast_posterior)
+        (mid, fast_posterior)
     }
 
     /// The slow branch's part of a step: ticks where the counter is a multiple of k (its posterior from this
-    /// step's embedding), holds elsewhere, and advances the counter.
+    /// step's evidence), holds elsewhere, and advances the counter. Returns the new state, the posterior (the
+    /// held one where a row does not tick) and the tick mask `[b]`.
     pub fn update_slow(
         &self,
         mid: &State,
-        embed: &Tensor,
+        evidence: &StepEvidence,
         sample: bool,
-    ) -> (State, Option<Tensor>, Option<Tensor>, Option<Tensor>) {
-        let batch = embed.size()[0];
-        let (mut slow, mut slow_posterior, mut stats) = (None, None, (None, None, None));
-        if let (Some(branch), Some(held)) = (&self.slow, &mid.slow) {
+    ) -> (State, Option<Tensor>, Option<Tensor>) {
+        let (mut slow, mut slow_posterior, mut tick_mask) = (None, None, None);
+        if let (Some(branch), Some(held), Some(held_posterior)) = (&self.slow, &mid.slow, &mid.slow_posterior) {
             let tick = mid.counter.remainder(self.k).eq(0); // [b]
-            let h = branch.advance(held, &mid.recent_actions);
-            let prior = branch.prior_logits(&h);
-            let posterior = branch.posterior_logits(&h, embed);
-            let ticked = BranchState { z: draw(&posterior, sample), h };
-            slow = Some(ticked.select(&tick, held));
-            let held_posterior = mid.slow_posterior.as_ref().expect("slow posterior with the slow state");
-            slow_posterior = Some(posterior.where_self(&tick.view([batch, 1, 1]), held_posterior));
-            stats = (Some(prior), Some(posterior), Some(tick));
+            let (state, posterior) = match Ticking::of(&tick) {
+                Ticking::None => (held.shallow_clone(), held_posterior.shallow_clone()),
+                ticking => {
+                    let evidence = evidence.slow.as_ref().expect("slow evidence with the slow branch");
+                    let (ticked, posterior) = branch.tick(held, &mid.recent_actions, &ticking, Some(evidence), sample);
+                    (ticked, ticking.put(held_posterior, &posterior))
+                }
+            };
+            slow = Some(state);
+            slow_posterior = Some(posterior);
+            tick_mask = Some(tick);
         }
         let next = State {
             fast: mid.fast.shallow_clone(),
             slow,
-            slow_posterior,
+            slow_posterior: slow_posterior.as_ref().map(Tensor::shallow_clone),
             recent_actions: mid.recent_actions.shallow_clone(),
             counter: &mid.counter + 1,
         };
-        (next, stats.0, stats.1, stats.2)
+        (next, slow_posterior, tick_mask)
     }
 
     /// Drops the oldest of the k buffered actions and appends `action`.
@@ -322,12 +433,10 @@ impl SfRssm {
         let z = draw(&self.fast.prior_logits(&h), sample);
         let recent_actions = self.push_action(&state.recent_actions, &action);
         let slow = match (&self.slow, &state.slow) {
-            (Some(branch), Some(held)) => {
-                let tick = state.counter.remainder(self.k).eq(0);
-                let h = branch.advance(held, &recent_actions);
-                let z = draw(&branch.prior_logits(&h), sample);
-                Some(BranchState { h, z }.select(&tick, held))
-            }
+            (Some(branch), Some(held)) => match Ticking::of(&state.counter.remainder(self.k).eq(0)) {
+                Ticking::None => Some(held.shallow_clone()),
+                ticking => Some(branch.tick(held, &recent_actions, &ticking, None, sample).0),
+            },
             _ => None,
         };
         State {
@@ -336,6 +445,90 @@ impl SfRssm {
             slow_posterior: state.slow_posterior.as_ref().map(Tensor::shallow_clone),
             recent_actions,
             counter: &state.counter + 1,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+    use tch::nn::VarStore;
+
+    const SIZES: BranchSizes = BranchSizes { deter: 16, hidden: 12, stoch: 3, classes: 5, action_inputs: 8, embed: 20 };
+
+    fn max_difference(a: &Tensor, b: &Tensor) -> f64 {
+        (a - b).abs().max().double_value(&[])
+    }
+
+    /// The posterior as written in the paper: the MLP on the concatenation `[h, e]`.
+    fn posterior_by_concatenation(branch: &Branch, h: &Tensor, embed: &Tensor) -> Tensor {
+        branch.categorical(Tensor::cat(&[h, embed], -1).apply(&branch.posterior))
+    }
+
+    #[test]
+    fn the_split_posterior_input_equals_the_concatenated_one_for_a_step_and_for_a_sequence() {
+        tch::manual_seed(0);
+        let vs = VarStore::new(Device::Cpu);
+        let branch = Branch::new(vs.root() / "b", SIZES, Transition::Gru, 0.01);
+        let h = Tensor::randn([4, 16], (Kind::Float, Device::Cpu));
+        let embed = Tensor::randn([4, 7, 20], (Kind::Float, Device::Cpu));
+        let sequence = tch::no_grad(|| branch.evidence(&embed));
+        for t in [0, 3, 6] {
+            let expected = tch::no_grad(|| posterior_by_concatenation(&branch, &h, &embed.select(1, t)));
+            let from_step = tch::no_grad(|| branch.posterior_logits(&h, &branch.evidence(&embed.select(1, t))));
+            let from_sequence = tch::no_grad(|| branch.posterior_logits(&h, &sequence.step(t)));
+            assert!(max_difference(&from_step, &expected) < 1e-5, "step {t}");
+            assert!(max_difference(&from_sequence, &expected) < 1e-5, "sequence step {t}");
+        }
+    }
+
+    #[test]
+    fn the_slow_branch_computed_on_its_ticking_rows_equals_the_masked_whole_batch() {
+        tch::manual_seed(0);
+        let vs = VarStore::new(Device::Cpu);
+        let fast =
+            Branch::new(vs.root() / "fast", BranchSizes { action_inputs: 2, ..SIZES }, Transition::Residual, 0.01);
+        let slow = Branch::new(vs.root() / "slow", SIZES, Transition::Gru, 0.01);
+        let rssm = SfRssm { fast, slow: Some(slow), k: 4, action_dim: 2 };
+        let batch = 5;
+        let random = |shape: &[i64]| Tensor::randn(shape, (Kind::Float, Device::Cpu));
+        let mut mid = rssm.initial(batch);
+        let held =
+            BranchState { h: random(&[batch, 16]).tanh(), z: mode_onehot(&random(&[batch, 3, 5])).flatten(1, -1) };
+        mid.slow = Some(held.shallow_clone());
+        mid.slow_posterior = Some(random(&[batch, 3, 5]).log_softmax(-1, Kind::Float));
+        mid.recent_actions = random(&[batch, 8]);
+        let embed = random(&[batch, 20]);
+        let evidence = rssm.evidence(&embed);
+        // Rows 1 and 3 tick (counter a multiple of 4), the others hold; then all tick; then none.
+        for counters in [[1i64, 4, 6, 8, 3], [0, 4, 8, 12, 16], [1, 2, 3, 5, 6]] {
+            mid.counter = Tensor::from_slice(&counters);
+            let (next, posterior, tick) = tch::no_grad(|| rssm.update_slow(&mid, &evidence, false));
+            let tick = tick.unwrap();
+            let branch = rssm.slow.as_ref().unwrap();
+            let h = tch::no_grad(|| branch.advance(&held, &mid.recent_actions));
+            let expected_posterior = tch::no_grad(|| posterior_by_concatenation(branch, &h, &embed));
+            let expected = BranchState { h, z: mode_onehot(&expected_posterior).flatten(1, -1) }.select(&tick, &held);
+            let got = next.slow.unwrap();
+            assert!(max_difference(&got.h, &expected.h) < 1e-5, "h at counters {counters:?}");
+            assert!(max_difference(&got.z, &expected.z) < 1e-5, "z at counters {counters:?}");
+            let ticks = tick.view([batch, 1, 1]);
+            let masked = |x: &Tensor| x.where_self(&ticks, &x.zeros_like());
+            let posterior = posterior.unwrap();
+            assert!(max_difference(&masked(&posterior), &masked(&expected_posterior)) < 1e-5, "{counters:?}");
+            let held_posterior = mid.slow_posterior.as_ref().unwrap();
+            let expected_held = expected_posterior.where_self(&ticks, held_posterior);
+            assert!(max_difference(&next.slow_posterior.unwrap(), &expected_held) < 1e-5, "{counters:?}");
+            // Imagination ticks the same rows, z from the prior.
+            let action = random(&[batch, 2]);
+            let imagined = tch::no_grad(|| rssm.imagine_step(&mid, &action, false)).slow.unwrap();
+            let recent = rssm.push_action(&mid.recent_actions, &clip_action(&action));
+            let h = tch::no_grad(|| branch.advance(&held, &recent));
+            let z = tch::no_grad(|| mode_onehot(&branch.prior_logits(&h)).flatten(1, -1));
+            let expected = BranchState { h, z }.select(&tick, &held);
+            assert!(max_difference(&imagined.h, &expected.h) < 1e-5, "imagined h at counters {counters:?}");
+            assert!(max_difference(&imagined.z, &expected.z) < 1e-5, "imagined z at counters {counters:?}");
         }
     }
 }

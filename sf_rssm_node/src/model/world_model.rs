@@ -127,10 +127,9 @@ impl Observed {
 pub struct SlowObserved {
     pub h: Tensor,
     pub z: Tensor,
-    /// The slow prior and posterior computed at each step (meaningful where `tick`).
+    /// The slow prior at each step's h (meaningful where `tick`).
     pub prior: Tensor,
-    pub posterior: Tensor,
-    /// The posterior held since the last tick: the cross-timescale target.
+    /// The posterior held since the last tick (at a tick, that tick's): the cross-timescale target.
     pub held_posterior: Tensor,
     pub tick: Tensor,
 }
@@ -227,53 +226,57 @@ impl WorldModel {
         let (b, t) = (embed.size()[0], embed.size()[1]);
         let initial = self.rssm.initial(b);
         let mut state = start.unwrap_or_else(|| self.rssm.initial(b));
-        let mut collect: Vec<Vec<Tensor>> = (0..12).map(|_| Vec::new()).collect();
+        let mut collect: Vec<Vec<Tensor>> = (0..9).map(|_| Vec::new()).collect();
         let zero_action = actions.select(1, 0).zeros_like();
+        let evidence = self.rssm.evidence(embed); // every step's in one matmul per branch
         for i in 0..t {
             let prev_action = if i == 0 { zero_action.shallow_clone() } else { actions.select(1, i - 1) };
             let (next, stats) = self.rssm.observe_step(
                 &initial,
                 &state,
                 &prev_action,
-                &embed.select(1, i),
+                &evidence.step(i),
                 &is_first.select(1, i),
                 sample,
             );
             collect[0].push(next.fast.h.shallow_clone());
             collect[1].push(next.fast.z.shallow_clone());
-            collect[2].push(stats.fast_prior);
-            collect[3].push(stats.fast_posterior);
-            collect[10].push(next.recent_actions.shallow_clone());
-            collect[11].push(next.counter.shallow_clone());
-            if let (Some(slow), Some(prior), Some(posterior), Some(tick), Some(held)) =
-                (&next.slow, stats.slow_prior, stats.slow_posterior, stats.tick, &next.slow_posterior)
-            {
-                collect[4].push(slow.h.shallow_clone());
-                collect[5].push(slow.z.shallow_clone());
-                collect[6].push(prior);
+            collect[2].push(stats.fast_posterior);
+            collect[3].push(next.recent_actions.shallow_clone());
+            collect[4].push(next.counter.shallow_clone());
+            if let (Some(slow), Some(posterior), Some(tick)) = (&next.slow, stats.slow_posterior, stats.tick) {
+                collect[5].push(slow.h.shallow_clone());
+                collect[6].push(slow.z.shallow_clone());
                 collect[7].push(posterior);
-                collect[8].push(held.shallow_clone());
-                collect[9].push(tick);
+                collect[8].push(tick);
             }
             state = next;
         }
         let stack = |v: &Vec<Tensor>| Tensor::stack(v, 1);
-        let slow = (!collect[4].is_empty()).then(|| SlowObserved {
-            h: stack(&collect[4]),
-            z: stack(&collect[5]),
-            prior: stack(&collect[6]),
-            posterior: stack(&collect[7]),
-            held_posterior: stack(&collect[8]),
-            tick: stack(&collect[9]),
+        // The priors depend on h alone: one batched pass over all steps instead of one per step in the loop.
+        let prior = |branch: &Branch, h: &Tensor| {
+            let logits = branch.prior_logits(&h.flatten(0, 1));
+            logits.view([b, t, branch.sizes().stoch, branch.sizes().classes])
+        };
+        let slow = (!collect[5].is_empty()).then(|| {
+            let h = stack(&collect[5]);
+            SlowObserved {
+                prior: prior(self.rssm.slow.as_ref().expect("slow states from the slow branch"), &h),
+                h,
+                z: stack(&collect[6]),
+                held_posterior: stack(&collect[7]),
+                tick: stack(&collect[8]),
+            }
         });
+        let fast_h = stack(&collect[0]);
         Observed {
-            fast_h: stack(&collect[0]),
+            fast_prior: prior(&self.rssm.fast, &fast_h),
+            fast_h,
             fast_z: stack(&collect[1]),
-            fast_prior: stack(&collect[2]),
-            fast_posterior: stack(&collect[3]),
+            fast_posterior: stack(&collect[2]),
             slow,
-            recent_actions: stack(&collect[10]),
-            counter: stack(&collect[11]),
+            recent_actions: stack(&collect[3]),
+            counter: stack(&collect[4]),
             last: state,
         }
     }
@@ -305,13 +308,13 @@ impl WorldModel {
     pub fn loss(&self, batch: &SequenceBatch, weights: &LossConfig) -> Losses {
         batch.assert_shapes();
         let obs = self.observe_batch(batch, true);
-        let target = batch.images.to_kind(Kind::Float) / 255.0; // [b, t, h, w, 3]
+        let target = batch.images.flatten(0, 1).to_kind(Kind::Float) / 255.0 - 0.5; // [b t, h, w, 3], centred
         let fast_features = Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1).flatten(0, 1); // [b t, feat]
-        let image_error = |features: &Tensor| -> Tensor {
-            let predicted = self.decode(features).view_as(&target);
-            (predicted - &target).square().sum_dim_intlist([2, 3, 4].as_slice(), false, Kind::Float) // [b, t]
+        // Squared error summed over the pixels of the given rows.
+        let image_error = |features: &Tensor, target: &Tensor| -> Tensor {
+            self.decoder.decode_centered(features).mse_loss(target, tch::Reduction::Sum)
         };
-        let image = image_error(&fast_features).mean(Kind::Float);
+        let image = image_error(&fast_features, &target) / fast_features.size()[0] as f64;
         let reward =
             twohot_nll(&fast_features.apply(&self.reward), &batch.rewards.flatten(0, 1), &self.bins).mean(Kind::Float);
         let cont_target = batch.is_terminal.logical_not().to_kind(Kind::Float).flatten(0, 1);
@@ -335,11 +338,13 @@ impl WorldModel {
         if let Some(slow) = &obs.slow {
             let ticks = slow.tick.to_kind(Kind::Float); // [b, t]
             let tick_count = ticks.sum(Kind::Float).clamp_min(1.0);
-            let (dyn_slow, rep_slow) = kl_pair(&slow.posterior, &slow.prior, weights.free_bits);
+            let (dyn_slow, rep_slow) = kl_pair(&slow.held_posterior, &slow.prior, weights.free_bits);
             let dyn_slow = (dyn_slow * &ticks).sum(Kind::Float) / &tick_count;
             let rep_slow = (rep_slow * &ticks).sum(Kind::Float) / &tick_count;
-            let slow_features = Tensor::cat(&[&slow.h, &slow.z], -1).flatten(0, 1);
-            let slow_image = (image_error(&slow_features) * &ticks).sum(Kind::Float) / &tick_count;
+            // Decoded at the ticks only: the other steps would carry zero weight.
+            let tick_rows = slow.tick.flatten(0, 1).nonzero().squeeze_dim(-1);
+            let slow_features = Tensor::cat(&[&slow.h, &slow.z], -1).flatten(0, 1).index_select(0, &tick_rows);
+            let slow_image = image_error(&slow_features, &target.index_select(0, &tick_rows)) / &tick_count;
             let cross = cross_timescale(&obs.fast_h, &slow.h, &obs.fast_posterior, &slow.held_posterior);
             total = total
                 + weights.slow * (weights.dynamics * &dyn_slow + weights.rep * &rep_slow)
@@ -386,6 +391,40 @@ mod tests {
     use super::*;
     use crate::observation::tests::{GOOD_STATUS, status_array};
     use crate::observation::validate_status;
+
+    #[test]
+    fn the_slow_reconstruction_decoded_at_the_ticks_equals_the_masked_mean_over_all_steps() {
+        let config = crate::config::Config::resolve(&["debug".to_string()], &[]).unwrap();
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let model = WorldModel::new(&vs.root(), &config.model);
+        let (b, t) = (3, 10);
+        let cpu = tch::Device::Cpu;
+        let is_first = Tensor::zeros([b, t], (Kind::Bool, cpu));
+        let _ = is_first.narrow(1, 0, 1).fill_(1);
+        let _ = is_first.get(2).get(5).fill_(1); // row 2's ticks fall between the others'
+        let batch = SequenceBatch {
+            images: Tensor::randint(256, [b, t, 64, 64, 3], (Kind::Uint8, cpu)),
+            actions: Tensor::rand([b, t, 2], (Kind::Float, cpu)),
+            rewards: Tensor::rand([b, t], (Kind::Float, cpu)),
+            is_first,
+            is_terminal: Tensor::zeros([b, t], (Kind::Bool, cpu)),
+            measurements: Tensor::zeros([b, t, MEASUREMENTS], (Kind::Float, cpu)),
+        };
+        let losses = tch::no_grad(|| model.loss(&batch, &config.loss));
+        let slow = losses.observed.slow.as_ref().unwrap();
+        let target = batch.images.to_kind(Kind::Float) / 255.0;
+        let features = Tensor::cat(&[&slow.h, &slow.z], -1).flatten(0, 1);
+        let error = tch::no_grad(|| (model.decode(&features).view_as(&target) - &target).square()).sum_dim_intlist(
+            [2, 3, 4].as_slice(),
+            false,
+            Kind::Float,
+        );
+        let ticks = slow.tick.to_kind(Kind::Float);
+        let expected = ((error * &ticks).sum(Kind::Float) / ticks.sum(Kind::Float)).double_value(&[]);
+        let got = losses.terms.iter().find(|(n, _)| *n == "slow_image").unwrap().1.double_value(&[]);
+        assert!((got - expected).abs() < 1e-4 * expected.abs(), "{got} vs {expected}");
+    }
 
     #[test]
     fn measurements_carry_the_radar_and_read_an_empty_road_without_it() {

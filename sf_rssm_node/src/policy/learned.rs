@@ -16,7 +16,7 @@ use tch::{Device, Kind, Tensor};
 
 use super::{Insight, Policy};
 use crate::model::dists::mode_onehot;
-use crate::model::rssm::State;
+use crate::model::rssm::{State, StepEvidence};
 use crate::model::world_model::{MEASUREMENTS, measurements_of};
 use crate::observation::{CameraFrame, Step};
 use crate::run::{LoadedModel, RunDir, load_run};
@@ -35,8 +35,7 @@ struct Carry {
 /// the action `act` took.
 struct Pending {
     mid: State,
-    embed: Tensor,
-    prior: Tensor,
+    evidence: StepEvidence,
     action: Tensor,
 }
 
@@ -135,7 +134,7 @@ impl LearnedPolicy {
     /// Completes a pending step: the slow branch's update, after which its state is the one carried. Returns
     /// the distance between the branches.
     fn complete(&mut self, pending: &Pending) -> Option<f64> {
-        let (next, ..) = tch::no_grad(|| self.brain.model.rssm.update_slow(&pending.mid, &pending.embed, true));
+        let (next, ..) = tch::no_grad(|| self.brain.model.rssm.update_slow(&pending.mid, &pending.evidence, true));
         let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
         self.carry = Some(Carry { state: next, prev_action: pending.action.shallow_clone() });
         distance
@@ -176,13 +175,13 @@ impl Policy for LearnedPolicy {
                 prev_action: Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
             });
             let measured = Tensor::from_slice(&measurements_of(&step.odometry, &step.status)).view([1, MEASUREMENTS]);
-            let embed = model.embed(&self.frame_tensor(&step.camera), &measured);
+            let evidence = model.rssm.evidence(&model.embed(&self.frame_tensor(&step.camera), &measured));
             let is_first = Tensor::from_slice(&[first]);
-            let (mid, prior, _) =
-                model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &embed, &is_first, true);
+            let (mid, _) =
+                model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &evidence, &is_first, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
             let action = actor.act(&model.actor_input(&mid.fast.features(), Some(&measured)), self.greedy); // [1, 2]
-            self.pending = Some(Pending { mid, embed, prior, action: action.shallow_clone() });
+            self.pending = Some(Pending { mid, evidence, action: action.shallow_clone() });
             action
         });
         self.episode_start = false;
@@ -208,7 +207,7 @@ impl Policy for LearnedPolicy {
                 _ => 0.0,
             };
             // What the model expected this step to look like before seeing it: the fast prior's mode.
-            let prior_z = mode_onehot(&pending.prior).flatten(1, -1);
+            let prior_z = mode_onehot(&model.rssm.fast.prior_logits(&pending.mid.fast.h)).flatten(1, -1);
             let features = Tensor::cat(&[&pending.mid.fast.h, &prior_z], -1);
             let frame = (model.decode(&features).clamp(0.0, 1.0) * 255.0).to_kind(Kind::Uint8).contiguous();
             let size = self.brain.config.model.image_size as u32;

@@ -16,7 +16,7 @@ use crate::config::Config;
 use crate::data::dataset::Dataset;
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
-use crate::model::world_model::{WorldModel, fast_features};
+use crate::model::world_model::{Losses, SequenceBatch, WorldModel, fast_features};
 use crate::run::{self, Progress, RunDir};
 use crate::threads::ThreadGovernor;
 
@@ -86,6 +86,112 @@ pub struct TrainSummary {
     pub updates_per_s: f64,
 }
 
+/// The models and optimisers of a run, and one update of them all (what `train` repeats and
+/// `cargo bench --bench update` times).
+pub struct Learner {
+    pub vs: VarStore,
+    pub model: WorldModel,
+    pub behavior: Option<Behavior>,
+    adam: Adam,
+    actor_adam: Adam,
+    critic_adam: Adam,
+    pub behavior_state: BehaviorState,
+    config: Config,
+}
+
+/// What one update measured.
+pub struct Update {
+    pub loss: f64,
+    pub grad_norm: f64,
+    /// The world model's loss terms (detached scalars) and the observed sequence.
+    pub losses: Losses,
+    pub behavior_terms: Vec<(&'static str, f64)>,
+}
+
+impl Learner {
+    /// Fresh models (seeded by `train.seed`) and optimisers on `device`.
+    pub fn new(config: &Config, device: Device) -> Learner {
+        tch::manual_seed(config.train.seed as i64);
+        let vs = VarStore::new(device);
+        let model = WorldModel::new(&vs.root(), &config.model);
+        let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model, &config.behavior));
+        let (t, b) = (&config.train, &config.behavior);
+        let adam = Adam::over(&vs, |n| !is_behavior(n), t.lr, t.eps, t.clip);
+        let actor_adam = Adam::over(&vs, |n| n.starts_with("actor."), b.actor_lr, b.eps, b.clip);
+        let critic_adam = Adam::over(&vs, |n| n.starts_with("critic."), b.critic_lr, b.eps, b.clip);
+        if behavior.is_some() {
+            // The slow critic starts as a copy of the critic.
+            Behavior::update_slow_critic(&vs, 1.0);
+        }
+        let behavior_state = BehaviorState { returns: ReturnNorm::new(b.return_decay), maxima: Default::default() };
+        Learner { vs, model, behavior, adam, actor_adam, critic_adam, behavior_state, config: config.clone() }
+    }
+
+    /// One update at `step`: the world model on `tensors`, then (with behaviour learning) the actor and critic
+    /// in imagination from its posterior states, and behaviour cloning of `cloning` (`[n, 2]` target actions
+    /// and `[n]` which steps have one) when `behavior.bc_weight` is positive. `env_steps` is the replay's size
+    /// (curiosity decays with it). Fails on a non-finite world-model loss before any weight changes.
+    pub fn update(
+        &mut self,
+        tensors: &SequenceBatch,
+        cloning: Option<(Tensor, Tensor)>,
+        env_steps: f64,
+        step: u64,
+    ) -> Result<Update> {
+        let config = &self.config;
+        let b = &config.behavior;
+        let losses = self.model.loss(tensors, &config.loss);
+        let loss = losses.total.double_value(&[]);
+        if !loss.is_finite() {
+            bail!("the loss became {loss} at step {step}");
+        }
+        let grad_norm = self.adam.step(&losses.total);
+        let mut behavior_terms = Vec::new();
+        if let Some(behavior) = &self.behavior {
+            // Imagination starts after `start_after` pretraining updates; cloning the demonstrations in replay
+            // needs no trained dynamics, so it runs from the first update.
+            let imagine = step >= b.start_after;
+            set_world_model_trainable(&self.vs, false);
+            let mut actor_loss = None;
+            let mut critic_loss = None;
+            if imagine {
+                let starts = losses.observed.starts();
+                let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
+                let state = &mut self.behavior_state;
+                let bl = behavior.losses(&self.model, starts, &start_cont, b, &config.curiosity, state, env_steps);
+                critic_loss = Some(bl.critic);
+                actor_loss = Some(bl.actor);
+                behavior_terms = bl.terms;
+            }
+            if let (Some((targets, labelled)), true) = (cloning, b.bc_weight > 0.0) {
+                let features = fast_features(&losses.observed).flatten(0, 1);
+                let measurements = tensors.measurements.flatten(0, 1);
+                let cloning =
+                    behavior.cloning_loss(&self.model, &features, &measurements, &targets, &labelled) * b.bc_weight;
+                behavior_terms.push(("cloning_loss", cloning.double_value(&[]) / b.bc_weight));
+                actor_loss = Some(match actor_loss {
+                    Some(imagined) => imagined + cloning,
+                    None => cloning,
+                });
+            }
+            // The actor steps first: backpropagating through the imagined dynamics reads the critic's values, whose
+            // weights the critic's in-place step would change under the actor's graph. The critic's loss is on
+            // detached features and returns, so the actor's step leaves it intact.
+            if let Some(loss) = actor_loss {
+                self.actor_adam.step(&loss);
+            }
+            if let Some(loss) = critic_loss {
+                self.critic_adam.step(&loss);
+            }
+            set_world_model_trainable(&self.vs, true);
+            if imagine {
+                Behavior::update_slow_critic(&self.vs, b.slow_critic_rate);
+            }
+        }
+        Ok(Update { loss, grad_norm, losses, behavior_terms })
+    }
+}
+
 pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
     super::allocator::keep_buffers();
     let mut threads = ThreadGovernor::new(options.threads);
@@ -113,22 +219,11 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     if dataset.len() < config.train.length {
         bail!("the bags hold {} aligned steps, fewer than one sequence of {}", dataset.len(), config.train.length);
     }
-    tch::manual_seed(config.train.seed as i64);
-    let mut vs = VarStore::new(options.device);
-    let model = WorldModel::new(&vs.root(), &config.model);
-    let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model, &config.behavior));
-    let b = &config.behavior;
-    let mut adam = Adam::over(&vs, |n| !is_behavior(n), config.train.lr, config.train.eps, config.train.clip);
-    let mut actor_adam = Adam::over(&vs, |n| n.starts_with("actor."), b.actor_lr, b.eps, b.clip);
-    let mut critic_adam = Adam::over(&vs, |n| n.starts_with("critic."), b.critic_lr, b.eps, b.clip);
-    let mut behavior_state = BehaviorState { returns: ReturnNorm::new(b.return_decay), maxima: Default::default() };
-    if behavior.is_some() {
-        // The slow critic starts as a copy of the critic.
-        Behavior::update_slow_critic(&vs, 1.0);
-    }
+    let mut learner = Learner::new(&config, options.device);
     if options.resume {
+        let Learner { vs, behavior, adam, actor_adam, critic_adam, behavior_state, .. } = &mut learner;
         // A world-model-only run resumed with behaviour switched on has no actor or critic yet: they start fresh.
-        let fresh = run::load_weights_except(&mut vs, &run.model(), is_behavior)?;
+        let fresh = run::load_weights_except(vs, &run.model(), is_behavior)?;
         adam.load(&run.optimizer("world_model"))?;
         if behavior.is_some() && fresh.is_empty() {
             actor_adam.load(&run.optimizer("actor"))?;
@@ -141,7 +236,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         }
         let progress = run::load_progress(&run)?;
         if let Some(state) = progress.behavior {
-            behavior_state = state;
+            *behavior_state = state;
         }
         if adam.step as u64 != start_step {
             bail!("{}: optimizer is at step {}, progress at {start_step}", run.0.display(), adam.step);
@@ -169,7 +264,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         dataset.len(),
         dataset.stats.episodes,
         dataset.stats.files,
-        vs.variables().values().map(|t| t.numel()).sum::<usize>(),
+        learner.vs.variables().values().map(|t| t.numel()).sum::<usize>(),
         crate::threads::describe(threads.as_ref()),
         run.0.display(),
         if options.resume { format!("resuming at step {start_step}") } else { "new run".into() }
@@ -189,58 +284,15 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         let mut rng = StdRng::seed_from_u64(step_seed);
         let batch = dataset.sample(config.train.batch, config.train.length, &mut rng)?;
         let tensors = batch.to_tensors(dataset.height, dataset.width, options.device);
-        let losses = model.loss(&tensors, &config.loss);
-        let loss = losses.total.double_value(&[]);
-        if !loss.is_finite() {
-            bail!("the loss became {loss} at step {step}; the last checkpoint in {} is intact", run.0.display());
-        }
-        let grad_norm = adam.step(&losses.total);
-        let mut behavior_terms = Vec::new();
-        if let Some(behavior) = &behavior {
-            // Imagination starts after `start_after` pretraining updates; cloning the demonstrations in replay
-            // needs no trained dynamics, so it runs from the first update.
-            let imagine = step >= b.start_after;
-            set_world_model_trainable(&vs, false);
-            let mut actor_loss = None;
-            let mut critic_loss = None;
-            if imagine {
-                let starts = losses.observed.starts();
-                let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
-                let env_steps = dataset.len() as f64;
-                let bl =
-                    behavior.losses(&model, starts, &start_cont, b, &config.curiosity, &mut behavior_state, env_steps);
-                critic_loss = Some(bl.critic);
-                actor_loss = Some(bl.actor);
-                behavior_terms = bl.terms;
-            }
-            if b.bc_weight > 0.0 {
-                let (targets, labelled) = batch.cloning_targets(config.action.max_steer, b.dagger);
-                let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
-                let labelled = Tensor::from_slice(&labelled).to_device(options.device);
-                let features = fast_features(&losses.observed).flatten(0, 1);
-                let cloning =
-                    behavior.cloning_loss(&model, &features, &tensors.measurements.flatten(0, 1), &targets, &labelled)
-                        * b.bc_weight;
-                behavior_terms.push(("cloning_loss", cloning.double_value(&[]) / b.bc_weight));
-                actor_loss = Some(match actor_loss {
-                    Some(imagined) => imagined + cloning,
-                    None => cloning,
-                });
-            }
-            // The actor steps first: backpropagating through the imagined dynamics reads the critic's values, whose
-            // weights the critic's in-place step would change under the actor's graph. The critic's loss is on
-            // detached features and returns, so the actor's step leaves it intact.
-            if let Some(loss) = actor_loss {
-                actor_adam.step(&loss);
-            }
-            if let Some(loss) = critic_loss {
-                critic_adam.step(&loss);
-            }
-            set_world_model_trainable(&vs, true);
-            if imagine {
-                Behavior::update_slow_critic(&vs, b.slow_critic_rate);
-            }
-        }
+        let cloning = (config.behavior.bc_weight > 0.0).then(|| {
+            let (targets, labelled) = batch.cloning_targets(config.action.max_steer, config.behavior.dagger);
+            let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
+            (targets, Tensor::from_slice(&labelled).to_device(options.device))
+        });
+        let update = learner
+            .update(&tensors, cloning, dataset.len() as f64, step)
+            .with_context(|| format!("the last checkpoint in {} is intact", run.0.display()))?;
+        let loss = update.loss;
         step += 1;
         window_steps += 1;
         if first_loss.is_nan() {
@@ -251,9 +303,9 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         if step % config.train.log_every == 0 || step == total {
             let rate = window_steps as f64 / window_start.elapsed().as_secs_f64();
             let mut values: BTreeMap<String, f64> =
-                losses.terms.iter().map(|(n, v)| (n.to_string(), v.double_value(&[]))).collect();
-            values.insert("grad_norm".into(), grad_norm);
-            values.extend(behavior_terms.iter().map(|(n, v)| (n.to_string(), *v)));
+                update.losses.terms.iter().map(|(n, v)| (n.to_string(), v.double_value(&[]))).collect();
+            values.insert("grad_norm".into(), update.grad_norm);
+            values.extend(update.behavior_terms.iter().map(|(n, v)| (n.to_string(), *v)));
             values.insert("updates_per_s".into(), rate);
             if let Some(n) = intra_op_threads {
                 values.insert("threads".into(), n as f64);
@@ -273,12 +325,12 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             let progress = Progress {
                 step,
                 bags: bags.clone(),
-                behavior: behavior.is_some().then_some(behavior_state),
+                behavior: learner.behavior.is_some().then_some(learner.behavior_state),
                 env_steps: dataset.len() as u64,
             };
             let optimizers: [(&str, &dyn run::OptimizerState); 3] =
-                [("world_model", &adam), ("actor", &actor_adam), ("critic", &critic_adam)];
-            run::save(&run, &vs, &optimizers, &config, &progress, at_checkpoint)?;
+                [("world_model", &learner.adam), ("actor", &learner.actor_adam), ("critic", &learner.critic_adam)];
+            run::save(&run, &learner.vs, &optimizers, &config, &progress, at_checkpoint)?;
             metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
         }
     }
