@@ -17,7 +17,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import torch
@@ -26,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "scripts"))
 import make_fixture_bags  # noqa: E402
+from flops import sgemm_peak, world_model_flops  # noqa: E402
 from report import write_section  # noqa: E402
 
 NODE = ROOT / "target" / "release" / "sf-rssm"
@@ -50,30 +50,6 @@ def torch_update(updates):
     for k, v in CPU.items():
         args += [f"--{k.replace('_', '-')}", str(v)]
     return json.loads(subprocess.run(args, capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1])
-
-
-def update_flops(c):
-    """Multiply-adds x 2 of one single-scale update at sizes `c`, backward counted as twice the forward."""
-    frames = c["batch"] * c["length"]
-    d, img = c["depth"], c["image"]
-    chans = [3, d, 2 * d, 4 * d, 8 * d]
-    enc = sum(2 * chans[i] * chans[i + 1] * 16 * (img // 2 ** (i + 1)) ** 2 for i in range(4))
-    dchans = [8 * d, 4 * d, 2 * d, d, 3]
-    dec = sum(2 * dchans[i] * dchans[i + 1] * 16 * (4 * 2 ** i) ** 2 for i in range(4))
-    sc, feat, embed = c["stoch"] * c["classes"], c["deter"] + c["stoch"] * c["classes"], 8 * d * (img // 16) ** 2
-    h, D = c["hidden"], c["deter"]
-    rssm = 2 * ((sc + 2) * h + (D + h) * 3 * D + D * h + h * sc + (D + embed) * h + h * sc)
-    heads = 2 * (feat * 16 * 8 * d + feat * h + h * c["bins"] + feat * h + h)
-    return 3 * frames * (enc + dec + rssm + heads)
-
-
-def sgemm_peak():
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    a @ b
-    start, n = time.perf_counter(), 10
-    for _ in range(n):
-        a @ b
-    return n * 2 * 2048 ** 3 / (time.perf_counter() - start)
 
 
 def train_and_eval(tmp, name, presets, updates, train_bags, eval_bags):
@@ -105,7 +81,7 @@ def main():
         torch_rates.append(torch_update(8)["updates_per_s"])
         print("tch", tch_rates[-1], "pytorch", torch_rates[-1], flush=True)
     speedup = statistics.median(tch_rates) / statistics.median(torch_rates)
-    flops = update_flops(CPU)
+    flops = world_model_flops(CPU)
     peak = sgemm_peak()
     fraction = flops * statistics.median(tch_rates) / peak
 
