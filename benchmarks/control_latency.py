@@ -4,7 +4,8 @@ single-scale model of the same size, in one run. Written to BENCHMARKS.md.
     .venv/bin/python benchmarks/control_latency.py [--steps 1000] [--rounds 2]
 
 Both models are `cpu`-preset runs trained briefly on the same recorded bags (latency does not depend on how well
-they drive). Each round drives `--steps` lockstep steps with each model in turn; the node measures from the DDS
+they drive). Each round drives `--steps` lockstep steps with each model in turn, then the full model again beside a
+process spinning on a core (contention.py's hog: what a laptop's browser does); the node measures from the DDS
 receive time of a step's last message to the publication of its command.
 """
 import argparse
@@ -18,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "scripts"))
 import make_fixture_bags  # noqa: E402
+from contention import hog  # noqa: E402
 from report import write_section  # noqa: E402
 from sim_bridge.launch import NODE_BIN, local_env, run_lockstep  # noqa: E402
 
@@ -27,41 +29,54 @@ def main():
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--rounds", type=int, default=2)
     args = p.parse_args()
-    rows, p50 = [], {"full": [], "single_scale": []}
-    p99 = {"full": [], "single_scale": []}
+    runs = [("full", False), ("single_scale", False), ("full", True)]
+    p50, p99 = {run: [] for run in runs}, {run: [] for run in runs}
+    rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         make_fixture_bags.make(tmp / "data", steps=300, episode_steps=150, seed=0)
-        for preset in p50:
+        for preset in ("full", "single_scale"):
             subprocess.run([NODE_BIN, "train", "--bags", tmp / "data" / "bags", "--configs", f"cpu,{preset}", "--set",
                             "train.steps=2", "--out", tmp / preset], check=True, capture_output=True)
         for r in range(args.rounds):
-            for i, preset in enumerate(p50):
+            for i, (preset, busy) in enumerate(runs):
                 bridge_args = ["--max-steps", str(args.steps), "--episode-steps", "150", "--seed", str(r)]
-                run = run_lockstep(local_env(170 + 2 * r + i), tmp, "scripted", bridge_args,
-                                   node_args=["--checkpoint", str(tmp / preset), "--greedy"], name=f"{preset}{r}")
+                hogging = hog() if busy else None
+                try:
+                    run = run_lockstep(local_env(170 + len(runs) * r + i), tmp, "scripted", bridge_args,
+                                       node_args=["--checkpoint", str(tmp / preset), "--greedy"],
+                                       name=f"{preset}{r}{'busy' if busy else ''}")
+                finally:
+                    if hogging:
+                        hogging.kill()
+                        hogging.wait()
                 lat = run.node["latency"]
-                p50[preset].append(lat["p50_ms"])
-                p99[preset].append(lat["p99_ms"])
-                rows.append(f"| {r + 1} | {preset} | {lat['samples']} | {lat['p50_ms']:.3f} | {lat['p99_ms']:.3f} | "
-                            f"{run.bridge['steps_per_s']:.1f} |")
+                p50[preset, busy].append(lat["p50_ms"])
+                p99[preset, busy].append(lat["p99_ms"])
+                rows.append(f"| {r + 1} | {preset} | {'a spinning process' if busy else '-'} | {lat['samples']} | "
+                            f"{lat['p50_ms']:.3f} | {lat['p99_ms']:.3f} | {run.bridge['steps_per_s']:.1f} |")
                 print(rows[-1], flush=True)
-    ratio = statistics.median(p50["full"]) / statistics.median(p50["single_scale"])
+    median50 = {run: statistics.median(v) for run, v in p50.items()}
+    median99 = {run: statistics.median(v) for run, v in p99.items()}
+    ratio = median50["full", False] / median50["single_scale", False]
     body = "\n".join([
         f"Both `cpu`-preset models (128 deter, 16x16 latents, depth 8), {args.steps} lockstep steps each per round on "
         "highway-fast-v0, alternated; one intra-op thread in the node. Latency: DDS receive of the step's last "
         "message to the command's publication (encoder, fast posterior step, actor).",
         "",
-        "| round | model | steps | p50 ms | p99 ms | lockstep steps/s |",
-        "|---|---|---|---|---|---|",
+        "| round | model | beside | steps | p50 ms | p99 ms | lockstep steps/s |",
+        "|---|---|---|---|---|---|---|",
         *rows,
         "",
         f"Median p50 ratio full / single-scale **{ratio:.3f}** (goal at most 1.05); full model p99 "
-        f"{statistics.median(p99['full']):.3f} ms.",
+        f"**{median99['full', False]:.3f} ms** (goal at most 3), beside the spinning process "
+        f"{median99['full', True]:.3f} ms (p50 {median50['full', True]:.3f} ms against {median50['full', False]:.3f}).",
     ])
     write_section("control_latency", "python benchmarks/control_latency.py " + " ".join(sys.argv[1:]), body, {
         "latency_ratio_sf_vs_single": f"{ratio:.3f}",
-        "control_latency_p99_ms_sf": f"{statistics.median(p99['full']):.3f}",
+        "control_latency_p99_ms_sf": f"{median99['full', False]:.3f}",
+        "control_latency_p99_ms_learned": f"{median99['full', False]:.3f}",
+        "control_latency_p99_ms_beside_hog": f"{median99['full', True]:.3f}",
     })
 
 

@@ -193,10 +193,6 @@ impl StepEvidence {
     pub fn step(&self, t: i64) -> StepEvidence {
         StepEvidence { fast: self.fast.step(t), slow: self.slow.as_ref().map(|e| e.step(t)) }
     }
-
-    fn batch(&self) -> i64 {
-        self.fast.embedded.size()[0]
-    }
 }
 
 /// Which rows of a batch the slow branch ticks on at a step. Only those rows are computed: in training all rows
@@ -323,8 +319,8 @@ impl SfRssm {
         is_first: &Tensor,
         sample: bool,
     ) -> (State, StepStats) {
-        let (mid, fast_posterior) = self.observe_fast(initial, state, prev_action, evidence, is_first, sample);
-        let (next, slow_posterior, tick) = self.update_slow(&mid, evidence, sample);
+        let (mid, fast_posterior) = self.observe_fast(initial, state, prev_action, &evidence.fast, is_first, sample);
+        let (next, slow_posterior, tick) = self.update_slow(&mid, evidence.slow.as_ref(), sample);
         (next, StepStats { fast_posterior, slow_posterior, tick })
     }
 
@@ -336,14 +332,14 @@ impl SfRssm {
         initial: &State,
         state: &State,
         prev_action: &Tensor,
-        evidence: &StepEvidence,
+        evidence: &Evidence,
         is_first: &Tensor,
         sample: bool,
     ) -> (State, Tensor) {
-        let (state, prev_action) = self.reset(initial, state, prev_action, is_first, evidence.batch());
+        let (state, prev_action) = self.reset(initial, state, prev_action, is_first, evidence.embedded.size()[0]);
         let action = clip_action(&prev_action);
         let h = self.fast.advance(&state.fast, &action);
-        let fast_posterior = self.fast.posterior_logits(&h, &evidence.fast);
+        let fast_posterior = self.fast.posterior_logits(&h, evidence);
         let fast = BranchState { z: draw(&fast_posterior, sample), h };
         let mid = State {
             fast,
@@ -356,12 +352,12 @@ impl SfRssm {
     }
 
     /// The slow branch's part of a step: ticks where the counter is a multiple of k (its posterior from this
-    /// step's evidence), holds elsewhere, and advances the counter. Returns the new state, the posterior (the
-    /// held one where a row does not tick) and the tick mask `[b]`.
+    /// step's evidence, the slow branch's, given whenever it exists), holds elsewhere, and advances the counter.
+    /// Returns the new state, the posterior (the held one where a row does not tick) and the tick mask `[b]`.
     pub fn update_slow(
         &self,
         mid: &State,
-        evidence: &StepEvidence,
+        evidence: Option<&Evidence>,
         sample: bool,
     ) -> (State, Option<Tensor>, Option<Tensor>) {
         let (mut slow, mut slow_posterior, mut tick_mask) = (None, None, None);
@@ -370,7 +366,7 @@ impl SfRssm {
             let (state, posterior) = match Ticking::of(&tick) {
                 Ticking::None => (held.shallow_clone(), held_posterior.shallow_clone()),
                 ticking => {
-                    let evidence = evidence.slow.as_ref().expect("slow evidence with the slow branch");
+                    let evidence = evidence.expect("slow evidence with the slow branch");
                     let (ticked, posterior) = branch.tick(held, &mid.recent_actions, &ticking, Some(evidence), sample);
                     (ticked, ticking.put(held_posterior, &posterior))
                 }
@@ -504,7 +500,7 @@ mod tests {
         // Rows 1 and 3 tick (counter a multiple of 4), the others hold; then all tick; then none.
         for counters in [[1i64, 4, 6, 8, 3], [0, 4, 8, 12, 16], [1, 2, 3, 5, 6]] {
             mid.counter = Tensor::from_slice(&counters);
-            let (next, posterior, tick) = tch::no_grad(|| rssm.update_slow(&mid, &evidence, false));
+            let (next, posterior, tick) = tch::no_grad(|| rssm.update_slow(&mid, evidence.slow.as_ref(), false));
             let tick = tick.unwrap();
             let branch = rssm.slow.as_ref().unwrap();
             let h = tch::no_grad(|| branch.advance(&held, &mid.recent_actions));

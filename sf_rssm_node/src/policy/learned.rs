@@ -16,7 +16,7 @@ use tch::{Device, Kind, Tensor};
 
 use super::{Insight, Policy};
 use crate::model::dists::mode_onehot;
-use crate::model::rssm::{State, StepEvidence};
+use crate::model::rssm::State;
 use crate::model::world_model::{MEASUREMENTS, measurements_of};
 use crate::observation::{CameraFrame, Step};
 use crate::run::{LoadedModel, RunDir, load_run};
@@ -35,7 +35,8 @@ struct Carry {
 /// the action `act` took.
 struct Pending {
     mid: State,
-    evidence: StepEvidence,
+    /// The observation's embedding: the slow branch's evidence is computed from it off the control path.
+    embed: Tensor,
     action: Tensor,
 }
 
@@ -134,7 +135,11 @@ impl LearnedPolicy {
     /// Completes a pending step: the slow branch's update, after which its state is the one carried. Returns
     /// the distance between the branches.
     fn complete(&mut self, pending: &Pending) -> Option<f64> {
-        let (next, ..) = tch::no_grad(|| self.brain.model.rssm.update_slow(&pending.mid, &pending.evidence, true));
+        let rssm = &self.brain.model.rssm;
+        let (next, ..) = tch::no_grad(|| {
+            let evidence = rssm.slow.as_ref().map(|branch| branch.evidence(&pending.embed));
+            rssm.update_slow(&pending.mid, evidence.as_ref(), true)
+        });
         let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
         self.carry = Some(Carry { state: next, prev_action: pending.action.shallow_clone() });
         distance
@@ -175,13 +180,14 @@ impl Policy for LearnedPolicy {
                 prev_action: Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
             });
             let measured = Tensor::from_slice(&measurements_of(&step.odometry, &step.status)).view([1, MEASUREMENTS]);
-            let evidence = model.rssm.evidence(&model.embed(&self.frame_tensor(&step.camera), &measured));
+            let embed = model.embed(&self.frame_tensor(&step.camera), &measured);
+            let evidence = model.rssm.fast.evidence(&embed);
             let is_first = Tensor::from_slice(&[first]);
             let (mid, _) =
                 model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &evidence, &is_first, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
             let action = actor.act(&model.actor_input(&mid.fast.features(), Some(&measured)), self.greedy); // [1, 2]
-            self.pending = Some(Pending { mid, evidence, action: action.shallow_clone() });
+            self.pending = Some(Pending { mid, embed, action: action.shallow_clone() });
             action
         });
         self.episode_start = false;
