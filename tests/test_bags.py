@@ -1,6 +1,7 @@
 """Bags recorded by the node: read by independent readers, recovered after SIGKILL, rejected when broken,
 and turned back into the exact steps the bridge published."""
 import math
+import re
 import signal
 import subprocess
 import time
@@ -105,11 +106,17 @@ def test_dataset_round_trip_gives_back_what_the_bridge_published(fixture_run, tm
 def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     env = next_domain_env()
     bags = tmp_path / "bags"
-    node = start_node(env, tmp_path, "--policy", "scripted", "--record", bags)
+    node = start_node(env, tmp_path, "--policy", "scripted", "--record", bags, "--progress-every", "0.25")
     bridge = start_bridge(env, tmp_path, "--max-steps", "100000", "--command-timeout", "0.2", "--dump-steps",
                           tmp_path / "published.npz")
     try:
-        time.sleep(6.0)
+        # Drive until the node has answered 80 steps, however slow the machine starts, then a second and a half
+        # more: the steps of the last second before the kill may be lost, the 50 before it must not.
+        deadline = time.monotonic() + 120
+        while steps_answered(node.output()) < 80:
+            assert time.monotonic() < deadline, f"the node answered too few steps:\n{node.output()[-2000:]}"
+            time.sleep(0.25)
+        time.sleep(1.5)
         killed_at_ns = time.time_ns()
         node.popen.send_signal(signal.SIGKILL)
         node.popen.wait(timeout=10)
@@ -142,6 +149,12 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     assert not missing, f"{len(missing)} steps published more than a second before the kill are lost"
     check = subprocess.run([NODE_BIN, "bag", "check", recovered], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0, check.stderr
+
+
+def steps_answered(node_log):
+    """The step count of the node's last progress line (`[sf-rssm] N steps, ...`)."""
+    counts = re.findall(r"\[sf-rssm\] (\d+) steps,", node_log)
+    return int(counts[-1]) if counts else 0
 
 
 def write_wrong_profile(path):
