@@ -78,7 +78,9 @@ pub fn straight_through_sample(logits: &Tensor) -> Tensor {
     let below = flat.cumsum(-1, Kind::Float).lt_tensor(&uniform);
     let index = below.sum_dim_intlist(-1, false, Kind::Int64).clamp_max(classes - 1);
     let onehot = index.one_hot(classes).to_kind(Kind::Float).view_as(&probs);
-    onehot + &probs - probs.detach()
+    // `probs - sg(probs)` is exactly zero forward, so the sample is exactly one-hot (`onehot + probs - probs` is not:
+    // 1 + p - p can round to 0.99999994).
+    onehot + (&probs - probs.detach())
 }
 
 /// The one-hot mode of each categorical.
