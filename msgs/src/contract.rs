@@ -44,6 +44,20 @@ fn entry(key: &str) -> &'static Entry {
     contract().topics.get(key).unwrap_or_else(|| panic!("msgs/contract.json names no topic {key:?}"))
 }
 
+/// A ROS namespace for [`Topics::in_namespace`]: empty, or `/` followed by name segments of letters, digits
+/// and `_` (not starting with a digit) separated by `/`.
+pub fn check_namespace(namespace: &str) -> Result<(), String> {
+    let segment_ok = |s: &str| {
+        s.chars().next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+            && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+    };
+    match namespace.strip_prefix('/') {
+        _ if namespace.is_empty() => Ok(()),
+        Some(rest) if rest.split('/').all(segment_ok) => Ok(()),
+        _ => Err(format!("namespace {namespace:?} must be empty or like /c0 or /fleet/car_1 (no trailing /)")),
+    }
+}
+
 /// Topic names for one ego role (`ego` by default).
 #[derive(Debug, Clone)]
 pub struct Topics {
@@ -64,7 +78,14 @@ const KEYS: [&str; 9] =
 
 impl Topics {
     pub fn for_role(role: &str) -> Self {
-        let name = |key| entry(key).name.replace("{role}", role);
+        Topics::in_namespace("", role)
+    }
+
+    /// Every topic under the ROS namespace `namespace` (`/c0`: `/c0/clock`, `/c0/ego/odom`, ...; empty: the
+    /// contract's names), as a launch file's namespace or `__ns` would put them: several cars share a ROS domain
+    /// without seeing each other's clock, status or commands. Check it first with [`check_namespace`].
+    pub fn in_namespace(namespace: &str, role: &str) -> Self {
+        let name = |key| format!("{namespace}{}", entry(key).name.replace("{role}", role));
         Topics {
             clock: name("clock"),
             camera: name("camera"),
@@ -142,5 +163,21 @@ mod tests {
         assert_eq!(contract().topics.len(), KEYS.len(), "every topic in the file is a field of Topics");
         assert_eq!(topics.camera, "/car7/camera/image_raw");
         assert_eq!(topics.sim_status, "/sim/status", "shared by every role");
+    }
+
+    #[test]
+    fn a_namespace_prefixes_every_topic() {
+        let topics = Topics::in_namespace("/c1", "ego");
+        let plain = Topics::for_role("ego");
+        for (spaced, plain) in topics.all().iter().zip(plain.all()) {
+            assert_eq!(spaced.name, format!("/c1{}", plain.name));
+        }
+        assert_eq!(topics.sim_status, "/c1/sim/status");
+        for good in ["", "/c0", "/fleet/car_1", "/_x"] {
+            assert_eq!(check_namespace(good), Ok(()), "{good}");
+        }
+        for bad in ["c0", "/", "/c0/", "/0c", "/a b", "//a", "/a-b"] {
+            assert!(check_namespace(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -27,7 +27,7 @@ use crate::data::bag::bag_files;
 use crate::policy::PolicyKind;
 use crate::run::{self, RunDir};
 use crate::train::metrics::{self, MetricsLog};
-use crate::train::trainer::{TrainOptions, train};
+use crate::train::trainer::{TrainOptions, train, train_while};
 
 /// The options of `sf-rssm campaign`, as its command line takes them.
 #[derive(Debug, Clone, clap::Args)]
@@ -99,7 +99,20 @@ pub struct CampaignOptions {
     /// Intra-op threads of the training phases (default: one per core this process may use; README "Threads").
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
+    /// From round 1 on, collect with K bridge + node pairs at once, each under its own ROS namespace (/c0, /c1,
+    /// ...), while the learner trains on the files they record (DreamerV3's loop: collection and training overlap
+    /// at the train ratio, and the nodes hot-reload each checkpoint). Without it a round collects, then trains.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=MAX_COLLECTORS as i64))]
+    pub collectors: Option<u32>,
+    /// With --collectors: seconds after which a collector's node closes its bag file and starts the next, so that
+    /// the learner reads what it recorded (a new file also starts a new training episode).
+    #[arg(long, default_value_t = 20.0)]
+    pub collector_file_s: f64,
 }
+
+/// Collectors of one round play disjoint blocks of 100 bridge seeds within the round's 1000.
+const MAX_COLLECTORS: u32 = 10;
+const SEEDS_PER_COLLECTOR: u64 = 100;
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RoundResult {
@@ -389,6 +402,9 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
     if options.train_ratio.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
         bail!("--train-ratio must be a positive number");
     }
+    if !(options.collector_file_s.is_finite() && options.collector_file_s > 0.0) {
+        bail!("--collector-file-s must be a positive number of seconds");
+    }
     std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
     let phase = Phase { options, stop, exe: std::env::current_exe().context("finding sf-rssm itself")? };
     let run = RunDir(options.out.join("run"));
@@ -404,12 +420,19 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         let seeds = bridge_seeds(options.seed, options.eval_seed, round);
         let bags = options.out.join("bags").join(format!("round_{round:03}"));
         let collected = bags.join("done");
-        let collector = if round == 0 { prefill_collector(options) } else { "learned".to_string() };
+        let collector = match (round, options.collectors) {
+            (0, _) => prefill_collector(options),
+            (_, Some(k)) => format!("learned x{k}"),
+            (_, None) => "learned".to_string(),
+        };
         if !collected.exists() {
             let _ = std::fs::remove_dir_all(&bags);
             if round == 0 && !options.prefill.is_empty() {
                 let files = copy_prefill(&options.prefill, &bags)?;
                 eprintln!("[campaign] round 0: prefill of {files} recorded bag files");
+            } else if let (Some(collectors), true) = (options.collectors, round > 0) {
+                let train_options = train_options(options, &run, round);
+                collect_while_learning(&phase, &train_options, round, collectors, seeds.collect, &bags)?;
             } else {
                 let seed = seeds.collect;
                 let mut node_args =
@@ -431,14 +454,6 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         let target = options.pretrain_updates + options.train_updates * (round as u64 + 1);
         let done = run::load_progress(&run).map(|p| p.step).unwrap_or(0);
         if options.train_ratio.is_some() || done < target {
-            let resume = run.progress().exists();
-            let mut overrides = if resume { vec![] } else { options.overrides.clone() };
-            if !resume && options.pretrain_updates > 0 {
-                overrides.push(format!("behavior.start_after={}", options.pretrain_updates));
-            }
-            if options.train_ratio.is_none() {
-                overrides.push(format!("train.steps={target}"));
-            }
             eprintln!(
                 "[campaign] round {round}: training to {}",
                 match options.train_ratio {
@@ -446,19 +461,9 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                     None => format!("update {target}"),
                 }
             );
-            let train_options = TrainOptions {
-                bags: Vec::new(), // every finished round's folder, filled in below
-                configs: if resume { vec![] } else { options.configs.clone() },
-                overrides,
-                out: run.0.clone(),
-                resume,
-                device: options.device,
-                role: "ego".into(),
-                quiet: false,
-                train_ratio: options.train_ratio,
-                threads: options.threads.map(usize::from),
-            };
-            train_with_all_rounds(&train_options, options, stop)?;
+            let mut train_options = train_options(options, &run, round);
+            train_options.bags = finished_rounds(options)?;
+            train_with_all_rounds(&train_options, stop)?;
         }
         eprintln!("[campaign] round {round}: evaluating the greedy policy for {} episodes", options.eval_episodes);
         let node_args = ["--checkpoint".to_string(), run.0.display().to_string(), "--greedy".into()];
@@ -495,20 +500,130 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
     Ok(rounds)
 }
 
-/// Bag folders hold a `done` marker file besides the MCAP files; training reads every round's folder.
-fn train_with_all_rounds(train_options: &TrainOptions, options: &CampaignOptions, stop: &AtomicBool) -> Result<()> {
+/// The training of round `round` (its bags are filled in by the caller): a new run with the campaign's presets, or
+/// the run resumed, to the round's target number of updates or to the train ratio.
+fn train_options(options: &CampaignOptions, run: &RunDir, round: u32) -> TrainOptions {
+    let resume = run.progress().exists();
+    let mut overrides = if resume { vec![] } else { options.overrides.clone() };
+    if !resume && options.pretrain_updates > 0 {
+        overrides.push(format!("behavior.start_after={}", options.pretrain_updates));
+    }
+    if options.train_ratio.is_none() {
+        let target = options.pretrain_updates + options.train_updates * (round as u64 + 1);
+        overrides.push(format!("train.steps={target}"));
+    }
+    TrainOptions {
+        bags: Vec::new(),
+        configs: if resume { vec![] } else { options.configs.clone() },
+        overrides,
+        out: run.0.clone(),
+        resume,
+        device: options.device,
+        role: "ego".into(),
+        quiet: false,
+        train_ratio: options.train_ratio,
+        threads: options.threads.map(usize::from),
+        follow: false,
+    }
+}
+
+/// Bag folders hold a `done` marker file besides the MCAP files (in collector subfolders with --collectors).
+fn finished_rounds(options: &CampaignOptions) -> Result<Vec<PathBuf>> {
     let mut folders: Vec<PathBuf> = std::fs::read_dir(options.out.join("bags"))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.join("done").exists())
         .collect();
     folders.sort();
-    let mut t = train_options.clone();
-    t.bags = folders;
-    train(&t, stop)?;
+    Ok(folders)
+}
+
+/// Trains on every finished round's bags.
+fn train_with_all_rounds(train_options: &TrainOptions, stop: &AtomicBool) -> Result<()> {
+    train(train_options, stop)?;
     if stop.load(Ordering::Relaxed) {
         bail!("interrupted during training; run the same command again to continue");
     }
     Ok(())
+}
+
+/// One round's collection by `collectors` bridge + node pairs at once (namespaces /c0, /c1, ..., each recording
+/// into its own subfolder of `bags` and playing its own block of seeds), while the learner trains on the
+/// finished rounds and on each bag file the collectors close. The nodes reload the run whenever the learner saves it.
+fn collect_while_learning(
+    phase: &Phase,
+    train_options: &TrainOptions,
+    round: u32,
+    collectors: u32,
+    first_seed: u64,
+    bags: &Path,
+) -> Result<()> {
+    let options = phase.options;
+    let steps_each = options.collect_steps.div_ceil(collectors as u64);
+    eprintln!(
+        "[campaign] round {round}: {collectors} collectors of {steps_each} steps each (learned), learning meanwhile"
+    );
+    let mut learner_options = train_options.clone();
+    learner_options.bags = finished_rounds(options)?;
+    learner_options.bags.push(bags.to_path_buf());
+    learner_options.follow = true;
+    let following = AtomicBool::new(true);
+    // Collectors stop on the campaign's stop and when the learner fails.
+    let halt = AtomicBool::new(false);
+    let collecting = Phase { options, stop: &halt, exe: phase.exe.clone() };
+    std::thread::scope(|scope| {
+        let learner = scope.spawn(|| {
+            let result = train_while(&learner_options, phase.stop, &following);
+            if result.is_err() {
+                halt.store(true, Ordering::Relaxed);
+            }
+            result
+        });
+        let pairs: Vec<_> = (0..collectors)
+            .map(|i| {
+                let (name, collecting) = (format!("c{i}"), &collecting);
+                let namespace = format!("/{name}");
+                let seed = (first_seed + SEEDS_PER_COLLECTOR * i as u64).to_string();
+                let node_args = [
+                    "--record".to_string(),
+                    bags.join(&name).display().to_string(),
+                    "--split-minutes".into(),
+                    (options.collector_file_s / 60.0).to_string(),
+                    "--seed".into(),
+                    seed.clone(),
+                    "--checkpoint".into(),
+                    train_options.out.display().to_string(),
+                    "--namespace".into(),
+                    namespace.clone(),
+                ];
+                let bridge_args = [
+                    "--seed".to_string(),
+                    seed,
+                    "--max-steps".into(),
+                    steps_each.to_string(),
+                    "--namespace".into(),
+                    namespace,
+                ];
+                scope
+                    .spawn(move || collecting.drive(&format!("round{round:03}_collect_c{i}"), &node_args, &bridge_args))
+            })
+            .collect();
+        while !pairs.iter().all(|p| p.is_finished()) {
+            if phase.stop.load(Ordering::Relaxed) {
+                halt.store(true, Ordering::Relaxed);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        following.store(false, Ordering::Relaxed);
+        let collected: Result<Vec<_>> =
+            pairs.into_iter().map(|p| p.join().expect("a collector thread panicked")).collect();
+        let learned = learner.join().expect("the learner thread panicked");
+        collected?;
+        learned?;
+        if phase.stop.load(Ordering::Relaxed) {
+            bail!("interrupted during round {round}'s collection; run the same command again to continue");
+        }
+        Ok(())
+    })
 }
 
 fn plot_rounds(out: &Path, rounds: &[RoundResult]) -> Result<()> {

@@ -8,6 +8,7 @@ use anyhow::{Result, bail};
 
 use crate::node::drive::{DriveOptions, RecordSettings};
 use crate::node::echo::EchoOptions;
+use crate::node::record::RecordOptions;
 use crate::policy::PolicyKind;
 use crate::train::evaluate::EvalOptions;
 use crate::train::trainer::TrainOptions;
@@ -48,14 +49,21 @@ pub fn parse_device(text: &str) -> Result<tch::Device> {
     Ok(device)
 }
 
+fn parse_namespace(text: &str) -> Result<String, String> {
+    msgs::contract::check_namespace(text).map(|()| text.to_string())
+}
+
 /// Drive the ego: answer every step of the bridge with a command, in lockstep.
 #[derive(Debug, clap::Args)]
 pub struct DriveArgs {
     #[arg(long, value_enum, default_value = "scripted")]
     policy: PolicyKind,
-    /// Topic namespace of the ego.
+    /// The ego's name in its topics (/ROLE/odom, ...).
     #[arg(long, default_value = "ego")]
     role: String,
+    /// ROS namespace of every topic (e.g. /c0), so several bridge + node pairs share a ROS domain.
+    #[arg(long, default_value = "", value_parser = parse_namespace)]
+    namespace: String,
     /// Seed of the random policy.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -122,6 +130,7 @@ impl TryFrom<DriveArgs> for DriveOptions {
         });
         Ok(DriveOptions {
             role: a.role,
+            namespace: a.namespace,
             policy: a.policy,
             seed: a.seed,
             image_width: a.image_size.0,
@@ -170,6 +179,10 @@ pub struct TrainArgs {
     /// Intra-op threads (default: one per core this process may use; README "Threads").
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
     threads: Option<u16>,
+    /// Keep training as collectors write new bag files into the --bags folders (complete files only), at
+    /// --train-ratio, until interrupted: the learner of collectors on other processes or machines.
+    #[arg(long)]
+    follow: bool,
 }
 
 impl TryFrom<TrainArgs> for TrainOptions {
@@ -195,6 +208,7 @@ impl TryFrom<TrainArgs> for TrainOptions {
             quiet: false,
             train_ratio: a.train_ratio,
             threads: a.threads.map(usize::from),
+            follow: a.follow,
         })
     }
 }
@@ -251,12 +265,60 @@ impl TryFrom<EvalWmArgs> for EvalOptions {
     }
 }
 
+/// Record one role's topics from the ROS graph into bags, like `ros2 bag record`: a learner's data from
+/// collectors on other machines of the same ROS domain.
+#[derive(Debug, clap::Args)]
+pub struct RecordArgs {
+    /// The collector's role (its topics' /ROLE/odom, ...).
+    #[arg(long, default_value = "ego")]
+    role: String,
+    /// ROS namespace of every topic (e.g. /c0), so several bridge + node pairs share a ROS domain.
+    #[arg(long, default_value = "", value_parser = parse_namespace)]
+    namespace: String,
+    /// The folder the bag files go into (created).
+    #[arg(long)]
+    out: PathBuf,
+    /// The collectors' steering range [rad]: their run's action.max_steer.
+    #[arg(long, default_value_t = DEFAULT_MAX_STEER)]
+    max_steer: f64,
+    /// Start a new bag file after this many minutes, so that a following trainer reads what came so far.
+    #[arg(long, default_value_t = 0.5)]
+    split_minutes: f64,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long, value_parser = parse_seconds)]
+    duration: Option<Duration>,
+}
+
+impl TryFrom<RecordArgs> for RecordOptions {
+    type Error = anyhow::Error;
+
+    fn try_from(a: RecordArgs) -> Result<RecordOptions> {
+        if !(a.max_steer > 0.0 && a.max_steer <= std::f64::consts::FRAC_PI_4) {
+            bail!("--max-steer must be in (0, pi/4] rad (the car's physical limit), got {}", a.max_steer);
+        }
+        if !(a.split_minutes.is_finite() && a.split_minutes >= 0.0) {
+            bail!("--split-minutes must be a non-negative number of minutes, got {}", a.split_minutes);
+        }
+        Ok(RecordOptions {
+            role: a.role,
+            namespace: a.namespace,
+            dir: a.out,
+            max_steer: a.max_steer,
+            split_duration: Duration::from_secs_f64(a.split_minutes * 60.0),
+            duration: a.duration.unwrap_or_default(),
+        })
+    }
+}
+
 /// Print each message of a contract topic, like `ros2 topic echo`.
 #[derive(Debug, clap::Args)]
 pub struct EchoArgs {
     topic: String,
     #[arg(long, default_value = "ego")]
     role: String,
+    /// ROS namespace of every topic (e.g. /c0), so several bridge + node pairs share a ROS domain.
+    #[arg(long, default_value = "", value_parser = parse_namespace)]
+    namespace: String,
     /// Stop after N messages (0: until Ctrl-C).
     #[arg(long, default_value_t = 0)]
     count: u64,
@@ -270,7 +332,14 @@ pub struct EchoArgs {
 
 impl From<EchoArgs> for EchoOptions {
     fn from(a: EchoArgs) -> EchoOptions {
-        EchoOptions { topic: a.topic, role: a.role, count: a.count, array_limit: a.array_limit, timeout: a.timeout }
+        EchoOptions {
+            topic: a.topic,
+            role: a.role,
+            namespace: a.namespace,
+            count: a.count,
+            array_limit: a.array_limit,
+            timeout: a.timeout,
+        }
     }
 }
 

@@ -7,10 +7,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use sf_rssm_node::campaign::{CampaignOptions, campaign, format_rounds};
-use sf_rssm_node::cli::{DriveArgs, EchoArgs, EvalWmArgs, TrainArgs};
+use sf_rssm_node::cli::{DriveArgs, EchoArgs, EvalWmArgs, RecordArgs, TrainArgs};
 use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
 use sf_rssm_node::node::drive::drive;
 use sf_rssm_node::node::echo::echo;
+use sf_rssm_node::node::record::{RecordOptions, record};
 use sf_rssm_node::train::evaluate::{EvalOptions, evaluate, format_table};
 use sf_rssm_node::train::trainer::{TrainOptions, train};
 
@@ -32,6 +33,7 @@ enum Command {
     #[command(subcommand)]
     Bag(BagCommand),
     Echo(EchoArgs),
+    Record(RecordArgs),
 }
 
 #[derive(Subcommand)]
@@ -95,6 +97,17 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
         }
         Command::Echo(args) => {
             echo(&args.into(), stop, &mut std::io::stdout().lock())?;
+        }
+        Command::Record(args) => {
+            let summary = record(&RecordOptions::try_from(args)?, stop)?;
+            println!(
+                "sf-rssm record: {} messages ({} undecodable, {} dropped, {} write errors) in {} files",
+                summary.messages,
+                summary.undecodable,
+                summary.dropped,
+                summary.errors,
+                summary.files.len()
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -52,8 +52,18 @@ fn status(t: &Tick) -> DiagnosticArray {
 }
 
 fn write_bag(path: &Path, ticks: &[Tick]) {
-    let topics = Topics::for_role("ego");
-    let mut bag = BagWriter::create(path, &topics.all(), &BTreeMap::new()).unwrap();
+    write_bag_under(path, ticks, "");
+}
+
+/// A bag of `ticks` on the topics under ROS `namespace`, named in its metadata as the node's recorder does.
+fn write_bag_under(path: &Path, ticks: &[Tick], namespace: &str) {
+    let topics = Topics::in_namespace(namespace, "ego");
+    let metadata = if namespace.is_empty() {
+        BTreeMap::new()
+    } else {
+        BTreeMap::from([("namespace".to_string(), namespace.to_string()), ("role".to_string(), "ego".to_string())])
+    };
+    let mut bag = BagWriter::create(path, &topics.all(), &metadata).unwrap();
     for t in ticks {
         let ns = (t.tick * DT_NS) as u64;
         let image = Image {
@@ -109,6 +119,20 @@ fn episodes_flags_and_drops_come_back_in_order() {
     assert_eq!(d.steps.actions[7], [0.08, -0.5]);
     assert_eq!(d.steps.rewards[7], 4.0);
     assert_eq!(d.steps.images.len(), 9 * (W * H * 3) as usize, "images stay uint8, one copy");
+}
+
+#[test]
+fn bags_of_collectors_under_namespaces_in_subfolders_load_together() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["c0", "c1"] {
+        std::fs::create_dir(dir.path().join(name)).unwrap();
+        write_bag_under(&dir.path().join(name).join("a.mcap"), &two_episodes(), &format!("/{name}"));
+    }
+    write_bag(&dir.path().join("plain.mcap"), &two_episodes());
+    let d = load(dir.path());
+    assert_eq!(d.stats.files, 3);
+    assert_eq!(d.len(), 3 * 9, "every file's steps, each read under its own namespace");
+    assert_eq!(d.stats.undecodable, 0);
 }
 
 #[test]

@@ -26,7 +26,9 @@ def parse_args(argv):
     p.add_argument("--policy-hz", type=float, help=f"ticks per sim second (default {d.policy_hz})")
     p.add_argument("--image-size", help=f"camera WIDTHxHEIGHT (default {d.image_width}x{d.image_height})")
     p.add_argument("--pixels-per-metre", type=float, help=f"camera zoom (default {d.pixels_per_metre})")
-    p.add_argument("--role", help=f"topic namespace of the ego (default {d.role})")
+    p.add_argument("--role", help=f"the ego's name in its topics, /ROLE/odom and so on (default {d.role})")
+    p.add_argument("--namespace", help="ROS namespace of every topic, e.g. /c0, so several bridge + node pairs "
+                                       "share a ROS domain (default: none)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="lockstep", action="store_true",
                       help="advance only when the command for the current tick arrives (the default)")

@@ -112,13 +112,14 @@ class Bridge(Node):
     def __init__(self, config, backend):
         super().__init__("sim_bridge")
         self.config, self.backend = config, backend
-        role = config.role
+        role, ns = config.role, config.namespace
         self.camera_frame, self.child_frame = f"{role}/camera", role
-        self.pub_clock = self.create_publisher(Clock, topic("clock", role), CONTRACT_QOS)
-        self.pub_status = self.create_publisher(DiagnosticArray, topic("sim_status", role), CONTRACT_QOS)
-        self.pub_odom = self.create_publisher(Odometry, topic("odometry", role), CONTRACT_QOS)
-        self.pub_camera = self.create_publisher(Image, topic("camera", role), CONTRACT_QOS)
-        self.sub_cmd = self.create_subscription(TwistStamped, topic("cmd_vel", role), self._on_command, CONTRACT_QOS)
+        self.pub_clock = self.create_publisher(Clock, topic("clock", role, ns), CONTRACT_QOS)
+        self.pub_status = self.create_publisher(DiagnosticArray, topic("sim_status", role, ns), CONTRACT_QOS)
+        self.pub_odom = self.create_publisher(Odometry, topic("odometry", role, ns), CONTRACT_QOS)
+        self.pub_camera = self.create_publisher(Image, topic("camera", role, ns), CONTRACT_QOS)
+        self.sub_cmd = self.create_subscription(TwistStamped, topic("cmd_vel", role, ns), self._on_command,
+                                                CONTRACT_QOS)
         self.executor_ = SingleThreadedExecutor()
         self.executor_.add_node(self)
         # Every command ever received, counted by stamp: the lockstep check of the e2e test reads this.
@@ -286,7 +287,7 @@ def run_bridge(config, backend):
     try:
         log = bridge.get_logger()
         if config.lockstep:
-            cmd_vel, camera = topic("cmd_vel", config.role), topic("camera", config.role)
+            cmd_vel, camera = (topic(key, config.role, config.namespace) for key in ("cmd_vel", "camera"))
             log.info(f"waiting up to {config.wait_for_node_s:.0f} s for a node on {cmd_vel}")
             if not bridge.wait_for_node():
                 raise TimeoutError(

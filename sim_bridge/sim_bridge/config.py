@@ -46,6 +46,8 @@ class BridgeConfig:
     # Metres per pixel inverse: highway-env's `scaling` (pixels per metre) for the top-down camera.
     pixels_per_metre: float = 2.0
     role: str = "ego"
+    # ROS namespace of every topic (e.g. /c0), so several bridges and nodes share a ROS domain; empty: none.
+    namespace: str = ""
     lockstep: bool = True
     command_timeout_s: float = 1.0
     # Free-running tick rate multiplier: 1.0 steps at policy_hz in wall-clock time.
@@ -108,6 +110,9 @@ class BridgeConfig:
             raise ConfigError(f"traffic must be non-negative, got density {self.density}, vehicles {self.vehicles}")
         if not self.role.isidentifier():
             raise ConfigError(f"role {self.role!r} must be a plain ROS name segment (letters, digits, _)")
+        if self.namespace and not (self.namespace.startswith("/")
+                                   and all(s.isidentifier() for s in self.namespace[1:].split("/"))):
+            raise ConfigError(f"namespace {self.namespace!r} must be empty or like /c0 or /fleet/car_1")
         return self
 
     @classmethod

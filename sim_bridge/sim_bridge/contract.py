@@ -17,10 +17,11 @@ def _load():
 _TOPICS = _load()
 
 
-def topic(key, role="ego"):
+def topic(key, role="ego", namespace=""):
     """The name of contract topic `key` (clock, camera, odometry, sim_status, cmd_vel, action, curiosity,
-    prediction, diagnostics) for the ego's `role`."""
-    return _TOPICS[key]["name"].replace("{role}", role)
+    prediction, diagnostics) for the ego's `role`, under the ROS `namespace` (e.g. /c0; empty: none), as the
+    node's `msgs::contract::Topics::in_namespace` names it."""
+    return namespace + _TOPICS[key]["name"].replace("{role}", role)
 
 
 def type_name(key):

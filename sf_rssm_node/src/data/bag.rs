@@ -218,16 +218,13 @@ pub fn decode_any(type_name: &str, payload: &[u8]) -> Result<Decoded, DecodeErro
     })
 }
 
-/// The `.mcap` files among `paths`: files as given, directories searched (not recursively), sorted.
+/// The `.mcap` files among `paths`: files as given, directories searched with their subfolders, sorted.
 pub fn bag_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>, BagError> {
     let mut files = Vec::new();
     for path in paths {
         if path.is_dir() {
-            let entries = std::fs::read_dir(path).map_err(|source| BagError::Io { path: path.clone(), source })?;
-            let mut found: Vec<PathBuf> = entries
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-                .collect();
+            let mut found = Vec::new();
+            mcap_files_under(path, &mut found)?;
             found.sort();
             files.extend(found);
         } else {
@@ -235,4 +232,17 @@ pub fn bag_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>, BagError> {
         }
     }
     Ok(files)
+}
+
+/// The `.mcap` files in `dir` and its subfolders (a campaign round's collectors record into one each).
+fn mcap_files_under(dir: &Path, found: &mut Vec<PathBuf>) -> Result<(), BagError> {
+    let entries = std::fs::read_dir(dir).map_err(|source| BagError::Io { path: dir.to_path_buf(), source })?;
+    for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+        if path.is_dir() {
+            mcap_files_under(&path, found)?;
+        } else if path.extension().is_some_and(|x| x == "mcap") {
+            found.push(path);
+        }
+    }
+    Ok(())
 }

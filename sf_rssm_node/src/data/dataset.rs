@@ -5,7 +5,8 @@
 //! episode number, a step counter that does not advance) or a new bag file begins; `is_first` marks each start.
 //! `is_last` is set on a step whose status says terminated or truncated; `is_terminal` only on terminated (a time
 //! limit is not terminal).
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 use indicatif::{ProgressBar, ProgressStyle};
 use msgs::contract::Topics;
@@ -105,17 +106,31 @@ pub struct Dataset {
     episode_starts: EpisodeStarts,
     /// Whether the file being loaded was recorded by a demonstrator.
     loading_demo: bool,
+    /// The frame size every file must have: the one asked for, else the first file's.
+    image_size: Option<(u32, u32)>,
+}
+
+/// The topics a bag was recorded under, from the role and namespace in its `sf_rssm` metadata; `default_role`
+/// and no namespace for a bag without them.
+pub fn recorded_topics(recording: &BTreeMap<String, String>, default_role: &str) -> Topics {
+    let role = recording.get("role").map_or(default_role, String::as_str);
+    let namespace = recording.get(super::NAMESPACE_KEY).map_or("", String::as_str);
+    Topics::in_namespace(namespace, role)
 }
 
 /// The recording policies whose actions are demonstrations of driving.
 pub const DEMONSTRATORS: &[&str] = &["scripted", "expert"];
 
 /// Camera messages in the summaries of the complete files among `files` (cut-off files count zero).
-fn camera_messages(files: &[PathBuf], camera_topic: &str) -> usize {
+fn camera_messages(files: &[PathBuf], default_role: &str) -> usize {
     files
         .iter()
-        .filter_map(|f| Bag::open(f).ok()?.summary().ok())
-        .map(|summary| {
+        .filter_map(|f| {
+            let bag = Bag::open(f).ok()?;
+            Some((bag.summary().ok()?, bag.recording_metadata()))
+        })
+        .map(|(summary, recording)| {
+            let camera_topic = recorded_topics(&recording, default_role).camera;
             let stats = summary.stats.unwrap_or_default();
             summary
                 .channels
@@ -128,7 +143,8 @@ fn camera_messages(files: &[PathBuf], camera_topic: &str) -> usize {
 }
 
 /// The pixel bytes of the first camera frame of a bag, 0 if it has none.
-fn first_frame_bytes(bag: &Bag, camera_topic: &str) -> usize {
+fn first_frame_bytes(bag: &Bag, default_role: &str) -> usize {
+    let camera_topic = recorded_topics(&bag.recording_metadata(), default_role).camera;
     let Ok(messages) = bag.messages() else { return 0 };
     messages
         .filter_map(Result::ok)
@@ -169,14 +185,27 @@ impl Dataset {
         &self.steps.images[i * n..(i + 1) * n]
     }
 
-    /// Loads every bag in `paths` (files or directories), in file-name order.
+    /// No steps yet; files added later must have frames of `image_size` (or of the first file's size).
+    pub fn empty(image_size: Option<(u32, u32)>) -> Dataset {
+        Dataset { image_size, ..Dataset::default() }
+    }
+
+    /// Loads every bag in `paths` (files or directories), in file-name order. Each file's topics are those it
+    /// was recorded under (the role and namespace in its `sf_rssm` metadata; `role` for a file without them), so
+    /// the bags of collectors under different namespaces load together.
     pub fn load(paths: &[PathBuf], role: &str, image_size: Option<(u32, u32)>) -> Result<Dataset, DatasetError> {
         let files = bag_files(paths)?;
         if files.is_empty() {
             let shown: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
             return Err(DatasetError::NoFiles(shown.join(", ")));
         }
-        let topics = Topics::for_role(role);
+        let mut dataset = Dataset::empty(image_size);
+        dataset.add_files(&files, role)?;
+        Ok(dataset)
+    }
+
+    /// Appends the steps of `files`, in order, to those loaded so far (a new file starts a new episode).
+    pub fn add_files(&mut self, files: &[PathBuf], role: &str) -> Result<(), DatasetError> {
         let total: u64 = files.iter().map(|f| std::fs::metadata(f).map(|m| m.len()).unwrap_or(0)).sum();
         let progress = ProgressBar::new(total).with_style(
             ProgressStyle::with_template("loading bags {bar:30} {bytes}/{total_bytes} {msg}")
@@ -185,76 +214,75 @@ impl Dataset {
         if total < 64 << 20 {
             progress.set_draw_target(indicatif::ProgressDrawTarget::hidden());
         }
-        let mut dataset = Dataset::default();
-        let mut size = image_size;
-        let mut reserved = false;
-        for file in &files {
-            let bag = Bag::open(file)?;
-            let recording = bag.recording_metadata();
-            let max_steer = match recording.get(super::MAX_STEER_KEY) {
-                Some(v) => v.parse::<f64>().ok(),
-                None => bag.is_complete().then_some(crate::vehicle::LEGACY_MAX_STEER),
-            };
-            dataset.max_steer.push((file.clone(), max_steer));
-            dataset.loading_demo = recording.get("policy").is_some_and(|p| DEMONSTRATORS.contains(&p.as_str()));
-            if !reserved {
-                // Reserve the images once from the summaries' camera counts: growing by doubling would
-                // briefly hold up to three times the pixels.
-                let frames = camera_messages(&files, &topics.camera);
-                let frame_bytes = size
-                    .map(|(w, h)| w as usize * h as usize * 3)
-                    .unwrap_or_else(|| first_frame_bytes(&bag, &topics.camera));
-                dataset.steps.images.reserve_exact(frames * frame_bytes);
-                reserved = true;
-            }
-            let mut aligner = Aligner::new(size);
-            let mut steps = Vec::new();
-            let mut since_update = 0u64;
-            for message in bag.messages()? {
-                let message = message?;
-                dataset.stats.messages += 1;
-                let topic = message.topic();
-                let wanted = topic == topics.camera
-                    || topic == topics.odometry
-                    || topic == topics.sim_status
-                    || topic == topics.action;
-                if !wanted {
-                    continue;
-                }
-                match decode_any(message.type_name(), &message.data) {
-                    Ok(Decoded::Image(image)) if topic == topics.camera => aligner.camera(image, &mut steps),
-                    Ok(Decoded::Odometry(odom)) if topic == topics.odometry => aligner.odometry(&odom, &mut steps),
-                    Ok(Decoded::Diagnostics(status)) if topic == topics.sim_status => {
-                        aligner.status(&status, &mut steps)
-                    }
-                    Ok(Decoded::Joy(joy)) if topic == topics.action => aligner.action(&joy, &mut steps),
-                    _ => dataset.stats.undecodable += 1,
-                }
-                since_update += message.data.len() as u64;
-                if since_update > 4 << 20 {
-                    progress.inc(since_update);
-                    since_update = 0;
-                    progress.set_message(format!("{} steps", dataset.len() + steps.len()));
-                }
-                if steps.len() >= 256 {
-                    dataset.append(&mut steps);
-                }
-            }
-            aligner.finish(&mut steps);
-            dataset.append(&mut steps);
-            dataset.episode_starts.interrupt();
-            size = size.or(aligner.image_size());
-            let a = aligner.stats();
-            let s = &mut dataset.stats.align;
-            s.steps += a.steps;
-            s.dropped_steps += a.dropped_steps;
-            s.rejected_parts += a.rejected_parts;
-            s.late_parts += a.late_parts;
-            dataset.stats.files += 1;
-            progress.inc(since_update);
+        // Reserve the images once from the summaries' camera counts: growing by doubling would briefly hold up
+        // to three times the pixels.
+        let frames = camera_messages(files, role);
+        let frame_bytes = match self.image_size {
+            Some((w, h)) => w as usize * h as usize * 3,
+            None => files.first().and_then(|f| Bag::open(f).ok()).map_or(0, |bag| first_frame_bytes(&bag, role)),
+        };
+        self.steps.images.reserve_exact(frames * frame_bytes);
+        for file in files {
+            self.add_file(file, role, &progress)?;
         }
         progress.finish_and_clear();
-        Ok(dataset)
+        Ok(())
+    }
+
+    fn add_file(&mut self, file: &Path, role: &str, progress: &ProgressBar) -> Result<(), DatasetError> {
+        let bag = Bag::open(file)?;
+        let recording = bag.recording_metadata();
+        let max_steer = match recording.get(super::MAX_STEER_KEY) {
+            Some(v) => v.parse::<f64>().ok(),
+            None => bag.is_complete().then_some(crate::vehicle::LEGACY_MAX_STEER),
+        };
+        self.max_steer.push((file.to_path_buf(), max_steer));
+        self.loading_demo = recording.get("policy").is_some_and(|p| DEMONSTRATORS.contains(&p.as_str()));
+        let topics = recorded_topics(&recording, role);
+        let mut aligner = Aligner::new(self.image_size);
+        let mut steps = Vec::new();
+        let mut since_update = 0u64;
+        for message in bag.messages()? {
+            let message = message?;
+            self.stats.messages += 1;
+            let topic = message.topic();
+            let wanted = topic == topics.camera
+                || topic == topics.odometry
+                || topic == topics.sim_status
+                || topic == topics.action;
+            if !wanted {
+                continue;
+            }
+            match decode_any(message.type_name(), &message.data) {
+                Ok(Decoded::Image(image)) if topic == topics.camera => aligner.camera(image, &mut steps),
+                Ok(Decoded::Odometry(odom)) if topic == topics.odometry => aligner.odometry(&odom, &mut steps),
+                Ok(Decoded::Diagnostics(status)) if topic == topics.sim_status => aligner.status(&status, &mut steps),
+                Ok(Decoded::Joy(joy)) if topic == topics.action => aligner.action(&joy, &mut steps),
+                _ => self.stats.undecodable += 1,
+            }
+            since_update += message.data.len() as u64;
+            if since_update > 4 << 20 {
+                progress.inc(since_update);
+                since_update = 0;
+                progress.set_message(format!("{} steps", self.len() + steps.len()));
+            }
+            if steps.len() >= 256 {
+                self.append(&mut steps);
+            }
+        }
+        aligner.finish(&mut steps);
+        self.append(&mut steps);
+        self.episode_starts.interrupt();
+        self.image_size = self.image_size.or(aligner.image_size());
+        let a = aligner.stats();
+        let s = &mut self.stats.align;
+        s.steps += a.steps;
+        s.dropped_steps += a.dropped_steps;
+        s.rejected_parts += a.rejected_parts;
+        s.late_parts += a.late_parts;
+        self.stats.files += 1;
+        progress.inc(since_update);
+        Ok(())
     }
 
     /// Checks that every bag's actions were normalised by `max_steer` [rad]: actions of another range mean

@@ -3,10 +3,8 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
-use msgs::contract::Topics;
-
 use super::bag::{Bag, BagError, decode_any};
-use super::dataset::Dataset;
+use super::dataset::{Dataset, recorded_topics};
 
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct TopicInfo {
@@ -149,7 +147,7 @@ pub fn check(path: &Path, role: &str) -> Vec<String> {
             problems.push(format!("{p}: {topic}: {bad} of {count} messages do not decode"));
         }
     }
-    let topics = Topics::for_role(role);
+    let topics = recorded_topics(&bag.recording_metadata(), role);
     for required in [&topics.camera, &topics.odometry, &topics.sim_status, &topics.action] {
         let spec = topics.find(required).expect("contract topic");
         match channels.values().find(|(topic, ..)| topic == required) {

@@ -13,3 +13,5 @@ pub mod writer;
 
 /// The recording metadata key of the steering range [rad] the bag's normalised actions were scaled by.
 pub const MAX_STEER_KEY: &str = "max_steer";
+/// The recording's ROS namespace in the `sf_rssm` metadata (absent or empty: none); its role is under `role`.
+pub const NAMESPACE_KEY: &str = "namespace";

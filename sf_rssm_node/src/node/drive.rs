@@ -26,7 +26,7 @@ use super::ros;
 use super::topics::Topics;
 use super::watchdog::{Watchdog, WatchdogState};
 use super::wiring::{Inputs, Outputs, take_all, wire};
-use crate::data::MAX_STEER_KEY;
+use crate::data::{MAX_STEER_KEY, NAMESPACE_KEY};
 use crate::observation::{Reject, validate_image, validate_odometry, validate_status};
 use crate::policy::{LearnedPolicy, Policy, PolicyKind, make_policy};
 use crate::steps::EpisodeStarts;
@@ -40,6 +40,8 @@ const CLOCK_RESET_NS: i64 = 1_000_000_000;
 #[derive(Debug, Clone)]
 pub struct DriveOptions {
     pub role: String,
+    /// ROS namespace of every topic; empty: the contract's names.
+    pub namespace: String,
     pub policy: PolicyKind,
     pub seed: u64,
     pub image_width: u32,
@@ -131,7 +133,7 @@ struct Driver {
 }
 
 pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
-    let topics = Topics::for_role(&options.role);
+    let topics = Topics::in_namespace(&options.namespace, &options.role);
     let policy: Box<dyn Policy> = match &options.checkpoint {
         Some(run) => {
             let learned = LearnedPolicy::load(run, options.greedy)?;
@@ -190,6 +192,7 @@ fn start_recorder(
         ("policy".to_string(), policy.name().to_string()),
         ("checkpoint".to_string(), policy.model_id()),
         ("role".to_string(), options.role.clone()),
+        (NAMESPACE_KEY.to_string(), options.namespace.clone()),
         ("ros_domain_id".to_string(), ros::domain_id()?.to_string()),
         (MAX_STEER_KEY.to_string(), options.max_steer.to_string()),
         ("action_noise".to_string(), options.action_noise.to_string()),

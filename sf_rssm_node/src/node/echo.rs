@@ -23,6 +23,7 @@ use super::topics::{LISTEN_ANY_QOS, Topics};
 pub struct EchoOptions {
     pub topic: String,
     pub role: String,
+    pub namespace: String,
     /// Stop after this many messages; 0 echoes until interrupted.
     pub count: u64,
     /// Arrays longer than this print their first elements and a count of the rest.
@@ -33,7 +34,7 @@ pub struct EchoOptions {
 
 /// Echoes until `count` messages, a timeout or `stop`; returns the number printed.
 pub fn echo(options: &EchoOptions, stop: &AtomicBool, out: &mut dyn Write) -> Result<u64> {
-    let topics = Topics::for_role(&options.role);
+    let topics = Topics::in_namespace(&options.namespace, &options.role);
     let Some(spec) = topics.find(&options.topic) else {
         let known: Vec<String> = topics.all().iter().map(|t| format!("{} ({})", t.name, t.type_name)).collect();
         bail!("{} is not a contract topic; known topics: {}", options.topic, known.join(", "));

@@ -84,7 +84,7 @@ pub fn take_all<M: serde::de::DeserializeOwned + 'static>(
     out
 }
 
-fn received_at(info: &MessageInfo) -> SystemTime {
+pub fn received_at(info: &MessageInfo) -> SystemTime {
     info.received_timestamp()
         .and_then(|t| u64::try_from(t.to_nanos()).ok())
         .map(|ns| SystemTime::UNIX_EPOCH + Duration::from_nanos(ns))

@@ -1,8 +1,8 @@
 //! `sf-rssm train`: the world-model training loop over sequences sampled from bags.
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -13,6 +13,7 @@ use tch::{Device, Tensor, nn::VarStore};
 use super::adam::Adam;
 use super::metrics::{self, MetricsLog};
 use crate::config::Config;
+use crate::data::bag::{Bag, bag_files};
 use crate::data::dataset::Dataset;
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
@@ -76,6 +77,9 @@ pub struct TrainOptions {
     pub train_ratio: Option<f64>,
     /// Intra-op threads; `None` follows the machine's load (`threads`).
     pub threads: Option<usize>,
+    /// Keep reading new complete bag files from `bags` as collectors write them, training at the train ratio
+    /// (see `train_while`).
+    pub follow: bool,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -192,7 +196,82 @@ impl Learner {
     }
 }
 
+/// How often a following learner looks for new bag files, and how long it waits when it is ahead of the data.
+const FOLLOW_SCAN: Duration = Duration::from_secs(2);
+const FOLLOW_WAIT: Duration = Duration::from_millis(200);
+
+/// The updates the data allows: `train.steps`, or with a train ratio `behavior.start_after` pretraining updates
+/// plus enough that `updates x batch x length >= ratio x steps`.
+fn updates_for(config: &Config, train_ratio: Option<f64>, steps: usize) -> u64 {
+    match train_ratio {
+        Some(ratio) => {
+            let replayed_per_update = (config.train.batch * config.train.length) as f64;
+            let pretraining = if config.behavior.enabled { config.behavior.start_after } else { 0 };
+            pretraining + (ratio * steps as f64 / replayed_per_update).ceil() as u64
+        }
+        None => config.train.steps,
+    }
+}
+
+/// Writes the run's latest state (and a numbered snapshot with `snapshot`) and redraws its loss plot.
+fn save_checkpoint(
+    run: &RunDir,
+    learner: &Learner,
+    config: &Config,
+    bags: &[PathBuf],
+    env_steps: usize,
+    step: u64,
+    snapshot: bool,
+) -> Result<()> {
+    let progress = Progress {
+        step,
+        bags: bags.iter().map(|b| b.display().to_string()).collect(),
+        behavior: learner.behavior.is_some().then_some(learner.behavior_state),
+        env_steps: env_steps as u64,
+    };
+    let optimizers: [(&str, &dyn run::OptimizerState); 3] =
+        [("world_model", &learner.adam), ("actor", &learner.actor_adam), ("critic", &learner.critic_adam)];
+    run::save(run, &learner.vs, &optimizers, config, &progress, snapshot)?;
+    metrics::plot(&run.metrics(), &run.plot(), PLOTTED)
+}
+
+/// The complete bag files under a following learner's folders that it has not loaded yet. A file the recorder
+/// is still writing has no footer; it is taken once it is closed (the node splits files by duration).
+struct BagWatch {
+    paths: Vec<PathBuf>,
+    loaded: HashSet<PathBuf>,
+    last_scan: Option<Instant>,
+}
+
+impl BagWatch {
+    fn new(paths: &[PathBuf]) -> Self {
+        BagWatch { paths: paths.to_vec(), loaded: HashSet::new(), last_scan: None }
+    }
+
+    fn due(&self) -> bool {
+        self.last_scan.is_none_or(|t| t.elapsed() >= FOLLOW_SCAN)
+    }
+
+    fn new_files(&mut self) -> Result<Vec<PathBuf>> {
+        self.last_scan = Some(Instant::now());
+        // A folder a collector has not created yet holds nothing so far.
+        let existing: Vec<PathBuf> = self.paths.iter().filter(|p| p.exists()).cloned().collect();
+        let mut files = bag_files(&existing)?;
+        files.retain(|f| !self.loaded.contains(f) && Bag::open(f).is_ok_and(|bag| bag.is_complete()));
+        self.loaded.extend(files.iter().cloned());
+        Ok(files)
+    }
+}
+
 pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
+    train_while(options, stop, &AtomicBool::new(options.follow))
+}
+
+/// Updates the run to the train ratio of the data (or `train.steps`). While `following` is set (with
+/// `options.follow`), it also picks up the bag files that appear complete in the bag folders and waits for
+/// more data when it is ahead of the ratio; once `following` is cleared it catches up with all the data
+/// there and returns. This is DreamerV3's loop with the collectors in other processes.
+pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &AtomicBool) -> Result<TrainSummary> {
     super::allocator::keep_buffers();
     let mut threads = ThreadGovernor::new(options.threads);
     let run = RunDir(options.out.clone());
@@ -210,13 +289,18 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
         }
         (Config::resolve(&options.configs, &options.overrides)?, 0)
     };
-    let dataset = Dataset::load(
-        &options.bags,
-        &options.role,
-        Some((config.model.image_size as u32, config.model.image_size as u32)),
-    )?;
+    let image_size = Some((config.model.image_size as u32, config.model.image_size as u32));
+    let mut watch = options.follow.then(|| BagWatch::new(&options.bags));
+    let mut dataset = match &mut watch {
+        Some(watch) => {
+            let mut dataset = Dataset::empty(image_size);
+            dataset.add_files(&watch.new_files()?, &options.role)?;
+            dataset
+        }
+        None => Dataset::load(&options.bags, &options.role, image_size)?,
+    };
     dataset.check_max_steer(config.action.max_steer)?;
-    if dataset.len() < config.train.length {
+    if watch.is_none() && dataset.len() < config.train.length {
         bail!("the bags hold {} aligned steps, fewer than one sequence of {}", dataset.len(), config.train.length);
     }
     let mut learner = Learner::new(&config, options.device);
@@ -244,15 +328,7 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     }
     std::fs::create_dir_all(&run.0).with_context(|| format!("creating {}", run.0.display()))?;
     let mut log = MetricsLog::open(&run.metrics())?;
-    let bags: Vec<String> = options.bags.iter().map(|b| b.display().to_string()).collect();
-    let total = match options.train_ratio {
-        Some(ratio) => {
-            let replayed_per_update = (config.train.batch * config.train.length) as f64;
-            let pretraining = if config.behavior.enabled { config.behavior.start_after } else { 0 };
-            pretraining + (ratio * dataset.len() as f64 / replayed_per_update).ceil() as u64
-        }
-        None => config.train.steps,
-    };
+    let mut total = updates_for(&config, options.train_ratio, dataset.len());
     let bar = if options.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
     bar.set_style(
         ProgressStyle::with_template("train {bar:30} {pos}/{len} {msg}")
@@ -274,8 +350,47 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
     let mut window_start = Instant::now();
     let mut window_steps = 0u64;
     let mut step = start_step;
+    // What the run on disk holds: its update and the data it has counted.
+    let mut saved = (start_step, dataset.len());
     let mut stopping = stop.load(Ordering::Relaxed);
-    while step < total && !stopping {
+    while !stopping {
+        if let Some(watch) = &mut watch {
+            let caught_up = step >= total || dataset.len() < config.train.length;
+            let still_following = following.load(Ordering::Relaxed);
+            if watch.due() || (caught_up && !still_following) {
+                let files = watch.new_files()?;
+                if !files.is_empty() {
+                    dataset.add_files(&files, &options.role)?;
+                    dataset.check_max_steer(config.action.max_steer)?;
+                    total = updates_for(&config, options.train_ratio, dataset.len());
+                    bar.set_length(total);
+                    bar.suspend(|| {
+                        eprintln!(
+                            "[sf-rssm train] {} new bag files: {} steps in {} episodes, training to update {total}",
+                            files.len(),
+                            dataset.len(),
+                            dataset.stats.episodes
+                        )
+                    });
+                    continue;
+                }
+            }
+            if caught_up {
+                if !still_following {
+                    break;
+                }
+                if saved != (step, dataset.len()) {
+                    // Ahead of the data: the collectors' nodes reload what is written here.
+                    save_checkpoint(&run, &learner, &config, &options.bags, dataset.len(), step, false)?;
+                    saved = (step, dataset.len());
+                }
+                std::thread::sleep(FOLLOW_WAIT);
+                stopping = stop.load(Ordering::Relaxed);
+                continue;
+            }
+        } else if step >= total {
+            break;
+        }
         let intra_op_threads = threads.as_mut().map(ThreadGovernor::adjust);
         // Every update draws from generators seeded by (seed, step), so a resumed run continues exactly
         // as an uninterrupted one would.
@@ -318,21 +433,17 @@ pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> 
             window_start = Instant::now();
             window_steps = 0;
         }
-        let at_checkpoint = step % config.train.checkpoint_every == 0 || step == total;
+        // A following learner reaches `total` many times; it snapshots on the period only.
+        let at_checkpoint = step % config.train.checkpoint_every == 0 || (watch.is_none() && step == total);
         // A stop request ends the loop: keep what was done, without a numbered snapshot.
         stopping = stop.load(Ordering::Relaxed);
         if at_checkpoint || stopping {
-            let progress = Progress {
-                step,
-                bags: bags.clone(),
-                behavior: learner.behavior.is_some().then_some(learner.behavior_state),
-                env_steps: dataset.len() as u64,
-            };
-            let optimizers: [(&str, &dyn run::OptimizerState); 3] =
-                [("world_model", &learner.adam), ("actor", &learner.actor_adam), ("critic", &learner.critic_adam)];
-            run::save(&run, &learner.vs, &optimizers, &config, &progress, at_checkpoint)?;
-            metrics::plot(&run.metrics(), &run.plot(), PLOTTED)?;
+            save_checkpoint(&run, &learner, &config, &options.bags, dataset.len(), step, at_checkpoint)?;
+            saved = (step, dataset.len());
         }
+    }
+    if watch.is_some() && saved != (step, dataset.len()) {
+        save_checkpoint(&run, &learner, &config, &options.bags, dataset.len(), step, saved.0 != step)?;
     }
     bar.finish_and_clear();
     let done = step - start_step;
