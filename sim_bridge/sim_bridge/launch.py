@@ -45,10 +45,10 @@ class Proc:
         return self.log_path.read_text()
 
 
-def start_node(env, out_dir, *args, name="node"):
-    if not NODE_BIN.exists():
-        raise FileNotFoundError(f"{NODE_BIN} missing: run scripts/setup.sh")
-    proc = Proc([NODE_BIN, "drive", "--summary", Path(out_dir) / f"{name}.json", *args], env,
+def start_node(env, out_dir, *args, name="node", node_bin=NODE_BIN):
+    if not Path(node_bin).exists():
+        raise FileNotFoundError(f"{node_bin} missing: run scripts/setup.sh")
+    proc = Proc([node_bin, "drive", "--summary", Path(out_dir) / f"{name}.json", *args], env,
                 Path(out_dir) / f"{name}.log")
     proc.summary_path = Path(out_dir) / f"{name}.json"
     return proc
@@ -66,10 +66,11 @@ class LockstepRun:
     node: dict
 
 
-def run_lockstep(env, out_dir, policy, bridge_args, node_args=(), timeout=240, name=None):
-    """Runs node and bridge until the bridge ends; raises with both logs if either fails."""
+def run_lockstep(env, out_dir, policy, bridge_args, node_args=(), timeout=240, name=None, node_bin=NODE_BIN):
+    """Runs node and bridge until the bridge ends; raises with both logs if either fails. `node_bin`: another
+    build of sf-rssm, e.g. a benchmark's baseline."""
     name = name or policy
-    node = start_node(env, out_dir, "--policy", policy, *node_args, name=f"{name}_node")
+    node = start_node(env, out_dir, "--policy", policy, *node_args, name=f"{name}_node", node_bin=node_bin)
     bridge = start_bridge(env, out_dir, *bridge_args, name=f"{name}_bridge")
     try:
         rc = bridge.wait(timeout)

@@ -1,7 +1,8 @@
-//! The SF-RSSM world model in pure tch: no files, no ROS.
+//! The SF-RSSM world model in pure tch (and its camera encoder at batch one in plain Rust): no files, no ROS.
 pub mod behavior;
 pub mod dists;
 pub mod nets;
+pub mod plain;
 pub mod returns;
 pub mod rssm;
 pub mod world_model;

@@ -2,8 +2,11 @@
 use tch::Tensor;
 use tch::nn::{self, Module};
 
+/// DreamerV3's LayerNorm epsilon.
+pub const LN_EPS: f64 = 1e-3;
+
 fn ln_config() -> nn::LayerNormConfig {
-    nn::LayerNormConfig { eps: 1e-3, ..Default::default() }
+    nn::LayerNormConfig { eps: LN_EPS, ..Default::default() }
 }
 
 fn no_bias() -> nn::LinearConfig {
@@ -128,6 +131,11 @@ impl ConvEncoder {
         }
         let side = image_size / 16;
         ConvEncoder { convs, output_size: channels * side * side }
+    }
+
+    /// Each layer's convolution weight `[out, in, 4, 4]` and its LayerNorm's weight and bias.
+    pub fn layers(&self) -> impl Iterator<Item = (&Tensor, &Tensor, &Tensor)> {
+        self.convs.iter().filter_map(|(conv, norm)| Some((&conv.ws, norm.0.ws.as_ref()?, norm.0.bs.as_ref()?)))
     }
 
     /// `images` `[n, h, w, 3]` uint8 -> `[n, output_size]`.

@@ -242,6 +242,24 @@ fn draw(logits: &Tensor, sample: bool) -> Tensor {
     if sample { straight_through_sample(logits) } else { mode_onehot(logits) }.flatten(1, -1)
 }
 
+/// A state whose fast branch has taken its deterministic step (`h`) but not yet seen the observation.
+#[derive(Debug)]
+pub struct Advanced {
+    state: State,
+    h: Tensor,
+    recent_actions: Tensor,
+}
+
+impl Advanced {
+    pub fn shallow_clone(&self) -> Advanced {
+        Advanced {
+            state: self.state.shallow_clone(),
+            h: self.h.shallow_clone(),
+            recent_actions: self.recent_actions.shallow_clone(),
+        }
+    }
+}
+
 /// The full recurrent state carried between steps.
 #[derive(Debug)]
 pub struct State {
@@ -337,15 +355,28 @@ impl SfRssm {
         sample: bool,
     ) -> (State, Tensor) {
         let (state, prev_action) = self.reset(initial, state, prev_action, is_first, evidence.embedded.size()[0]);
-        let action = clip_action(&prev_action);
+        self.posterior_fast(self.advance_fast(state, &prev_action), evidence, sample)
+    }
+
+    /// The fast branch's deterministic step into the next observation: a function of the past alone (the state
+    /// and the action taken in it), so the node computes it before that observation arrives.
+    pub fn advance_fast(&self, state: State, prev_action: &Tensor) -> Advanced {
+        let action = clip_action(prev_action);
         let h = self.fast.advance(&state.fast, &action);
+        let recent_actions = self.push_action(&state.recent_actions, &action);
+        Advanced { state, h, recent_actions }
+    }
+
+    /// The fast branch's posterior on an advanced state: the part of a step that needs its observation.
+    pub fn posterior_fast(&self, advanced: Advanced, evidence: &Evidence, sample: bool) -> (State, Tensor) {
+        let Advanced { state, h, recent_actions } = advanced;
         let fast_posterior = self.fast.posterior_logits(&h, evidence);
         let fast = BranchState { z: draw(&fast_posterior, sample), h };
         let mid = State {
             fast,
             slow: state.slow,
             slow_posterior: state.slow_posterior,
-            recent_actions: self.push_action(&state.recent_actions, &action),
+            recent_actions,
             counter: state.counter,
         };
         (mid, fast_posterior)

@@ -178,7 +178,11 @@ impl WorldModel {
 
     /// The embedding of observations `[n, h, w, 3]` uint8 (and `[n, MEASUREMENTS]` when the model takes them).
     pub fn embed(&self, images: &Tensor, measurements: &Tensor) -> Tensor {
-        let pixels = self.encoder.encode(images);
+        self.embed_encoded(self.encoder.encode(images), measurements)
+    }
+
+    /// [`Self::embed`] of images already encoded (`[n, encoder.output_size]`, e.g. by the plain encoder).
+    pub fn embed_encoded(&self, pixels: Tensor, measurements: &Tensor) -> Tensor {
         match &self.measurement_encoder {
             Some(mlp) => Tensor::cat(&[pixels, scaled_measurements(measurements).apply(mlp)], -1),
             None => pixels,

@@ -1,8 +1,10 @@
 //! The learned driver: the world model's fast branch and the actor, from a training run.
 //!
-//! On the control path, per step: encode the camera, the fast branch's posterior step, the actor (mode or
-//! sample). After the command is out (`after_act`): the slow branch's step at its ticks, the online curiosity
-//! from the distance between the branches, and the decoded one-step prior prediction. `act` hands its half-done
+//! On the control path, per step: encode the camera, the fast branch's posterior on its already advanced
+//! state, the actor (mode or sample). After the command is out (`after_act`): the slow branch's step at its
+//! ticks, the fast branch's deterministic step into the next observation (it needs only the state and the
+//! action), the online curiosity from the distance between the branches, and the decoded one-step prior
+//! prediction. `act` hands its half-done
 //! step to `after_act` explicitly (`Pending`); a caller that never calls `after_act` gets the slow branch's step
 //! done at the start of the next `act`, so the recurrent state advances either way. Every second it looks at
 //! the run's progress file; a newer checkpoint is loaded on a background thread and swapped in between steps,
@@ -16,7 +18,8 @@ use tch::{Device, Kind, Tensor};
 
 use super::{Insight, Policy};
 use crate::model::dists::mode_onehot;
-use crate::model::rssm::State;
+use crate::model::plain::PlainEncoder;
+use crate::model::rssm::{Advanced, State};
 use crate::model::world_model::{MEASUREMENTS, measurements_of};
 use crate::observation::{CameraFrame, Step};
 use crate::run::{LoadedModel, RunDir, load_run};
@@ -24,12 +27,6 @@ use crate::vehicle::Action;
 
 /// Seconds between looks at the run for a newer checkpoint.
 const RELOAD_CHECK: Duration = Duration::from_secs(1);
-
-/// The recurrent state between steps: the state after the last complete step, and the action taken there.
-struct Carry {
-    state: State,
-    prev_action: Tensor,
-}
 
 /// What `act` leaves for `after_act`: the step with its fast branch done and its slow branch still to do, and
 /// the action `act` took.
@@ -43,16 +40,35 @@ struct Pending {
 pub struct LearnedPolicy {
     run: PathBuf,
     brain: LoadedModel,
-    /// The brain's initial recurrent state, computed once per loaded model rather than on every step.
-    initial: State,
+    prepared: Prepared,
     greedy: bool,
-    carry: Option<Carry>,
+    /// The state after the last complete step, advanced with the action taken there.
+    next: Option<Advanced>,
     pending: Option<Pending>,
     episode_start: bool,
     steps: u64,
     loaded_mtime: Option<SystemTime>,
     last_check: Instant,
     reloading: Option<Receiver<Result<LoadedModel>>>,
+}
+
+/// What the control path computes once per loaded model: the first step's advanced state (the initial state and
+/// the zero action, as a reset at an episode start gives) and the plain encoder.
+struct Prepared {
+    first_step: Advanced,
+    encoder: PlainEncoder,
+}
+
+impl Prepared {
+    fn of(brain: &LoadedModel) -> Result<Self> {
+        let rssm = &brain.model.rssm;
+        let first_step = tch::no_grad(|| {
+            let zero_action = Tensor::zeros([1, 2], (Kind::Float, Device::Cpu));
+            rssm.advance_fast(rssm.initial(1), &zero_action)
+        });
+        let encoder = PlainEncoder::of(&brain.model.encoder, brain.config.model.image_size as usize)?;
+        Ok(Prepared { first_step, encoder })
+    }
 }
 
 fn progress_mtime(run: &Path) -> Option<SystemTime> {
@@ -67,13 +83,12 @@ impl LearnedPolicy {
         if brain.behavior.is_none() {
             return Err(anyhow!("{}: this run trained no actor (behavior.enabled was false)", run.display()));
         }
-        let initial = tch::no_grad(|| brain.model.rssm.initial(1));
         Ok(LearnedPolicy {
             run: run.to_path_buf(),
-            initial,
+            prepared: Prepared::of(&brain)?,
             brain,
             greedy,
-            carry: None,
+            next: None,
             pending: None,
             episode_start: true,
             steps: 0,
@@ -97,10 +112,17 @@ impl LearnedPolicy {
         if let Some(rx) = &self.reloading {
             match rx.try_recv() {
                 Ok(Ok(brain)) => {
-                    eprintln!("[sf-rssm] switched to model {} (was {})", brain.id, self.brain.id);
-                    self.initial = tch::no_grad(|| brain.model.rssm.initial(1));
-                    self.brain = brain;
-                    self.carry = None;
+                    match Prepared::of(&brain) {
+                        Ok(prepared) => {
+                            eprintln!("[sf-rssm] switched to model {} (was {})", brain.id, self.brain.id);
+                            self.prepared = prepared;
+                            self.brain = brain;
+                            self.next = None;
+                        }
+                        Err(e) => {
+                            eprintln!("[sf-rssm] keeping model {}: the new one does not fit: {e:#}", self.brain.id)
+                        }
+                    }
                     self.reloading = None;
                 }
                 Ok(Err(e)) => {
@@ -128,12 +150,9 @@ impl LearnedPolicy {
         }
     }
 
-    fn frame_tensor(&self, camera: &CameraFrame) -> Tensor {
-        Tensor::from_slice(&camera.rgb).view([1, camera.height as i64, camera.width as i64, 3])
-    }
-
-    /// Completes a pending step: the slow branch's update, after which its state is the one carried. Returns
-    /// the distance between the branches.
+    /// Completes a pending step: the slow branch's update, then the fast branch's deterministic step into the
+    /// next observation with the action taken, which the next `act` starts from. Returns the distance between
+    /// the branches.
     fn complete(&mut self, pending: &Pending) -> Option<f64> {
         let rssm = &self.brain.model.rssm;
         let (next, ..) = tch::no_grad(|| {
@@ -141,7 +160,7 @@ impl LearnedPolicy {
             rssm.update_slow(&pending.mid, evidence.as_ref(), true)
         });
         let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
-        self.carry = Some(Carry { state: next, prev_action: pending.action.shallow_clone() });
+        self.next = Some(tch::no_grad(|| rssm.advance_fast(next, &pending.action)));
         distance
     }
 }
@@ -173,18 +192,15 @@ impl Policy for LearnedPolicy {
         }
         let action = tch::no_grad(|| {
             let model = &self.brain.model;
-            let initial = &self.initial;
-            let first = self.episode_start || self.carry.is_none();
-            let carry = self.carry.take().unwrap_or_else(|| Carry {
-                state: initial.shallow_clone(),
-                prev_action: Tensor::zeros([1, 2], (Kind::Float, Device::Cpu)),
-            });
+            let advanced = match self.next.take() {
+                Some(next) if !self.episode_start => next,
+                _ => self.prepared.first_step.shallow_clone(),
+            };
             let measured = Tensor::from_slice(&measurements_of(&step.odometry, &step.status)).view([1, MEASUREMENTS]);
-            let embed = model.embed(&self.frame_tensor(&step.camera), &measured);
+            let pixels = Tensor::from_slice(&self.prepared.encoder.encode(&step.camera.rgb)).view([1, -1]);
+            let embed = model.embed_encoded(pixels, &measured);
             let evidence = model.rssm.fast.evidence(&embed);
-            let is_first = Tensor::from_slice(&[first]);
-            let (mid, _) =
-                model.rssm.observe_fast(initial, &carry.state, &carry.prev_action, &evidence, &is_first, true);
+            let (mid, _) = model.rssm.posterior_fast(advanced, &evidence, true);
             let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
             let action = actor.act(&model.actor_input(&mid.fast.features(), Some(&measured)), self.greedy); // [1, 2]
             self.pending = Some(Pending { mid, embed, action: action.shallow_clone() });
@@ -289,8 +305,9 @@ mod tests {
         for policy in [&split, &act_only] {
             let mid = &policy.pending.as_ref().expect("step 10 is pending").mid;
             assert_eq!(i64::try_from(&mid.counter).ok(), Some(10), "ten steps completed");
-            assert!(max_difference(&mid.fast.h, &policy.initial.fast.h) > 1e-4, "the fast branch moved");
-            let (slow, initial) = (mid.slow.as_ref().expect("full model"), policy.initial.slow.as_ref().expect("full"));
+            let initial = policy.brain.model.rssm.initial(1);
+            assert!(max_difference(&mid.fast.h, &initial.fast.h) > 1e-4, "the fast branch moved");
+            let (slow, initial) = (mid.slow.as_ref().expect("full model"), initial.slow.as_ref().expect("full"));
             assert!(max_difference(&slow.h, &initial.h) > 1e-4, "the slow branch ticked");
         }
     }
