@@ -45,6 +45,11 @@ impl Actor {
         }
     }
 
+    /// The network (outputs: the mean before tanh, then the std parameter, `action_dim` each) and the std offset.
+    pub fn head(&self) -> (&Mlp, f64) {
+        (&self.net, self.std_offset)
+    }
+
     /// Mean and standard deviation `[n, action_dim]` each.
     pub fn distribution(&self, features: &Tensor) -> (Tensor, Tensor) {
         let out = features.apply(&self.net);

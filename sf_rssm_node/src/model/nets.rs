@@ -40,6 +40,9 @@ impl Module for NormLinear {
     }
 }
 
+/// A layer's weight (Linear `[out, in]` or convolution `[out, in, k, k]`) and its LayerNorm's weight and bias.
+pub type NormedWeights<'a> = (&'a Tensor, &'a Tensor, &'a Tensor);
+
 /// The width and depth of an MLP head (actor, critic, reward, continuation).
 #[derive(Debug, Clone, Copy)]
 pub struct HeadSizes {
@@ -81,6 +84,13 @@ impl Mlp {
 }
 
 impl Mlp {
+    /// Each block's weights, and the output Linear's weight and bias: what a forward pass outside libtorch needs.
+    pub fn parts(&self) -> (Vec<NormedWeights<'_>>, (&Tensor, Option<&Tensor>)) {
+        let blocks =
+            self.blocks.iter().filter_map(|b| Some((&b.linear.ws, b.norm.ws.as_ref()?, b.norm.bs.as_ref()?))).collect();
+        (blocks, (&self.out.ws, self.out.bs.as_ref()))
+    }
+
     /// The first block's Linear weight `[units, inputs]`, for callers that compute its product in parts.
     pub fn first_weight(&self) -> &Tensor {
         &self.blocks.first().expect("an MLP with a hidden layer").linear.ws
@@ -134,7 +144,7 @@ impl ConvEncoder {
     }
 
     /// Each layer's convolution weight `[out, in, 4, 4]` and its LayerNorm's weight and bias.
-    pub fn layers(&self) -> impl Iterator<Item = (&Tensor, &Tensor, &Tensor)> {
+    pub fn layers(&self) -> impl Iterator<Item = NormedWeights<'_>> {
         self.convs.iter().filter_map(|(conv, norm)| Some((&conv.ws, norm.0.ws.as_ref()?, norm.0.bs.as_ref()?)))
     }
 

@@ -128,6 +128,11 @@ impl Branch {
         Evidence { recurrent_weight: weight.narrow(1, 0, deter), embedded }
     }
 
+    /// The posterior MLP (on `[h, e]`), the latent's stoch and classes, and the unimix share.
+    pub fn posterior_head(&self) -> (&Mlp, i64, i64, f64) {
+        (&self.posterior, self.sizes.stoch, self.sizes.classes, self.unimix)
+    }
+
     /// Unimixed posterior log-probabilities from h `[b, deter]` and the evidence of the same step `[b, ...]`.
     pub fn posterior_logits(&self, h: &Tensor, evidence: &Evidence) -> Tensor {
         let first = h.matmul(&evidence.recurrent_weight.tr()) + &evidence.embedded;
@@ -251,6 +256,11 @@ pub struct Advanced {
 }
 
 impl Advanced {
+    /// The fast branch's deterministic state `[b, deter]` for the coming observation.
+    pub fn h(&self) -> &Tensor {
+        &self.h
+    }
+
     pub fn shallow_clone(&self) -> Advanced {
         Advanced {
             state: self.state.shallow_clone(),
@@ -369,17 +379,21 @@ impl SfRssm {
 
     /// The fast branch's posterior on an advanced state: the part of a step that needs its observation.
     pub fn posterior_fast(&self, advanced: Advanced, evidence: &Evidence, sample: bool) -> (State, Tensor) {
+        let fast_posterior = self.fast.posterior_logits(&advanced.h, evidence);
+        let z = draw(&fast_posterior, sample);
+        (Self::observed_fast(advanced, z), fast_posterior)
+    }
+
+    /// The state after the fast branch's posterior step, given its drawn latent `z` `[b, stoch * classes]`.
+    pub fn observed_fast(advanced: Advanced, z: Tensor) -> State {
         let Advanced { state, h, recent_actions } = advanced;
-        let fast_posterior = self.fast.posterior_logits(&h, evidence);
-        let fast = BranchState { z: draw(&fast_posterior, sample), h };
-        let mid = State {
-            fast,
+        State {
+            fast: BranchState { z, h },
             slow: state.slow,
             slow_posterior: state.slow_posterior,
             recent_actions,
             counter: state.counter,
-        };
-        (mid, fast_posterior)
+        }
     }
 
     /// The slow branch's part of a step: ticks where the counter is a multiple of k (its posterior from this

@@ -37,7 +37,7 @@ pub const RADAR_RANGE_M: f64 = 80.0;
 /// Each measurement's typical size, divided out before symlog so all weigh alike in the reconstruction loss:
 /// 10 m/s, a metre, 0.05 rad (lane keeping lives in hundredths of a radian, which would otherwise be lost under
 /// the speed's error), a 20 m gap and 5 m/s of closing speed.
-const MEASUREMENT_SCALES: [f32; MEASUREMENTS as usize] = [10.0, 1.0, 0.05, 20.0, 5.0];
+pub const MEASUREMENT_SCALES: [f32; MEASUREMENTS as usize] = [10.0, 1.0, 0.05, 20.0, 5.0];
 
 pub struct WorldModel {
     pub config: ModelConfig,
@@ -179,6 +179,11 @@ impl WorldModel {
     /// The embedding of observations `[n, h, w, 3]` uint8 (and `[n, MEASUREMENTS]` when the model takes them).
     pub fn embed(&self, images: &Tensor, measurements: &Tensor) -> Tensor {
         self.embed_encoded(self.encoder.encode(images), measurements)
+    }
+
+    /// The measurements' encoder, with `model.measurements` (the actor then also reads the measurements).
+    pub fn measurement_encoder(&self) -> Option<&Mlp> {
+        self.measurement_encoder.as_ref()
     }
 
     /// [`Self::embed`] of images already encoded (`[n, encoder.output_size]`, e.g. by the plain encoder).

@@ -1,10 +1,10 @@
 //! The learned driver: the world model's fast branch and the actor, from a training run.
 //!
-//! On the control path, per step: encode the camera, the fast branch's posterior on its already advanced
-//! state, the actor (mode or sample). After the command is out (`after_act`): the slow branch's step at its
-//! ticks, the fast branch's deterministic step into the next observation (it needs only the state and the
-//! action), the online curiosity from the distance between the branches, and the decoded one-step prior
-//! prediction. `act` hands its half-done
+//! On the control path, per step, in plain Rust at batch one (`model::plain`): encode the camera and the
+//! measurements, the fast branch's posterior on its already advanced state, the actor (mean or sample). After the
+//! command is out (`after_act`), in libtorch: the slow branch's step at its ticks, the fast branch's
+//! deterministic step into the next observation (it needs only the state and the action), the online curiosity
+//! from the distance between the branches, and the decoded one-step prior prediction. `act` hands its half-done
 //! step to `after_act` explicitly (`Pending`); a caller that never calls `after_act` gets the slow branch's step
 //! done at the start of the next `act`, so the recurrent state advances either way. Every second it looks at
 //! the run's progress file; a newer checkpoint is loaded on a background thread and swapped in between steps,
@@ -14,13 +14,15 @@ use std::sync::mpsc::{self, Receiver};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Result, anyhow};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
 use tch::{Device, Kind, Tensor};
 
 use super::{Insight, Policy};
 use crate::model::dists::mode_onehot;
-use crate::model::plain::PlainEncoder;
-use crate::model::rssm::{Advanced, State};
-use crate::model::world_model::{MEASUREMENTS, measurements_of};
+use crate::model::plain::PlainFastPath;
+use crate::model::rssm::{Advanced, SfRssm, State};
+use crate::model::world_model::measurements_of;
 use crate::observation::{CameraFrame, Step};
 use crate::run::{LoadedModel, RunDir, load_run};
 use crate::vehicle::Action;
@@ -44,6 +46,8 @@ pub struct LearnedPolicy {
     greedy: bool,
     /// The state after the last complete step, advanced with the action taken there.
     next: Option<Advanced>,
+    /// The control path's samples (latents and actions).
+    rng: StdRng,
     pending: Option<Pending>,
     episode_start: bool,
     steps: u64,
@@ -53,10 +57,11 @@ pub struct LearnedPolicy {
 }
 
 /// What the control path computes once per loaded model: the first step's advanced state (the initial state and
-/// the zero action, as a reset at an episode start gives) and the plain encoder.
+/// the zero action, as a reset at an episode start gives) and the plain-Rust copy of the encoders, the fast
+/// posterior and the actor.
 struct Prepared {
     first_step: Advanced,
-    encoder: PlainEncoder,
+    path: PlainFastPath,
 }
 
 impl Prepared {
@@ -66,8 +71,8 @@ impl Prepared {
             let zero_action = Tensor::zeros([1, 2], (Kind::Float, Device::Cpu));
             rssm.advance_fast(rssm.initial(1), &zero_action)
         });
-        let encoder = PlainEncoder::of(&brain.model.encoder, brain.config.model.image_size as usize)?;
-        Ok(Prepared { first_step, encoder })
+        let actor = &brain.behavior.as_ref().ok_or_else(|| anyhow!("the run trained no actor"))?.actor;
+        Ok(Prepared { first_step, path: PlainFastPath::of(&brain.model, actor)? })
     }
 }
 
@@ -89,6 +94,7 @@ impl LearnedPolicy {
             brain,
             greedy,
             next: None,
+            rng: StdRng::from_os_rng(),
             pending: None,
             episode_start: true,
             steps: 0,
@@ -190,29 +196,21 @@ impl Policy for LearnedPolicy {
         if let Some(pending) = self.pending.take() {
             self.complete(&pending);
         }
-        let action = tch::no_grad(|| {
-            let model = &self.brain.model;
-            let advanced = match self.next.take() {
-                Some(next) if !self.episode_start => next,
-                _ => self.prepared.first_step.shallow_clone(),
-            };
-            let measured = Tensor::from_slice(&measurements_of(&step.odometry, &step.status)).view([1, MEASUREMENTS]);
-            let pixels = Tensor::from_slice(&self.prepared.encoder.encode(&step.camera.rgb)).view([1, -1]);
-            let embed = model.embed_encoded(pixels, &measured);
-            let evidence = model.rssm.fast.evidence(&embed);
-            let (mid, _) = model.rssm.posterior_fast(advanced, &evidence, true);
-            let actor = &self.brain.behavior.as_ref().expect("checked at load").actor;
-            let action = actor.act(&model.actor_input(&mid.fast.features(), Some(&measured)), self.greedy); // [1, 2]
-            self.pending = Some(Pending { mid, embed, action: action.shallow_clone() });
-            action
+        let advanced = match self.next.take() {
+            Some(next) if !self.episode_start => next,
+            _ => self.prepared.first_step.shallow_clone(),
+        };
+        let h = Vec::<f32>::try_from(advanced.h().flatten(0, -1)).unwrap_or_default();
+        let measurements = measurements_of(&step.odometry, &step.status);
+        let fast = self.prepared.path.step(&step.camera.rgb, &measurements, &h, self.greedy, &mut self.rng);
+        self.pending = Some(Pending {
+            mid: SfRssm::observed_fast(advanced, Tensor::from_slice(&fast.z).view([1, -1])),
+            embed: Tensor::from_slice(&fast.embed).view([1, -1]),
+            action: Tensor::from_slice(&fast.action).view([1, 2]),
         });
         self.episode_start = false;
         self.steps += 1;
-        let values = Vec::<f32>::try_from(action.flatten(0, -1)).unwrap_or_default();
-        match values.as_slice() {
-            [steer, throttle] => Action::new(*steer, *throttle),
-            _ => Action::BRAKE,
-        }
+        Action::new(fast.action[0], fast.action[1])
     }
 
     fn after_act(&mut self) -> Option<Insight> {

@@ -196,9 +196,11 @@ impl Learner {
     }
 }
 
-/// How often a following learner looks for new bag files, and how long it waits when it is ahead of the data.
+/// How often a following learner looks for new bag files, how long it waits when it is ahead of the data, and how
+/// often it saves while it trains (the collectors' nodes drive the latest save).
 const FOLLOW_SCAN: Duration = Duration::from_secs(2);
 const FOLLOW_WAIT: Duration = Duration::from_millis(200);
+const FOLLOW_SAVE: Duration = Duration::from_secs(10);
 
 /// The updates the data allows: `train.steps`, or with a train ratio `behavior.start_after` pretraining updates
 /// plus enough that `updates x batch x length >= ratio x steps`.
@@ -352,6 +354,7 @@ pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &Atomic
     let mut step = start_step;
     // What the run on disk holds: its update and the data it has counted.
     let mut saved = (start_step, dataset.len());
+    let mut last_save = Instant::now();
     let mut stopping = stop.load(Ordering::Relaxed);
     while !stopping {
         if let Some(watch) = &mut watch {
@@ -383,6 +386,7 @@ pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &Atomic
                     // Ahead of the data: the collectors' nodes reload what is written here.
                     save_checkpoint(&run, &learner, &config, &options.bags, dataset.len(), step, false)?;
                     saved = (step, dataset.len());
+                    last_save = Instant::now();
                 }
                 std::thread::sleep(FOLLOW_WAIT);
                 stopping = stop.load(Ordering::Relaxed);
@@ -435,11 +439,13 @@ pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &Atomic
         }
         // A following learner reaches `total` many times; it snapshots on the period only.
         let at_checkpoint = step % config.train.checkpoint_every == 0 || (watch.is_none() && step == total);
+        let refresh = watch.is_some() && last_save.elapsed() >= FOLLOW_SAVE;
         // A stop request ends the loop: keep what was done, without a numbered snapshot.
         stopping = stop.load(Ordering::Relaxed);
-        if at_checkpoint || stopping {
+        if at_checkpoint || refresh || stopping {
             save_checkpoint(&run, &learner, &config, &options.bags, dataset.len(), step, at_checkpoint)?;
             saved = (step, dataset.len());
+            last_save = Instant::now();
         }
     }
     if watch.is_some() && saved != (step, dataset.len()) {
