@@ -100,7 +100,9 @@ def main():
         "|---|---|---|---|\n"
         + "".join(f"| {k} | {interval(rates[k])} | {statistics.mean(updates[k]):.0f} | "
                   f"{statistics.mean(during[k]):.0f} |\n" for k in (1, 2)) + "\n"
-        f"2 over 1, per repeat: {', '.join(f'{r:.2f}' for r in ratios)}."
+        f"2 over 1, per repeat: {', '.join(f'{r:.2f}' for r in ratios)}. Updates while collecting are a lower bound "
+        "(the last save a node loaded before its bridge ended; a following learner saves every 10 s); the rest come "
+        "after the collectors stop, when the learner catches up with the train ratio."
     )
     command = "python benchmarks/collectors.py" + "".join(
         f" --{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v != p.get_default(k))
