@@ -49,6 +49,20 @@ pub fn parse_device(text: &str) -> Result<tch::Device> {
     Ok(device)
 }
 
+fn check_max_steer(max_steer: f64) -> Result<()> {
+    if !(max_steer > 0.0 && max_steer <= std::f64::consts::FRAC_PI_4) {
+        bail!("--max-steer must be in (0, pi/4] rad (the car's physical limit), got {max_steer}");
+    }
+    Ok(())
+}
+
+fn check_split_minutes(minutes: f64) -> Result<()> {
+    if !(minutes.is_finite() && minutes >= 0.0) {
+        bail!("--split-minutes must be a non-negative number of minutes, got {minutes}");
+    }
+    Ok(())
+}
+
 fn parse_namespace(text: &str) -> Result<String, String> {
     msgs::contract::check_namespace(text).map(|()| text.to_string())
 }
@@ -113,15 +127,11 @@ impl TryFrom<DriveArgs> for DriveOptions {
     type Error = anyhow::Error;
 
     fn try_from(a: DriveArgs) -> Result<DriveOptions> {
-        if !(a.max_steer > 0.0 && a.max_steer <= std::f64::consts::FRAC_PI_4) {
-            bail!("--max-steer must be in (0, pi/4] rad (the car's physical limit), got {}", a.max_steer);
-        }
+        check_max_steer(a.max_steer)?;
         if !(a.action_noise.is_finite() && a.action_noise >= 0.0) {
             bail!("--action-noise must be a non-negative number, got {}", a.action_noise);
         }
-        if !(a.split_minutes.is_finite() && a.split_minutes >= 0.0) {
-            bail!("--split-minutes must be a non-negative number of minutes, got {}", a.split_minutes);
-        }
+        check_split_minutes(a.split_minutes)?;
         let record = a.record.map(|dir| RecordSettings {
             dir,
             split_bytes: a.split_size_mb.saturating_mul(1 << 20),
@@ -293,12 +303,8 @@ impl TryFrom<RecordArgs> for RecordOptions {
     type Error = anyhow::Error;
 
     fn try_from(a: RecordArgs) -> Result<RecordOptions> {
-        if !(a.max_steer > 0.0 && a.max_steer <= std::f64::consts::FRAC_PI_4) {
-            bail!("--max-steer must be in (0, pi/4] rad (the car's physical limit), got {}", a.max_steer);
-        }
-        if !(a.split_minutes.is_finite() && a.split_minutes >= 0.0) {
-            bail!("--split-minutes must be a non-negative number of minutes, got {}", a.split_minutes);
-        }
+        check_max_steer(a.max_steer)?;
+        check_split_minutes(a.split_minutes)?;
         Ok(RecordOptions {
             role: a.role,
             namespace: a.namespace,
