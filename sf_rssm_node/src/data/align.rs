@@ -5,7 +5,7 @@
 //! reward r_t received on arriving at o_t. A stamp missing any part is dropped and counted, never filled in.
 //! The node's own assembler ([`crate::steps::StampAssembler`]) groups the parts, in stamp order
 //! ([`Emit::InOrder`]): parts may arrive out of order within a window of [`WINDOW`] stamps.
-use crate::observation::{CameraFrame, EgoOdometry, Reject, SimStatus, validate_odometry, validate_status};
+use crate::observation::{CameraFrame, EgoOdometry, SimStatus, validate_odometry, validate_status};
 use crate::steps::{Emit, Parts, StampAssembler};
 use msgs::diagnostic_msgs::DiagnosticArray;
 use msgs::nav_msgs::Odometry;
@@ -90,31 +90,33 @@ impl Aligner {
         }
         let stamp = image.header.stamp.nanos();
         let part = crate::observation::validate_image(image, self.width, self.height);
-        self.add(stamp, part.map(|c| move |p: &mut Partial| p.camera = Some(c)), out);
+        self.add(stamp, part.ok().map(|c| move |p: &mut Partial| p.camera = Some(c)), out);
     }
 
     pub fn odometry(&mut self, odometry: &Odometry, out: &mut Vec<AlignedStep>) {
-        let part = validate_odometry(odometry).map(|o| move |p: &mut Partial| p.odometry = Some(o));
+        let part = validate_odometry(odometry).ok().map(|o| move |p: &mut Partial| p.odometry = Some(o));
         self.add(odometry.header.stamp.nanos(), part, out);
     }
 
     pub fn status(&mut self, status: &DiagnosticArray, out: &mut Vec<AlignedStep>) {
-        let part = validate_status(status).map(|s| move |p: &mut Partial| p.status = Some(s));
+        let part = validate_status(status).ok().map(|s| move |p: &mut Partial| p.status = Some(s));
         self.add(status.header.stamp.nanos(), part, out);
     }
 
     pub fn action(&mut self, joy: &Joy, out: &mut Vec<AlignedStep>) {
         let part = match joy.axes.as_slice() {
-            [steer, throttle] if steer.is_finite() && throttle.is_finite() => Ok([*steer, *throttle]),
-            _ => Err(Reject::StatusMalformed),
+            [steer, throttle] if steer.is_finite() && throttle.is_finite() => Some([*steer, *throttle]),
+            _ => None,
         };
         self.add(joy.header.stamp.nanos(), part.map(|a| move |p: &mut Partial| p.action = Some(a)), out);
     }
 
-    fn add(&mut self, stamp: i64, part: Result<impl FnOnce(&mut Partial), Reject>, out: &mut Vec<AlignedStep>) {
+    /// Adds a valid part; an invalid one (whatever its reason: the node counted that when it drove) is counted
+    /// in `rejected_parts` and its step never completes.
+    fn add(&mut self, stamp: i64, part: Option<impl FnOnce(&mut Partial)>, out: &mut Vec<AlignedStep>) {
         match part {
-            Ok(fill) => self.assembler.add(stamp, fill, out),
-            Err(_) => self.rejected_parts += 1,
+            Some(fill) => self.assembler.add(stamp, fill, out),
+            None => self.rejected_parts += 1,
         }
     }
 
