@@ -50,8 +50,9 @@ class EpisodeRecord:
     distance_m: float = 0.0
     mean_speed: float = 0.0
     carla_return: float = 0.0
-    # How it ended: in a collision, or off the road (terminated without one).
+    # How it ended: in a collision, at the scenario's goal, or off the road (terminated otherwise).
     crashed: bool = False
+    goal_reached: bool = False
     offroad: bool = False
 
     def add_step(self, state, steer):
@@ -66,7 +67,8 @@ class EpisodeRecord:
         """Records how the episode's last tick ended it."""
         self.terminated, self.truncated = state.terminated, state.truncated
         self.crashed = state.collision_impulse > 0
-        self.offroad = state.terminated and not self.crashed
+        self.goal_reached = state.goal_reached
+        self.offroad = state.terminated and not (self.crashed or self.goal_reached)
 
 
 @dataclass

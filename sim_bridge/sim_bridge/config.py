@@ -4,8 +4,10 @@ from dataclasses import dataclass, field, fields
 
 from .conditions import CONDITIONS
 
-# The first of each backend is its default.
-HIGHWAY_SCENARIOS = ("highway-fast-v0", "highway-v0", "merge-v0", "racetrack-v0")
+# The first of each backend is its default. highway-env's are the ones the tests drive; any other environment
+# highway-env registers is checked against its registry when chosen (backends.highway.scenario_problem).
+HIGHWAY_SCENARIOS = ("highway-fast-v0", "highway-v0", "merge-v0", "racetrack-v0", "roundabout-v0", "intersection-v0",
+                     "exit-v0", "two-way-v0", "u-turn-v0", "lane-keeping-v0")
 # The SUMO networks (sumo_networks.NETWORKS, not imported here so that validating never loads libsumo).
 SUMO_SCENARIOS = ("highway-ramp", "urban-grid")
 SCENARIOS = {"highway": HIGHWAY_SCENARIOS, "sumo": SUMO_SCENARIOS}
@@ -80,7 +82,12 @@ class BridgeConfig:
             raise ConfigError(f"unknown backend {self.backend!r}; available: {', '.join(SCENARIOS)}")
         scenarios = SCENARIOS[self.backend]
         self.scenario = self.scenario or scenarios[0]
-        if self.scenario not in scenarios:
+        if self.backend == "highway" and self.scenario not in scenarios:
+            from .backends.highway import scenario_problem  # imports highway-env: only for an id not listed
+            problem = scenario_problem(self.scenario)
+            if problem:
+                raise ConfigError(problem)
+        elif self.scenario not in scenarios:
             raise ConfigError(f"unknown scenario {self.scenario!r} for the {self.backend} backend; available: "
                               f"{', '.join(scenarios)}")
         if self.condition not in CONDITIONS:

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from sim_bridge.backends import RADAR_RANGE_M, make_backend
-from sim_bridge.config import BridgeConfig, ConfigError
+from sim_bridge.config import HIGHWAY_SCENARIOS, BridgeConfig, ConfigError
 
 from sim_bridge import messages
 
@@ -77,7 +77,7 @@ def test_the_radar_reports_the_nearest_car_ahead_in_the_ego_lane(backend):
 
 
 @pytest.mark.parametrize("field,value,message", [
-    ("scenario", "monaco-v0", "unknown scenario 'monaco-v0'"),
+    ("scenario", "monaco-v0", "unknown highway-env environment 'monaco-v0'"),
     ("image_width", 4, "image width 4 is impossible"),
     ("image_height", 100000, "image height 100000 is impossible"),
     ("policy_hz", 0.0, "policy_hz must be positive"),
@@ -93,7 +93,7 @@ def test_cli_reports_bad_configuration_in_one_line_and_exit_2():
     assert proc.returncode == 2
     assert proc.stderr.strip() == "sim-bridge: error: --image-size '64by64' must look like 64x64"
     proc = subprocess.run([str(BRIDGE_BIN), "--scenario", "nope"], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "available: highway-fast-v0, highway-v0, merge-v0" in proc.stderr
+    assert proc.returncode == 2 and "unknown highway-env environment 'nope'; drivable: exit-v0" in proc.stderr
 
 
 def test_lockstep_without_a_node_fails_clearly(tmp_path):
@@ -108,7 +108,7 @@ def test_highway_v0_runs_too():
     b = make_backend(BridgeConfig(scenario="highway-v0", image_width=96, image_height=48).validate())
     try:
         b.reset(0)
-        assert b.action_repeat == 3
+        assert b.env.config["simulation_frequency"] == 15, "highway-v0 simulates 3 steps a tick at 5 Hz"
         assert b.camera().shape == (48, 96, 3)
         assert b.step(1.0, 0.0).speed > 0
     finally:
@@ -124,3 +124,34 @@ def test_yaml_config_is_layered_under_the_flags(tmp_path):
     bad.write_text("scenario: highway-v0\nlanes: 7\n")
     with pytest.raises(ConfigError, match="unknown settings lanes"):
         config_from_args(parse_args(["--config", str(bad)]))
+
+
+@pytest.mark.parametrize("scenario", HIGHWAY_SCENARIOS)
+def test_every_listed_environment_is_driven_through_the_contract(scenario):
+    """Continuous control, the configured camera, finite rewards, and the time limit at exactly episode_steps ticks
+    (counted by the backend: two-way, merge and lane keeping have none of their own)."""
+    b = make_backend(BridgeConfig(scenario=scenario, episode_steps=6, image_width=48, image_height=32).validate())
+    try:
+        state = b.reset(0)
+        assert b.camera().shape == (32, 48, 3)
+        states = []
+        while not (state.terminated or state.truncated):
+            state = b.step(state.expert_accel, state.expert_steer)
+            states.append(state)
+        assert states[0].progress > 0 and all(np.isfinite(s.reward) for s in states)
+        assert (len(states) == 6 and states[-1].truncated) or states[-1].terminated, states[-1]
+    finally:
+        b.close()
+
+
+def test_leaving_the_road_ends_an_episode_where_the_environment_itself_drives_on():
+    """roundabout-v0 never ends off the road by its own rules; the backend does, and does not call it a goal."""
+    b = make_backend(BridgeConfig(scenario="roundabout-v0", episode_steps=40).validate())
+    try:
+        state, ticks = b.reset(2), 0
+        while not (state.terminated or state.truncated):
+            state, ticks = b.step(0.0, 0.0), ticks + 1
+        assert state.terminated and not b._vehicle.on_road and not state.goal_reached
+        assert state.collision_impulse == 0 and ticks < 40
+    finally:
+        b.close()

@@ -40,6 +40,9 @@ class EgoState:
     # acceleration [m/s^2] and steering angle [rad, +left], within the vehicle's limits.
     expert_accel: float | None = None
     expert_steer: float | None = None
+    # Terminated at the scenario's goal (an exit reached, the end of the ego's route), not by a crash or the road's
+    # edge.
+    goal_reached: bool = False
 
 
 def radar(gap, ego_speed, leader_speed):

@@ -1,5 +1,13 @@
-"""highway-env backend: a continuous-action ego on highway-v0 / highway-fast-v0 / merge-v0 / racetrack-v0, top-down
-camera, and a privileged IDM/MOBIL expert that proposes each next action from the true state."""
+"""highway-env backend: a continuous-action ego on any of highway-env's single-car driving environments (highway,
+merge, racetrack, roundabout, intersection, exit, two-way, u-turn, lane keeping, ...), top-down camera, and a
+privileged IDM/MOBIL expert that proposes each next action from the true state.
+
+Every environment is driven the same way: `[steer, throttle_brake]` continuous control, the camera at the configured
+size, the policy rate, and an episode that ends on a crash, on leaving the road, at the environment's own goal
+(intersection's exit reached, merge's ramp passed) or at `episode_steps` ticks, whichever the environment itself
+checks or not (roundabout, exit, two-way and lane keeping let a car drive on through the grass).
+"""
+import inspect
 import math
 import os
 import tempfile
@@ -17,11 +25,72 @@ os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="sim_bridge_xdg
 
 import gymnasium as gym  # noqa: E402
 import highway_env  # noqa: E402,F401  (registers the environments)
+from gymnasium.envs.registration import load_env_creator  # noqa: E402
+from highway_env.envs.common.action import DiscreteMetaAction  # noqa: E402
 from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
+from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle  # noqa: E402
 
 # A lane change the expert planned lives on only while the ego closes on the target lane by this much a tick [m]
 # (the expert's own change closes 0.2 m or more in its first tick at highway speeds).
 MIN_LANE_CHANGE_CLOSING_M = 0.02
+# Observation and action types of environments the contract cannot drive, and why.
+UNDRIVABLE_TYPES = {
+    "KinematicsGoal": "its observation is goal-conditioned (a parking spot the contract has no topic for)",
+    "MultiAgentObservation": "it drives several cars at once and the contract has one ego",
+    "MultiAgentAction": "it drives several cars at once and the contract has one ego",
+}
+# The discrete meta-action an environment's reward terms see: a continuous ego never takes a discrete lane change.
+IDLE = next(i for i, name in DiscreteMetaAction.ACTIONS_ALL.items() if name == "IDLE")
+
+
+def highway_env_ids():
+    """Every environment id highway-env registers with gymnasium."""
+    return sorted(k for k, spec in gym.registry.items() if str(spec.entry_point).startswith("highway_env."))
+
+
+def _environment_class(env_id):
+    return load_env_creator(gym.spec(env_id).entry_point)
+
+
+def _undrivable_reason(env_id):
+    """Why a registered environment cannot be driven through the contract, or None."""
+    defaults = _environment_class(env_id).default_config()
+    for part in ("observation", "action"):
+        reason = UNDRIVABLE_TYPES.get(defaults[part].get("type"))
+        if reason:
+            return reason
+    if defaults.get("controlled_vehicles", 1) != 1:
+        return UNDRIVABLE_TYPES["MultiAgentAction"]
+    return None
+
+
+def scenario_problem(env_id):
+    """Why `env_id` cannot be driven through the contract (one line), or None when it can."""
+    ids = highway_env_ids()
+    if env_id not in ids:
+        drivable = [i for i in ids if _undrivable_reason(i) is None]
+        return f"unknown highway-env environment {env_id!r}; drivable: {', '.join(drivable)}"
+    reason = _undrivable_reason(env_id)
+    return f"{env_id} cannot be driven through the contract: {reason}" if reason else None
+
+
+def _with_continuous_rewards(cls):
+    """`cls` whose reward terms read a continuous-action ego: written for highway-env's discrete meta-actions, some
+    test the action for a lane change (roundabout, merge) or read the ego's rung on the target-speed ladder
+    (two-way, roundabout), which a plain kinematic vehicle does not have. Here they see IDLE and the rung nearest
+    the ego's speed; the reward itself is unchanged otherwise."""
+
+    class Continuous(cls):
+        def _rewards(self, action):
+            ego = self.vehicle
+            if not isinstance(ego, ControlledVehicle):
+                ego.speed_index = MDPVehicle.speed_to_index_default(ego.speed)
+                ego.target_speeds = MDPVehicle.DEFAULT_TARGET_SPEEDS
+                ego.target_lane_index = ego.lane_index
+            return super()._rewards(IDLE)
+
+    Continuous.__name__ = Continuous.__qualname__ = cls.__name__
+    return Continuous
 
 
 class HighwayBackend:
@@ -31,19 +100,26 @@ class HighwayBackend:
         self.config = config
         self.limits = VehicleLimits()
         self.dt = 1.0 / config.policy_hz
-        sim_hz = 15 if config.scenario == "highway-v0" else 5
-        sim_hz = max(sim_hz, int(math.ceil(config.policy_hz)))
+        problem = scenario_problem(config.scenario)
+        if problem:
+            raise ValueError(problem)
+        cls = _environment_class(config.scenario)
+        defaults = cls.default_config()
+        # One simulation step a tick (highway-fast-v0's own choice), but on highway-v0, whose own 15 Hz is what sets
+        # it apart from highway-fast-v0; at least the policy's rate.
+        sim_hz = max(15 if config.scenario == "highway-v0" else 5, int(math.ceil(config.policy_hz)))
         env_config = {
-            # Both controls everywhere: the racetrack's own action steers only, at a fixed speed.
+            # Both controls everywhere: the racetrack's own action steers only, at a fixed speed. A dynamical
+            # (bicycle-model) ego stays one where the environment has it (lane keeping).
             "action": {"type": "ContinuousAction", "longitudinal": True, "lateral": True,
+                       "dynamical": bool(defaults["action"].get("dynamical", False)),
                        "acceleration_range": (-self.limits.max_accel, self.limits.max_accel),
                        "steering_range": (-self.limits.max_steer, self.limits.max_steer)},
             "observation": {"type": "Kinematics"},
             "simulation_frequency": sim_hz,
             "policy_frequency": config.policy_hz,
-            # Half a tick short of the limit: highway-env sums 1/policy_hz per step and compares with >=, so an
-            # exact multiple would end one tick late or early with rounding.
-            "duration": (config.episode_steps - 0.5) / config.policy_hz,
+            # A tick beyond the limit, which the backend counts itself (not every environment has one).
+            "duration": (config.episode_steps + 1) / config.policy_hz,
             "vehicles_density": config.density,
             "vehicles_count": config.vehicles,
             "screen_width": config.image_width,
@@ -51,31 +127,42 @@ class HighwayBackend:
             "scaling": config.pixels_per_metre,
             "offroad_terminal": True,
         }
-        if config.scenario == "racetrack-v0":
+        if config.scenario.startswith("racetrack"):
             # Connected lanes are what racetrack-v1 adds (hence its deprecation warning is muted): without them
             # IDM drivers, the expert too, miss a car just across one of the short segments' ends and run into it.
             env_config.update({"other_vehicles": config.vehicles, "controlled_vehicles": 1,
                                "terminate_off_road": True, "neighbour_vehicles_connected_lanes": True})
+        kwargs = dict(gym.spec(config.scenario).kwargs or {}, config=env_config)
+        takes_render_mode = "render_mode" in inspect.signature(cls.__init__).parameters
+        if takes_render_mode:
+            kwargs["render_mode"] = "rgb_array"
         with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", ".*racetrack-v0 is out of date", DeprecationWarning)
-            self.env = gym.make(config.scenario, render_mode="rgb_array", config=env_config)
-        self.action_repeat = max(1, round(sim_hz / config.policy_hz))
+            warnings.filterwarnings("ignore", ".* is out of date", DeprecationWarning)
+            self.env = _with_continuous_rewards(cls)(**kwargs)
+        if not takes_render_mode:  # lane keeping's constructor has no render_mode
+            self.env.render_mode = "rgb_array"
 
     def reset(self, seed):
         self.env.reset(seed=seed)
+        self.step_count = 0
         self._last_heading = self._vehicle.heading
         self._expert = self._make_expert()
         self._target_lane_distance = None
-        return self._state(reward=0.0, terminated=False, truncated=False, last_position=None)
+        return self._state(reward=0.0, terminated=False, truncated=False, last_position=None, goal_reached=False)
 
     def step(self, accel, steer):
         """Applies accel [m/s^2] and steering [rad, +left] for one policy period."""
         action = np.array([accel / self.limits.max_accel, -steer / self.limits.max_steer], dtype=np.float32)
         last_position = np.array(self._vehicle.position, dtype=float)
-        _, reward, terminated, truncated, _ = self.env.step(np.clip(action, -1.0, 1.0))
+        _, reward, ended, _, _ = self.env.step(np.clip(action, -1.0, 1.0))
+        self.step_count += 1
         # The shadow is never stepped, so its MOBIL decision timer is advanced here.
         self._expert.timer += self.dt
-        return self._state(float(reward), bool(terminated), bool(truncated), last_position)
+        ego = self._vehicle
+        off_road = not ego.on_road
+        terminated = bool(ended) or ego.crashed or off_road
+        return self._state(float(reward), terminated, self.step_count >= self.config.episode_steps, last_position,
+                           goal_reached=bool(ended) and not (ego.crashed or off_road))
 
     def camera(self):
         """The top-down ego camera, (height, width, 3) uint8 RGB."""
@@ -87,7 +174,7 @@ class HighwayBackend:
 
     @property
     def _vehicle(self):
-        return self.env.unwrapped.vehicle
+        return self.env.vehicle
 
     def _make_expert(self):
         """The episode's shadow of the ego: an IDM/MOBIL driver that is synced to the ego and asked to act, never
@@ -148,9 +235,9 @@ class HighwayBackend:
         gap = np.linalg.norm(np.asarray(front.position) - np.asarray(ego.position)) - (ego.LENGTH + front.LENGTH) / 2
         return radar(gap, ego.speed, front.speed)
 
-    def _state(self, reward, terminated, truncated, last_position):
+    def _state(self, reward, terminated, truncated, last_position, goal_reached):
         v = self._vehicle
-        lane = self.env.unwrapped.road.network.get_lane(v.lane_index)
+        lane = self.env.road.network.get_lane(v.lane_index)
         longitudinal, lateral = lane.local_coordinates(v.position)
         lane_heading = lane.heading_at(longitudinal)
         progress = 0.0
@@ -166,7 +253,7 @@ class HighwayBackend:
         return EgoState(
             x=x, y=y, yaw=angle_to_ros(v.heading), speed=float(v.speed),
             vx=float(v.speed * math.cos(beta)), vy=float(-v.speed * math.sin(beta)), yaw_rate=float(yaw_rate),
-            reward=reward, terminated=terminated, truncated=truncated and not terminated,
+            reward=reward, terminated=terminated, truncated=truncated and not terminated, goal_reached=goal_reached,
             # No contact impulse in highway-env: a crash counts as stopping the ego from its speed [N s].
             collision_impulse=EGO_MASS_KG * abs(float(v.speed)) if (terminated and v.crashed) else 0.0,
             lane_offset=-float(lateral), heading_error=angle_to_ros(v.heading - lane_heading), progress=progress,
