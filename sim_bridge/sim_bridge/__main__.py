@@ -16,6 +16,9 @@ def parse_args(argv):
     p.add_argument("--backend", help=f"simulator: {' or '.join(SCENARIOS)} (default {d.backend})")
     p.add_argument("--scenario", help="; ".join(f"{b}: {', '.join(s)}" for b, s in SCENARIOS.items()) +
                    " (default: the backend's first)")
+    p.add_argument("--net", help="SUMO: your own network (FILE.net.xml), traffic from SUMO's randomTrips.py seeded "
+                                 "per episode (implies --backend sumo)")
+    p.add_argument("--sumocfg", help="SUMO: your own FILE.sumocfg with the routes it names (implies --backend sumo)")
     p.add_argument("--condition", help=f"camera weather: {', '.join(CONDITIONS)} (default {d.condition})")
     p.add_argument("--reward", help=f"{' or '.join(REWARDS)} (default: highway on highway-env, carla on SUMO; "
                                     "the carla weights are settings of --config)")
@@ -71,6 +74,8 @@ def config_from_args(args):
         except ValueError:
             raise ConfigError(f"--image-size {text!r} must look like 64x64") from None
     values.update(given)
+    if (values.get("net") or values.get("sumocfg")) and "backend" not in values:
+        values["backend"] = "sumo"
     return BridgeConfig(**values).validate()
 
 
@@ -81,9 +86,13 @@ def main(argv=None):
     except ConfigError as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 2
-    from .backends import SpawnError, make_backend
+    from .backends import ScenarioError, SpawnError, make_backend
     from .bridge import run_bridge
-    backend = make_backend(config)
+    try:
+        backend = make_backend(config)
+    except ScenarioError as e:
+        print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 2
     try:
         summary = run_bridge(config, backend)
     except (TimeoutError, SpawnError) as e:

@@ -4,7 +4,12 @@ The static road is rasterised once into a map at twice the camera's resolution; 
 through the ego's pose (one gather of H x W pixels) and draws the vehicles near the ego as oriented boxes. So a
 frame costs about the same whatever the network's size, and it is a pure function of the poses (deterministic).
 """
+import hashlib
+import inspect
+import os
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -91,6 +96,14 @@ class RoadMap:
                 if style:
                     self._draw_line(_offset_polyline(lane.shape, side * lane.width / 2), marking_width / 2, style)
 
+    @classmethod
+    def from_pixels(cls, pixels, origin, ppm):
+        """A map rasterised before (see cached_road_map)."""
+        road_map = cls.__new__(cls)
+        road_map.pixels, road_map.origin, road_map.ppm = pixels, origin, ppm
+        road_map.height, road_map.width = pixels.shape[:2]
+        return road_map
+
     def _window(self, xs, ys, margin):
         """Pixel index ranges and centre coordinates [m] of the pixels covering the box around the points."""
         c0 = max(0, int((min(xs) - margin - self.origin[0]) * self.ppm))
@@ -127,6 +140,34 @@ class RoadMap:
         """Fills the polygon, vectorised over its bounding box."""
         window, px, py = self._window(polygon[:, 0], polygon[:, 1], 0.0)
         self.pixels[window][inside_polygon(polygon, px, py)] = colour
+
+
+def cached_road_map(folder, lanes, polygons, bounds, map_ppm, marking_width):
+    """The RoadMap of these inputs, from `folder` when an earlier start saved it there (a large network takes
+    seconds to rasterise), else rasterised and saved. The file is named by a digest of every input and of this
+    module's code, so a changed network or renderer never reads a stale map."""
+    digest = hashlib.sha256(inspect.getsource(sys.modules[__name__]).encode())
+    for lane in lanes:
+        digest.update(np.ascontiguousarray(lane.shape, float).tobytes())
+        digest.update(f"{lane.width}|{lane.left}|{lane.right}".encode())
+    for polygon in polygons:
+        digest.update(np.ascontiguousarray(polygon, float).tobytes())
+    digest.update(repr((bounds, map_ppm, marking_width)).encode())
+    path = Path(folder) / f"road-map-{digest.hexdigest()[:16]}.npz"
+    try:
+        with np.load(path) as saved:
+            return RoadMap.from_pixels(saved["pixels"], tuple(saved["origin"]), float(saved["ppm"]))
+    except (OSError, KeyError, ValueError):
+        pass
+    road_map = RoadMap(lanes, polygons, bounds, map_ppm, marking_width)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{path.stem}.partial-{os.getpid()}.npz")
+        np.savez_compressed(partial, pixels=road_map.pixels, origin=np.array(road_map.origin), ppm=road_map.ppm)
+        os.replace(partial, path)  # atomic: two bridges saving at once both leave a whole file
+    except OSError:
+        pass  # a read-only cache costs the next start the rasterising, nothing else
+    return road_map
 
 
 class BirdsEyeCamera:

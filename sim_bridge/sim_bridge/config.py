@@ -1,6 +1,7 @@
 """The bridge's configuration, validated up front so a bad value fails with one clear line."""
 import math
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 from .conditions import CONDITIONS
 
@@ -24,8 +25,12 @@ class ConfigError(ValueError):
 @dataclass
 class BridgeConfig:
     backend: str = "highway"
-    # Empty: the backend's first scenario (highway-fast-v0, highway-ramp).
+    # Empty: the backend's first scenario (highway-fast-v0, highway-ramp); with net or sumocfg, the file's name.
     scenario: str = ""
+    # SUMO: a user's network (.net.xml), its traffic drawn per episode by SUMO's randomTrips.py; or a .sumocfg with
+    # its own routes. Either one instead of a built-in scenario.
+    net: str = ""
+    sumocfg: str = ""
     seed: int = 0
     condition: str = "default"
     # Empty: the backend's own (highway-env's reward; carla on SUMO, which has none).
@@ -81,15 +86,17 @@ class BridgeConfig:
         if self.backend not in SCENARIOS:
             raise ConfigError(f"unknown backend {self.backend!r}; available: {', '.join(SCENARIOS)}")
         scenarios = SCENARIOS[self.backend]
-        self.scenario = self.scenario or scenarios[0]
-        if self.backend == "highway" and self.scenario not in scenarios:
+        if self.net or self.sumocfg:
+            self._check_user_network()
+        elif self.backend == "highway" and self.scenario and self.scenario not in scenarios:
             from .backends.highway import scenario_problem  # imports highway-env: only for an id not listed
             problem = scenario_problem(self.scenario)
             if problem:
                 raise ConfigError(problem)
-        elif self.scenario not in scenarios:
+        elif self.scenario and self.scenario not in scenarios:
             raise ConfigError(f"unknown scenario {self.scenario!r} for the {self.backend} backend; available: "
                               f"{', '.join(scenarios)}")
+        self.scenario = self.scenario or scenarios[0]
         if self.condition not in CONDITIONS:
             raise ConfigError(f"unknown condition {self.condition!r}; available: {', '.join(CONDITIONS)}")
         self.reward = self.reward or ("highway" if self.backend == "highway" else "carla")
@@ -121,6 +128,26 @@ class BridgeConfig:
                                    and all(s.isidentifier() for s in self.namespace[1:].split("/"))):
             raise ConfigError(f"namespace {self.namespace!r} must be empty or like /c0 or /fleet/car_1")
         return self
+
+    def _check_user_network(self):
+        """A readable file of the right kind for SUMO, instead of (not beside) a built-in scenario; the scenario is
+        named after the file. Whether SUMO can load it is checked when the backend starts."""
+        if self.backend != "sumo":
+            raise ConfigError("net and sumocfg are SUMO files: use them with --backend sumo")
+        if self.net and self.sumocfg:
+            raise ConfigError("give a network (net) or a SUMO config (sumocfg), not both")
+        kind, path, suffixes = (("network", self.net, (".net.xml", ".net.xml.gz")) if self.net
+                                else ("SUMO config", self.sumocfg, (".sumocfg",)))
+        if not path.endswith(suffixes):
+            raise ConfigError(f"{kind} file {path} must end with {' or '.join(suffixes)}")
+        if not Path(path).is_file():
+            raise ConfigError(f"{kind} file {path} does not exist")
+        name = Path(path).name.removesuffix(".gz").removesuffix(".xml").removesuffix(".net").removesuffix(".sumocfg")
+        if self.scenario and self.scenario != name:
+            raise ConfigError(f"scenario {self.scenario!r} and the {kind} file {path} both name the road: give one")
+        self.scenario = name
+        resolved = str(Path(path).resolve())
+        self.net, self.sumocfg = (resolved, "") if self.net else ("", resolved)
 
     @classmethod
     def field_names(cls):

@@ -52,6 +52,11 @@ def radar(gap, ego_speed, leader_speed):
     return max(0.0, float(gap)), float(ego_speed - leader_speed)
 
 
+class ScenarioError(ValueError):
+    """The scenario cannot be driven: a network SUMO cannot load or with nowhere to start, an environment the
+    contract cannot drive. The message says why, in one line."""
+
+
 class SpawnError(RuntimeError):
     """The ego cannot be placed with this seed (for example, the traffic is too dense where it may start)."""
 

@@ -7,9 +7,11 @@ size, the policy rate, and an episode that ends on a crash, on leaving the road,
 (intersection's exit reached, merge's ramp passed) or at `episode_steps` ticks, whichever the environment itself
 checks or not (roundabout, exit, two-way and lane keeping let a car drive on through the grass).
 """
+import atexit
 import inspect
 import math
 import os
+import shutil
 import tempfile
 import warnings
 
@@ -17,11 +19,13 @@ import numpy as np
 
 from ..frames import angle_to_ros, position_to_ros, wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
-from . import EGO_MASS_KG, NO_LEADER, EgoState, radar
+from . import EGO_MASS_KG, NO_LEADER, EgoState, ScenarioError, radar
 
-# pygame (used by highway-env's renderer) warns on every start without it. Never set SDL_VIDEODRIVER=dummy:
-# highway-env then disables drawing and every frame is black.
-os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.mkdtemp(prefix="sim_bridge_xdg_"))
+# pygame (used by highway-env's renderer) warns on every start without it; the folder goes with the process. Never
+# set SDL_VIDEODRIVER=dummy: highway-env then disables drawing and every frame is black.
+if "XDG_RUNTIME_DIR" not in os.environ:
+    os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="sim_bridge_xdg_")
+    atexit.register(shutil.rmtree, os.environ["XDG_RUNTIME_DIR"], ignore_errors=True)
 
 import gymnasium as gym  # noqa: E402
 import highway_env  # noqa: E402,F401  (registers the environments)
@@ -102,7 +106,7 @@ class HighwayBackend:
         self.dt = 1.0 / config.policy_hz
         problem = scenario_problem(config.scenario)
         if problem:
-            raise ValueError(problem)
+            raise ScenarioError(problem)
         cls = _environment_class(config.scenario)
         defaults = cls.default_config()
         # One simulation step a tick (highway-fast-v0's own choice), but on highway-v0, whose own 15 Hz is what sets

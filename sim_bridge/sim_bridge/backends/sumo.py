@@ -19,11 +19,22 @@ from pathlib import Path
 import libsumo
 import numpy as np
 
-from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, inside_polygon, project_on_polyline
+from ..birdseye import BirdsEyeCamera, Box, Lane, cached_road_map, inside_polygon, project_on_polyline
 from ..frames import wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
-from . import EGO_MASS_KG, NO_LEADER, RADAR_RANGE_M, EgoState, SpawnError, idm, radar
-from .sumo_networks import EGO_MAX_SPEED_M_S, EGO_WIDTH_M, NETWORKS, network_file, write_routes
+from . import EGO_MASS_KG, NO_LEADER, RADAR_RANGE_M, EgoState, ScenarioError, SpawnError, idm, radar
+from .sumo_networks import (
+    EGO_LENGTH_M,
+    EGO_MAX_SPEED_M_S,
+    EGO_WIDTH_M,
+    NETWORKS,
+    RandomTrips,
+    cache_root,
+    check_loads,
+    network_file,
+    user_network,
+    write_routes,
+)
 
 EGO = "ego"
 # SUMO's step [s] (about: SUMO keeps whole milliseconds); a policy tick runs a whole number of them.
@@ -35,6 +46,12 @@ SUMO_SEEDS = 2**31
 # The ego is off the road when its centre is this far beyond the border of the nearest lane [m].
 OFFROAD_MARGIN_M = 0.5
 SPAWN_TRIES = 40
+# The ego starts on lanes at least this long [m], at least 10 m from their start and 25 m from their end.
+MIN_SPAWN_LANE_M = 40.0
+# The expert slows for a junction's turn once that takes braking harder than this [m/s^2].
+TURN_BRAKING = 0.5
+# Destinations tried for the ego's route from its start; the longest route found is driven.
+ROUTE_TRIES = 10
 # The ego starts at this fraction of its lane's speed limit.
 START_SPEED_FRACTION = 0.8
 
@@ -64,29 +81,54 @@ def boxes_overlap(a, b):
     return True
 
 
+def _edge_of(lane_id):
+    """The edge of a lane id (EDGE_INDEX; a junction's internal lanes are :JUNCTION_..._INDEX)."""
+    return lane_id.rsplit("_", 1)[0]
+
+
+def _allows_cars(lane_id):
+    """A lane passenger cars may use (SUMO lists no classes when it allows every one)."""
+    allowed = libsumo.lane.getAllowed(lane_id)
+    return (not allowed or "passenger" in allowed) and "passenger" not in libsumo.lane.getDisallowed(lane_id)
+
+
 class SumoBackend:
     name = "sumo"
 
     def __init__(self, config):
         self.config = config
-        self.network = NETWORKS[config.scenario]
         self.limits = VehicleLimits()
         self.dt = 1.0 / config.policy_hz
         self.substeps = max(1, round(self.dt / SUMO_STEP_S))
         self.step_length = self.dt / self.substeps
-        self.net_file = network_file(config.scenario)
+        if config.net or config.sumocfg:
+            # A user's files: SUMO's own verdict on them first, in one line, before libsumo prints its own.
+            self.network = user_network(config)
+            self._files = ["-n", config.net] if config.net else ["-c", config.sumocfg]
+            check_loads(self._files)
+        else:
+            self.network = NETWORKS[config.scenario]
+            self._files = ["-n", str(network_file(config.scenario))]
         self.workdir = Path(tempfile.mkdtemp(prefix="sim_bridge_sumo_"))
-        self._load(["-n", str(self.net_file)])
-        # The ego integrates with SUMO's own (millisecond-rounded) step, so both move by the same time.
-        self.step_length = libsumo.simulation.getDeltaT()
-        self._read_geometry()
+        self.trips = None
+        if config.net:
+            duration = self.network.warmup_s + config.episode_steps * self.dt + 60.0
+            self.trips = RandomTrips(config.net, self.workdir, config.density, duration)
+        try:
+            self._load(self._files)
+            # The ego integrates with SUMO's own (millisecond-rounded) step, so both move by the same time.
+            self.step_length = libsumo.simulation.getDeltaT()
+            self._read_geometry()
+        except ScenarioError:
+            self.close()
+            raise
         self.camera_ = BirdsEyeCamera(self.road_map, config.image_width, config.image_height,
                                       config.pixels_per_metre)
         self._sizes = {}
 
     def _load(self, args):
         args = [*args, "--step-length", repr(self.step_length), "--no-step-log", "--no-warnings",
-                "--time-to-teleport", "-1", "--collision.action", "none"]
+                "--time-to-teleport", "-1", "--collision.action", "none", "--ignore-route-errors"]
         if libsumo.simulation.isLoaded():
             libsumo.load(args)
         else:
@@ -94,7 +136,7 @@ class SumoBackend:
 
     def _read_geometry(self):
         """Lanes (shape, width, markings), junction areas and spawn places, read once from the network."""
-        self.lanes = {}
+        self.lanes, self.edge_lanes = {}, {}
         for lane_id in libsumo.lane.getIDList():
             edge = libsumo.lane.getEdgeID(lane_id)
             index, count = int(lane_id.rsplit("_", 1)[1]), libsumo.edge.getLaneNumber(edge)
@@ -103,14 +145,15 @@ class SumoBackend:
                 shape=np.array(libsumo.lane.getShape(lane_id), float), width=libsumo.lane.getWidth(lane_id),
                 left="" if internal else ("solid" if index == count - 1 else "dashed"),
                 right="" if internal or index > 0 else "solid")
+            self.edge_lanes.setdefault(edge, []).append(lane_id)
         shapes = [libsumo.junction.getShape(j) for j in libsumo.junction.getIDList() if not j.startswith(":")]
         self.junctions = [np.array(shape, float) for shape in shapes if len(shape) >= 3]
         (x0, y0), (x1, y1) = libsumo.simulation.getNetBoundary()
         margin = 40.0
-        self.road_map = RoadMap(list(self.lanes.values()), self.junctions,
-                                ((x0 - margin, y0 - margin), (x1 + margin, y1 + margin)),
-                                map_ppm=min(MAX_MAP_PPM, 2 * self.config.pixels_per_metre),
-                                marking_width=max(0.3, 1.0 / self.config.pixels_per_metre))
+        self.road_map = cached_road_map(cache_root() / "road-maps", list(self.lanes.values()), self.junctions,
+                                        ((x0 - margin, y0 - margin), (x1 + margin, y1 + margin)),
+                                        map_ppm=min(MAX_MAP_PPM, 2 * self.config.pixels_per_metre),
+                                        marking_width=max(0.3, 1.0 / self.config.pixels_per_metre))
         # Fringe nodes (one road in, one out): where grid traffic enters and leaves.
         self.fringe = []
         for j in libsumo.junction.getIDList():
@@ -118,29 +161,45 @@ class SumoBackend:
             if len(incoming) == 1 and len(outgoing) == 1 and not j.startswith(":"):
                 self.fringe.append((outgoing[0], incoming[0]))
         fringe_edges = {e for pair in self.fringe for e in pair}
-        spawn_edges = self.network.spawn_edges or tuple(
-            (e, 0, libsumo.edge.getLaneNumber(e) - 1, (15.0, libsumo.lane.getLength(f"{e}_0") - 25.0))
-            for e in sorted(libsumo.edge.getIDList()) if not e.startswith(":") and e not in fringe_edges)
-        self.spawn_lanes = [(f"{edge}_{i}", span) for edge, first, last, span in spawn_edges
-                            for i in range(first, last + 1)]
+        drivable = [lane for lane in self.lanes if not lane.startswith(":") and _allows_cars(lane)
+                    and libsumo.lane.getLength(lane) >= MIN_SPAWN_LANE_M]
+        # Where the ego may go: every edge a passenger car may drive on.
+        self.destinations = sorted({libsumo.lane.getEdgeID(lane) for lane in drivable})
+        if self.network.spawn_edges:
+            self.spawn_lanes = [(f"{edge}_{i}", span) for edge, first, last, span in self.network.spawn_edges
+                                for i in range(first, last + 1)]
+        else:
+            # Anywhere drivable, away from the network's fringe (where traffic enters) if that leaves any lane.
+            inner = [lane for lane in drivable if libsumo.lane.getEdgeID(lane) not in fringe_edges] or drivable
+            self.spawn_lanes = [(lane, (10.0, libsumo.lane.getLength(lane) - 25.0)) for lane in sorted(inner)]
+        if not self.spawn_lanes:
+            raise ScenarioError(f"{self.config.scenario} has no lane where the ego can start: none allows passenger "
+                               f"cars and is at least {MIN_SPAWN_LANE_M:.0f} m long")
 
     def reset(self, seed):
         # Its own stream: the conditions draw from [seed, step] keys, which numpy would pad to the same as [seed].
         rng = np.random.default_rng([seed, 0, 2])
-        routes = self.workdir / "routes.xml"
-        write_routes(self.config.scenario, routes, self.config.density, self.fringe, rng)
-        self._load(["-n", str(self.net_file), "-r", str(routes), "--seed", str(seed % SUMO_SEEDS)])
+        traffic = []
+        if self.trips is not None:
+            trips = self.trips.file_for(seed)
+            traffic = ["-r", str(trips)] if trips else []
+        elif not self.config.sumocfg:  # a SUMO config brings its own routes
+            routes = self.workdir / "routes.xml"
+            write_routes(self.config.scenario, routes, self.config.density, self.fringe, rng)
+            traffic = ["-r", str(routes)]
+        self._load([*self._files, *traffic, "--seed", str(seed % SUMO_SEEDS)])
+        self._add_ego_type()
         for _ in range(round(self.network.warmup_s / self.step_length)):
             libsumo.simulationStep()
         self._sizes.clear()
-        lane_id, along = self._free_spawn_place(seed, rng)
+        lane_id, along, route = self._free_spawn_place(seed, rng)
         shape = self.lanes[lane_id].shape
         x, y, yaw = self._point_on(shape, along)
         self.speed = START_SPEED_FRACTION * libsumo.lane.getMaxSpeed(lane_id)
         self.x, self.y, self.yaw, self.steer = x, y, yaw, 0.0
         self._expert_target = None
-        edge = libsumo.lane.getEdgeID(lane_id)
-        libsumo.route.add(f"ego_{seed}", [edge])
+        self.route, self.route_index, self._route_lanes, self._rng = route, 0, {}, rng
+        libsumo.route.add(f"ego_{seed}", route)
         libsumo.vehicle.add(EGO, f"ego_{seed}", typeID="ego", departLane=lane_id.rsplit("_", 1)[1],
                             departPos=str(along), departSpeed=str(self.speed))
         libsumo.vehicle.setSpeedMode(EGO, 0)
@@ -150,18 +209,44 @@ class SumoBackend:
         self.step_count = 0
         return self._state(progress=0.0, impulse=0.0)
 
+    @staticmethod
+    def _add_ego_type():
+        """The ego's vType where the traffic did not define it (a user's routes, randomTrips' trips)."""
+        if "ego" in libsumo.vehicletype.getIDList():
+            return
+        libsumo.vehicletype.copy("DEFAULT_VEHTYPE", "ego")
+        libsumo.vehicletype.setVehicleClass("ego", "passenger")
+        libsumo.vehicletype.setLength("ego", EGO_LENGTH_M)
+        libsumo.vehicletype.setWidth("ego", EGO_WIDTH_M)
+        libsumo.vehicletype.setMaxSpeed("ego", EGO_MAX_SPEED_M_S)
+        libsumo.vehicletype.setColor("ego", (0, 255, 0, 255))
+
     def _free_spawn_place(self, seed, rng):
+        """(lane, distance along it, route) of a start clear of the traffic, on a lane from which SUMO finds a
+        route."""
         others = self._other_boxes()
         for _ in range(SPAWN_TRIES):
             lane_id, (lo, hi) = self.spawn_lanes[rng.integers(len(self.spawn_lanes))]
             along = float(rng.uniform(lo, hi))
             x, y, _ = self._point_on(self.lanes[lane_id].shape, along)
             if all(math.hypot(b.x - x, b.y - y) > self.config.spawn_clearance_m for b in others):
-                return lane_id, along
+                return lane_id, along, self._plan_route(libsumo.lane.getEdgeID(lane_id), rng)
         raise SpawnError(
             f"seed {seed}: no free place for the ego on {self.config.scenario} after {SPAWN_TRIES} tries "
             f"with {self.config.spawn_clearance_m} m clearance (traffic density {self.config.density}, {len(others)} "
             f"vehicles); use another seed, a lower density or a smaller spawn_clearance_m")
+
+    def _plan_route(self, start_edge, rng):
+        """The longest of the routes SUMO plans from `start_edge` to a few random destinations (the start edge alone
+        where none is reachable)."""
+        best = [start_edge], 0.0
+        for goal in rng.choice(self.destinations, size=min(ROUTE_TRIES, len(self.destinations)), replace=False):
+            if goal == start_edge:
+                continue
+            found = libsumo.simulation.findRoute(start_edge, str(goal), vType="ego")
+            if found.edges and found.length > best[1]:
+                best = list(found.edges), found.length
+        return best[0]
 
     @staticmethod
     def _point_on(shape, along):
@@ -233,14 +318,58 @@ class SumoBackend:
         return 0.0
 
     def _lane_frame(self):
-        """(lane id, signed offset from its centre +left, its heading, its width) of the lane nearest the ego.
-
-        convertRoad finds a lane however far the ego is from the road, so there is always one."""
+        """(lane id, distance along it, signed offset from its centre +left, its heading, its width) of the lane the
+        ego drives on: the nearest lane of its route (the route's current edge, the next one and the junction lanes
+        between them) while the ego is on one, so the frame follows the route through junctions; else the nearest
+        lane of the network (convertRoad finds one however far the ego is from the road)."""
+        best = None
+        for lane_id in self._lanes_ahead():
+            lane = self.lanes[lane_id]
+            along, offset, heading = project_on_polyline(lane.shape, self.x, self.y)
+            if abs(offset) <= lane.width / 2 + OFFROAD_MARGIN_M and (best is None or abs(offset) < abs(best[2])):
+                best = lane_id, along, offset, heading, lane.width
+        if best is not None:
+            if self.route_index + 1 < len(self.route) and _edge_of(best[0]) == self.route[self.route_index + 1]:
+                self.route_index += 1
+            return best
         edge, _, index = libsumo.simulation.convertRoad(self.x, self.y, False, "passenger")
         lane_id = f"{edge}_{index}"
         lane = self.lanes[lane_id]
-        _, offset, heading = project_on_polyline(lane.shape, self.x, self.y)
-        return lane_id, offset, heading, lane.width
+        along, offset, heading = project_on_polyline(lane.shape, self.x, self.y)
+        if not edge.startswith(":") and abs(offset) <= lane.width / 2 + OFFROAD_MARGIN_M:
+            # On a road off its route (a turn missed): a navigator plans again from here.
+            self.route, self.route_index, self._route_lanes = self._plan_route(edge, self._rng), 0, {}
+        return lane_id, along, offset, heading, lane.width
+
+    def _lanes_ahead(self):
+        """The lanes of the route's current edge and the next one, and the junction lanes that join them."""
+        i = self.route_index
+        if i not in self._route_lanes:
+            lanes = list(self.edge_lanes.get(self.route[i], ()))
+            if i + 1 < len(self.route):
+                lanes += self._junction_lanes(self.route[i], self.route[i + 1])
+                lanes += self.edge_lanes.get(self.route[i + 1], [])
+            self._route_lanes[i] = lanes
+        return self._route_lanes[i]
+
+    def _junction_lanes(self, edge, next_edge):
+        """The internal lanes by which the lanes of `edge` reach `next_edge` (a junction may chain several)."""
+        found = []
+        for lane in self.edge_lanes.get(edge, ()):
+            for link in libsumo.lane.getLinks(lane):
+                if _edge_of(link[0]) != next_edge:
+                    continue
+                internal = link[4]
+                while internal.startswith(":") and internal not in found:
+                    found.append(internal)
+                    following = [nxt[4] or nxt[0] for nxt in libsumo.lane.getLinks(internal)]
+                    internal = next((n for n in following if n.startswith(":")), "")
+        return found
+
+    def _at_route_end(self, lane_id, along):
+        """On the route's last edge, within a car's length of its end."""
+        return (self.route_index == len(self.route) - 1 and _edge_of(lane_id) == self.route[-1]
+                and along >= libsumo.lane.getLength(lane_id) - self.limits.length)
 
     def _on_road(self, offset, width):
         """On the nearest lane (with the margin) or inside a junction's area, which the lanes do not all cover."""
@@ -249,9 +378,10 @@ class SumoBackend:
         return any(inside_polygon(j, self.x, self.y) for j in self.junctions)
 
     def _state(self, progress, impulse):
-        lane_id, offset, lane_heading, width = self._lane_frame()
+        lane_id, along, offset, lane_heading, width = self._lane_frame()
         self.lane_heading = lane_heading
-        terminated = impulse > 0 or not self._on_road(offset, width)
+        goal_reached = impulse == 0 and self._at_route_end(lane_id, along)
+        terminated = impulse > 0 or goal_reached or not self._on_road(offset, width)
         beta = slip_angle(self.steer)
         lead_gap, lead_closing = self._radar()
         expert_accel, expert_steer = self._expert_action(lane_id, (lead_gap, lead_closing))
@@ -264,7 +394,7 @@ class SumoBackend:
             collision_impulse=impulse,
             lane_offset=float(offset), heading_error=wrap_angle(self.yaw - lane_heading), progress=float(progress),
             speed_limit=libsumo.lane.getMaxSpeed(lane_id), lead_gap=lead_gap, lead_closing=lead_closing,
-            expert_accel=expert_accel, expert_steer=expert_steer)
+            expert_accel=expert_accel, expert_steer=expert_steer, goal_reached=goal_reached)
 
     def _radar(self):
         """(lead_gap, lead_closing) from SUMO's leader along the ego's route (its gap is bumper to bumper; SUMO
@@ -296,10 +426,28 @@ class SumoBackend:
                 leaders.append((end, self.speed))
         accel = min([idm.acceleration(self.speed, desired)] +
                     [idm.acceleration(self.speed, desired, gap, closing) for gap, closing in leaders])
+        turn = self._turn_ahead(lane_id, along)
+        if turn is not None and self.speed > turn[1]:
+            # Down to the junction lane's speed (SUMO lowers it for the turn's radius) by the time it is reached,
+            # once that takes more than a gentle braking.
+            needed = (turn[1] ** 2 - self.speed ** 2) / (2.0 * max(turn[0], 1.0))
+            if needed < -TURN_BRAKING:
+                accel = min(accel, needed)
         # The node's command (a speed setpoint, never below 0) cannot reverse, so the expert stops instead.
         min_accel = min(self.limits.max_accel, max(-self.limits.max_accel, -self.speed / self.dt))
         accel = float(np.clip(accel, min_accel, self.limits.max_accel))
         return accel, idm.steering(offset, wrap_angle(self.yaw - lane_heading), self.speed, self.limits)
+
+    def _turn_ahead(self, lane_id, along):
+        """(distance [m], speed limit [m/s]) of the junction lane by which `lane_id` joins the route's next edge;
+        None on a junction lane, off the route or at its end."""
+        i = self.route_index
+        if lane_id.startswith(":") or i + 1 >= len(self.route) or _edge_of(lane_id) != self.route[i]:
+            return None
+        for link in libsumo.lane.getLinks(lane_id):
+            if _edge_of(link[0]) == self.route[i + 1] and link[4]:
+                return libsumo.lane.getLength(lane_id) - along, libsumo.lane.getMaxSpeed(link[4])
+        return None
 
     def _choose_expert_lane(self, lane_id):
         """The lane the expert steers for: the nearest, or the neighbour it is changing to until it is there."""
@@ -313,15 +461,25 @@ class SumoBackend:
                 return neighbour
         return lane_id
 
+    def _goes_on(self, lane_id):
+        """Whether the ego can drive on from `lane_id`: it links to the route's next edge (to any lane beyond it
+        off the route or on its last edge)."""
+        links = libsumo.lane.getLinks(lane_id)
+        i = self.route_index
+        if _edge_of(lane_id) != self.route[i] or i + 1 >= len(self.route):
+            return bool(links)
+        return any(_edge_of(link[0]) == self.route[i + 1] for link in links)
+
     def _lanes_going_on(self, lane_id):
-        """The neighbours of `lane_id` on its edge that continue beyond it."""
+        """The neighbours of `lane_id` on its edge from which the ego can drive on."""
         edge, index = lane_id.rsplit("_", 1)
         return [f"{edge}_{i}" for i in (int(index) + 1, int(index) - 1)
-                if f"{edge}_{i}" in self.lanes and libsumo.lane.getLinks(f"{edge}_{i}")]
+                if f"{edge}_{i}" in self.lanes and self._goes_on(f"{edge}_{i}")]
 
     def _leaves_by_changing(self, lane_id):
-        """A lane with no continuation beside one that goes on (the network's last lanes end nowhere)."""
-        if lane_id.startswith(":") or libsumo.lane.getLinks(lane_id):
+        """A lane the ego cannot drive on from (an acceleration lane that ends, a lane that turns away from the
+        route) beside one it can (the network's last lanes end nowhere)."""
+        if lane_id.startswith(":") or self._goes_on(lane_id):
             return False
         return bool(self._lanes_going_on(lane_id))
 
@@ -359,6 +517,8 @@ class SumoBackend:
         return self.camera_.render(self._ego_box(), self._other_boxes())
 
     def close(self):
+        if self.trips is not None:
+            self.trips.close()
         if libsumo.simulation.isLoaded():
             libsumo.close()
         shutil.rmtree(self.workdir, ignore_errors=True)

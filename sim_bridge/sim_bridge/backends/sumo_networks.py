@@ -6,6 +6,9 @@
 plain node and edge files); `urban-grid` is a 4x4 grid of 2-lane streets with traffic lights (netgenerate). The
 networks are cached per SUMO version under $XDG_CACHE_HOME/sf-rssm; the traffic (flows with seeded departures) is
 written per episode, since its rates depend on the configured density.
+
+A user's own network (`--net FILE.net.xml`) gets its traffic from SUMO's randomTrips.py, seeded by the episode's
+seed; a `--sumocfg` brings its own routes.
 """
 import argparse
 import hashlib
@@ -22,13 +25,22 @@ from pathlib import Path
 import sumo
 
 from ..vehicle import VehicleLimits
+from . import ScenarioError
 
 SUMO_BIN = Path(sumo.__file__).parent / "bin"
+RANDOM_TRIPS = Path(sumo.__file__).parent / "tools" / "randomTrips.py"
 # The ego's footprint and top speed: SUMO's vType and the bridge's bicycle must agree (moveToXY takes the front
 # bumper, computed from the length).
 EGO_LENGTH_M, EGO_WIDTH_M, EGO_MAX_SPEED_M_S = VehicleLimits().length, 1.8, 40.0
 # Flows insert at most one car per second each: density scales the rates up to that cap.
 MAX_FLOW_PROBABILITY = 1.0
+# A user's network at density 1.0: randomTrips' --insertion-density, vehicles departing per hour and km of lane
+# (about 40 cars at a time on a 57-junction spider of 2-lane roads), and the simulated seconds of traffic before the
+# ego appears.
+USER_INSERTION_DENSITY = 30.0
+USER_WARMUP_S = 60.0
+
+
 
 
 @dataclass(frozen=True)
@@ -84,7 +96,8 @@ def cache_root():
     return base / "sf-rssm" / f"sumo-{importlib.metadata.version('eclipse-sumo')}-{digest}"
 
 
-def _run(tool, args, cwd):
+def run_tool(tool, args, cwd):
+    """Runs one of the wheel's SUMO tools (netgenerate, netconvert, ...) in `cwd`; raises with its stderr."""
     result = subprocess.run([str(SUMO_BIN / tool), *args], cwd=cwd, capture_output=True, text=True)
     if result.returncode != 0:
         raise RuntimeError(f"{tool} failed ({result.returncode}): {result.stderr.strip()[-2000:]}")
@@ -93,12 +106,12 @@ def _run(tool, args, cwd):
 def _build_highway(folder):
     (folder / "highway.nod.xml").write_text(HIGHWAY_NODES)
     (folder / "highway.edg.xml").write_text(HIGHWAY_EDGES)
-    _run("netconvert", ["--node-files", "highway.nod.xml", "--edge-files", "highway.edg.xml", "--no-turnarounds",
+    run_tool("netconvert", ["--node-files", "highway.nod.xml", "--edge-files", "highway.edg.xml", "--no-turnarounds",
                         "--offset.disable-normalization", "--output-file", "net.xml"], folder)
 
 
 def _build_grid(folder):
-    _run("netgenerate", ["--grid", "--grid.number", "4", "--grid.length", "120", "--grid.attach-length", "80",
+    run_tool("netgenerate", ["--grid", "--grid.number", "4", "--grid.length", "120", "--grid.attach-length", "80",
                          "--default.lanenumber", "2", "--default.speed", "13.89", "--default-junction-type",
                          "traffic_light", "--no-turnarounds", "--offset.disable-normalization",
                          "--output-file", "net.xml"], folder)
@@ -125,6 +138,63 @@ def network_file(name, root=None):
             if not net.exists():
                 raise
     return net
+
+
+def user_network(config):
+    """The Network of a config's --net or --sumocfg: spawn anywhere drivable, the user's warm-up."""
+    path = config.net or config.sumocfg
+    return Network(config.scenario, f"the user's {'network' if config.net else 'SUMO config'} {path}",
+                   spawn_edges=(), flow_rate=0.0, warmup_s=USER_WARMUP_S)
+
+
+def check_loads(args):
+    """Raises ScenarioError with SUMO's first error line unless the sumo binary loads `args` (e.g. ["-n", FILE])."""
+    result = subprocess.run([str(SUMO_BIN / "sumo"), *args, "--end", "0", "--no-step-log"], capture_output=True,
+                            text=True)
+    if result.returncode != 0:
+        errors = [line for line in result.stderr.splitlines() if line.startswith("Error:")] or [result.stderr.strip()]
+        raise ScenarioError(f"SUMO cannot load {' '.join(args[1:])}: {errors[0].removeprefix('Error: ')}")
+
+
+class RandomTrips:
+    """Traffic of a user's network from randomTrips.py, one file per episode seed. The next episode's (the bridge's
+    episode i + 1 plays seed + i + 1) is drawn in the background while this one drives: a 57-junction network takes
+    randomTrips about 2 s."""
+
+    def __init__(self, net, folder, density, duration_s):
+        self.net, self.folder, self.duration_s = net, Path(folder), duration_s
+        self.insertion_density = USER_INSERTION_DENSITY * density
+        self._pending = None  # (seed, Popen)
+
+    def _start(self, seed):
+        out = self.folder / f"trips-{seed}.xml"
+        args = [sys.executable, str(RANDOM_TRIPS), "-n", str(self.net), "-o", str(out), "--seed", str(seed),
+                "-b", "0", "-e", f"{self.duration_s:.0f}", "--insertion-density", repr(self.insertion_density),
+                "--vehicle-class", "passenger", "--trip-attributes", 'departLane="best" departSpeed="max"']
+        return seed, out, subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def file_for(self, seed):
+        """The trips of `seed` (None on an empty road), then starts drawing seed + 1's."""
+        if self.insertion_density <= 0:
+            return None
+        if self._pending is None or self._pending[0] != seed:
+            self.close()
+            self._pending = self._start(seed)
+        _, out, proc = self._pending
+        _, stderr = proc.communicate()
+        self._pending = self._start(seed + 1)
+        if proc.returncode != 0:
+            raise ScenarioError(f"randomTrips.py failed on {self.net}: {stderr.strip().splitlines()[-1:]}")
+        for old in self.folder.glob("trips-*.xml"):
+            if old not in (out, self._pending[1]):
+                old.unlink(missing_ok=True)
+        return out
+
+    def close(self):
+        if self._pending is not None:
+            self._pending[2].kill()
+            self._pending[2].communicate()
+            self._pending = None
 
 
 VEHICLE_TYPES = f"""    <vType id="car" vClass="passenger" length="5" width="1.8" accel="2.6" decel="4.5" sigma="0.5"

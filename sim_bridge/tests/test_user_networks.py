@@ -1,0 +1,143 @@
+"""A user's own SUMO network: a .net.xml with randomTrips traffic, or a .sumocfg with its own routes. The networks are
+generated here with SUMO's netgenerate, of kinds the project does not ship (a spider web with traffic lights, a
+random network)."""
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import libsumo
+import numpy as np
+import pytest
+from sim_bridge.backends import ScenarioError, make_backend
+from sim_bridge.backends.sumo import EGO
+from sim_bridge.backends.sumo_networks import RANDOM_TRIPS, run_tool
+from sim_bridge.config import BridgeConfig, ConfigError
+
+BRIDGE = [sys.executable, "-m", "sim_bridge"]
+
+
+def netgenerate(out, *args):
+    run_tool("netgenerate", [*args, "--no-turnarounds", "-o", str(out)], out.parent)
+    return out
+
+
+@pytest.fixture(scope="module")
+def nets(tmp_path_factory):
+    d = tmp_path_factory.mktemp("nets")
+    spider = netgenerate(d / "spider.net.xml", "--spider", "--spider.arm-number", "7", "--spider.circle-number", "8",
+                         "--spider.space-radius", "60", "--default.lanenumber", "2", "--default-junction-type",
+                         "traffic_light")
+    grid = netgenerate(d / "grid.net.xml", "--grid", "--grid.number", "3", "--grid.length", "150")
+    no_cars = netgenerate(d / "no_cars.net.xml", "--grid", "--grid.number", "3", "--grid.length", "100",
+                          "--default.disallow", "passenger")
+    # A SUMO config whose routes duarouter planned (randomTrips -r), vehicles named route_N.
+    subprocess.run([sys.executable, str(RANDOM_TRIPS), "-n", str(grid), "-r", str(d / "grid.rou.xml"), "-o",
+                    str(d / "grid.trips.xml"), "--seed", "4", "-e", "300", "--period", "2", "--prefix", "route_",
+                    "--vehicle-class", "passenger"], check=True, capture_output=True)
+    (d / "grid.sumocfg").write_text('<configuration><input><net-file value="grid.net.xml"/>'
+                                    '<route-files value="grid.rou.xml"/></input></configuration>\n')
+    corrupt = d / "corrupt.net.xml"
+    corrupt.write_bytes(spider.read_bytes()[:5000])
+    return dict(spider=spider, sumocfg=d / "grid.sumocfg", routes=d / "grid.rou.xml", no_cars=no_cars,
+                corrupt=corrupt)
+
+
+@pytest.fixture(scope="module")
+def spider(nets):
+    b = make_backend(BridgeConfig(backend="sumo", net=str(nets["spider"]), episode_steps=40).validate())
+    yield b
+    b.close()
+
+
+def test_the_scenario_is_named_after_the_file_and_the_ego_starts_centred_on_a_planned_route(spider):
+    assert spider.config.scenario == "spider"
+    state = spider.reset(1)
+    assert abs(state.lane_offset) < 0.05 and abs(state.heading_error) < 0.05
+    assert len(spider.route) >= 2, "a route SUMO planned across junctions"
+    assert libsumo.vehicle.getRoute(EGO) == tuple(spider.route)
+    frame = spider.camera()
+    assert frame.shape == (64, 64, 3) and len(np.unique(frame.reshape(-1, 3), axis=0)) > 3
+
+
+def test_random_trips_bring_traffic_drawn_from_the_episode_seed(spider):
+    def traffic(seed):
+        spider.reset(seed)
+        return sorted(libsumo.vehicle.getIDList())
+
+    first = traffic(2)
+    assert len(first) > 10, "randomTrips' traffic is on the road when the ego starts"
+    assert traffic(2) == first
+    assert traffic(3) != first
+
+
+def test_the_lane_frame_follows_the_route_through_junctions(nets):
+    """The expert drives the planned route: it changes to a lane that turns the route's way, the route moves on at
+    each junction it crosses (never planned again: the ego never left it), and the lane offset stays within the lane
+    while the heading error stays small."""
+    b = make_backend(BridgeConfig(backend="sumo", net=str(nets["spider"]), episode_steps=80).validate())
+    try:
+        state = b.reset(5)
+        planned = list(b.route)
+        offsets, headings = [], []
+        while not (state.terminated or state.truncated):
+            state = b.step(state.expert_accel, state.expert_steer)
+            offsets.append(abs(state.lane_offset))
+            headings.append(abs(state.heading_error))
+        assert state.truncated or state.goal_reached, state
+        assert b.route == planned and b.route_index >= 1, (planned, b.route, b.route_index)
+        assert np.mean(offsets) < 0.6 and np.median(headings) < 0.1
+    finally:
+        b.close()
+
+
+def test_reaching_the_end_of_the_route_is_a_goal(spider):
+    state = spider.reset(6)
+    spider.route, spider._route_lanes = spider.route[:1], {}  # the route ends with the ego's first edge
+    for _ in range(300):  # past the fixture's time limit: a ring edge is up to 400 m long
+        state = spider.step(state.expert_accel, state.expert_steer)
+        if state.terminated:
+            break
+    assert state.terminated and state.goal_reached and state.collision_impulse == 0
+
+
+def test_a_sumocfg_drives_its_own_routes(nets):
+    b = make_backend(BridgeConfig(backend="sumo", sumocfg=str(nets["sumocfg"]), episode_steps=20).validate())
+    try:
+        state = b.reset(0)
+        routed = {v.get("id") for v in ET.parse(nets["routes"]).getroot().iter("vehicle")}
+        others = set(libsumo.vehicle.getIDList()) - {EGO}
+        assert others and others <= routed, "the traffic is the config's own vehicles"
+        for _ in range(10):
+            state = b.step(state.expert_accel, state.expert_steer)
+        assert state.progress > 0
+    finally:
+        b.close()
+
+
+@pytest.mark.parametrize("settings, message", [
+    (dict(net="missing.net.xml"), "network file missing.net.xml does not exist"),
+    (dict(net="grid.rou.xml"), "must end with .net.xml"),
+    (dict(sumocfg="nope.sumocfg"), "SUMO config file nope.sumocfg does not exist"),
+])
+def test_a_missing_or_misnamed_file_is_a_config_error(settings, message):
+    with pytest.raises(ConfigError, match=message):
+        BridgeConfig(backend="sumo", **settings).validate()
+
+
+def test_a_network_sumo_cannot_load_or_drive_on_is_a_scenario_error(nets):
+    with pytest.raises(ScenarioError, match="SUMO cannot load .*corrupt.net.xml: "):
+        make_backend(BridgeConfig(backend="sumo", net=str(nets["corrupt"])).validate())
+    with pytest.raises(ScenarioError, match="no_cars has no lane where the ego can start"):
+        make_backend(BridgeConfig(backend="sumo", net=str(nets["no_cars"])).validate())
+
+
+@pytest.mark.parametrize("name, message", [
+    ("corrupt", "SUMO cannot load"), ("no_cars", "no lane where the ego can start")])
+def test_the_cli_reports_a_bad_network_in_one_line_and_exit_2(nets, tmp_path, name, message):
+    summary = tmp_path / "summary.json"
+    proc = subprocess.run([*BRIDGE, "--net", str(nets[name]), "--summary", str(summary)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sim-bridge: error: ") and message in lines[0], lines
+    assert not summary.exists(), "nothing is written for a network that cannot run"
