@@ -134,10 +134,12 @@ def test_driving_off_the_road_terminates(empty_highway):
 def test_a_vehicle_near_the_ego_shows_where_it_stands(empty_highway):
     empty_highway.reset(7)
     before = empty_highway.camera()
-    cx, cy = park_vehicle_ahead(empty_highway, 8.0, lateral=-3.2)
+    # In the ego's lane (a car off every lane is outside what SUMO's context subscription sees: only the tests put
+    # one there).
+    cx, cy = park_vehicle_ahead(empty_highway, 8.0)
     after = empty_highway.camera()
-    # 8 m ahead and one lane (3.2 m) to the right, at 2 px/m, heading up, the ego at row 0.65 * 64.
-    row, col = int(0.65 * 64 - 8 * 2), int(32 + 3.2 * 2)
+    # 8 m ahead, at 2 px/m, heading up, the ego at row 0.65 * 64.
+    row, col = int(0.65 * 64 - 8 * 2), 32
     assert tuple(after[row, col]) == birdseye.OTHER and tuple(before[row, col]) != birdseye.OTHER
     changed = np.any(before != after, axis=2)
     rows, cols = np.nonzero(changed)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import libsumo
 import numpy as np
+from libsumo import constants as tc
 
 from ..birdseye import BirdsEyeCamera, Box, Lane, cached_road_map, inside_polygon, project_on_polyline
 from ..frames import wrap_angle
@@ -48,6 +49,11 @@ OFFROAD_MARGIN_M = 0.5
 SPAWN_TRIES = 40
 # The ego starts on lanes at least this long [m], at least 10 m from their start and 25 m from their end.
 MIN_SPAWN_LANE_M = 40.0
+# How far from the ego SUMO looks for a lane to put it on (its default, 100 m, makes moveToXY cost about 1 ms a
+# call on a 57-junction network; 20 m, 0.02 ms). Beyond it the ego is placed off the network, as off the road.
+MATCH_RADIUS_M = 20.0
+# What the bridge reads of the vehicles near the ego each SUMO step.
+NEARBY_VARIABLES = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
 # The expert slows for a junction's turn once that takes braking harder than this [m/s^2].
 TURN_BRAKING = 0.5
 # Destinations tried for the ego's route from its start; the longest route found is driven.
@@ -79,6 +85,12 @@ def boxes_overlap(a, b):
             if pa.max() < pb.min() or pb.max() < pa.min():
                 return False
     return True
+
+
+def _box_of(front, angle, length, width):
+    """A SUMO vehicle's footprint: SUMO's position is the front bumper, its angle clockwise from north."""
+    yaw = _yaw(angle)
+    return Box(front[0] - length / 2 * math.cos(yaw), front[1] - length / 2 * math.sin(yaw), yaw, length, width)
 
 
 def _edge_of(lane_id):
@@ -124,7 +136,8 @@ class SumoBackend:
             raise
         self.camera_ = BirdsEyeCamera(self.road_map, config.image_width, config.image_height,
                                       config.pixels_per_metre)
-        self._sizes = {}
+        # Beyond what the camera shows and the ego can touch (12 m between centres), whatever the zoom.
+        self.nearby_m = max(self.camera_.radius + 10.0, 12.0)
 
     def _load(self, args):
         args = [*args, "--step-length", repr(self.step_length), "--no-step-log", "--no-warnings",
@@ -191,7 +204,6 @@ class SumoBackend:
         self._add_ego_type()
         for _ in range(round(self.network.warmup_s / self.step_length)):
             libsumo.simulationStep()
-        self._sizes.clear()
         lane_id, along, route = self._free_spawn_place(seed, rng)
         shape = self.lanes[lane_id].shape
         x, y, yaw = self._point_on(shape, along)
@@ -206,6 +218,7 @@ class SumoBackend:
         libsumo.vehicle.setLaneChangeMode(EGO, 0)
         self._place_ego()
         libsumo.simulationStep()
+        libsumo.vehicle.subscribeContext(EGO, tc.CMD_GET_VEHICLE_VARIABLE, self.nearby_m, NEARBY_VARIABLES)
         self.step_count = 0
         return self._state(progress=0.0, impulse=0.0)
 
@@ -224,7 +237,7 @@ class SumoBackend:
     def _free_spawn_place(self, seed, rng):
         """(lane, distance along it, route) of a start clear of the traffic, on a lane from which SUMO finds a
         route."""
-        others = self._other_boxes()
+        others = self._all_boxes()
         for _ in range(SPAWN_TRIES):
             lane_id, (lo, hi) = self.spawn_lanes[rng.integers(len(self.spawn_lanes))]
             along = float(rng.uniform(lo, hi))
@@ -262,7 +275,7 @@ class SumoBackend:
         """moveToXY takes the front bumper; our state is the centre of the car."""
         half = self.limits.length / 2
         libsumo.vehicle.moveToXY(EGO, "", -1, self.x + half * math.cos(self.yaw), self.y + half * math.sin(self.yaw),
-                                 sumo_angle(self.yaw), 2)
+                                 sumo_angle(self.yaw), 2, MATCH_RADIUS_M)
 
     def step(self, accel, steer):
         """Applies accel [m/s^2] and steering [rad, +left] for one policy period (several SUMO steps)."""
@@ -287,17 +300,17 @@ class SumoBackend:
         progress = (self.x - start[0]) * math.cos(lane_heading) + (self.y - start[1]) * math.sin(lane_heading)
         return self._state(progress=progress, impulse=impulse)
 
-    def _vehicle_box(self, vid):
-        """A SUMO vehicle's footprint; SUMO's position is the front bumper, its angle clockwise from north."""
-        if vid not in self._sizes:
-            self._sizes[vid] = (libsumo.vehicle.getLength(vid), libsumo.vehicle.getWidth(vid))
-        length, width = self._sizes[vid]
-        fx, fy = libsumo.vehicle.getPosition(vid)
-        yaw = _yaw(libsumo.vehicle.getAngle(vid))
-        return Box(fx - length / 2 * math.cos(yaw), fy - length / 2 * math.sin(yaw), yaw, length, width)
+    def _all_boxes(self):
+        """Every other vehicle's footprint, before the ego is on the road (where it may start)."""
+        return [_box_of(libsumo.vehicle.getPosition(vid), libsumo.vehicle.getAngle(vid), libsumo.vehicle.getLength(vid),
+                        libsumo.vehicle.getWidth(vid)) for vid in libsumo.vehicle.getIDList() if vid != EGO]
 
-    def _other_boxes(self):
-        return [self._vehicle_box(vid) for vid in libsumo.vehicle.getIDList() if vid != EGO]
+    def _nearby(self):
+        """(footprint, speed) of each other vehicle within `nearby_m` of the ego, in id order: SUMO's context
+        subscription finds them, so a step costs the same on a network of any size."""
+        found = libsumo.vehicle.getContextSubscriptionResults(EGO)
+        return [(_box_of(v[tc.VAR_POSITION], v[tc.VAR_ANGLE], v[tc.VAR_LENGTH], v[tc.VAR_WIDTH]), v[tc.VAR_SPEED])
+                for vid, v in sorted(found.items()) if vid != EGO]
 
     def _ego_box(self):
         return Box(self.x, self.y, self.yaw, self.limits.length, EGO_WIDTH_M)
@@ -305,12 +318,8 @@ class SumoBackend:
     def _collision_impulse(self):
         """Momentum change [N s] of stopping the ego relative to the first vehicle it overlaps; 0 without contact."""
         ego = self._ego_box()
-        for vid in libsumo.vehicle.getIDList():
-            if vid == EGO:
-                continue
-            other = self._vehicle_box(vid)
+        for other, v in self._nearby():
             if math.hypot(other.x - ego.x, other.y - ego.y) < 12.0 and boxes_overlap(ego, other):
-                v = libsumo.vehicle.getSpeed(vid)
                 dvx = self.speed * math.cos(self.yaw) - v * math.cos(other.yaw)
                 dvy = self.speed * math.sin(self.yaw) - v * math.sin(other.yaw)
                 # A touch at equal speeds still ends the episode: at least 1 m/s of impact.
@@ -514,7 +523,7 @@ class SumoBackend:
 
     def camera(self):
         """The bird's-eye ego camera, (height, width, 3) uint8 RGB."""
-        return self.camera_.render(self._ego_box(), self._other_boxes())
+        return self.camera_.render(self._ego_box(), [box for box, _ in self._nearby()])
 
     def close(self):
         if self.trips is not None:

@@ -14,8 +14,10 @@ import argparse
 import hashlib
 import importlib.metadata
 import inspect
+import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -157,44 +159,58 @@ def check_loads(args):
 
 
 class RandomTrips:
-    """Traffic of a user's network from randomTrips.py, one file per episode seed. The next episode's (the bridge's
-    episode i + 1 plays seed + i + 1) is drawn in the background while this one drives: a 57-junction network takes
-    randomTrips about 2 s."""
+    """Traffic of a user's network from randomTrips.py, one file per episode seed, drawn by a long-lived
+    randomTrips (backends/random_trips.py) that reads the network once. The next episode's (the bridge's episode
+    i + 1 plays seed + i + 1) is drawn while this one drives."""
 
     def __init__(self, net, folder, density, duration_s):
         self.net, self.folder, self.duration_s = net, Path(folder), duration_s
         self.insertion_density = USER_INSERTION_DENSITY * density
-        self._pending = None  # (seed, Popen)
+        self._worker = None
+        self._pending = None  # the seed asked for and not yet answered
 
-    def _start(self, seed):
-        out = self.folder / f"trips-{seed}.xml"
-        args = [sys.executable, str(RANDOM_TRIPS), "-n", str(self.net), "-o", str(out), "--seed", str(seed),
-                "-b", "0", "-e", f"{self.duration_s:.0f}", "--insertion-density", repr(self.insertion_density),
+    def _ask(self, seed):
+        if self._worker is None:
+            # Its own process group: randomTrips runs duarouter to drop unroutable trips, which goes with it.
+            self._worker = subprocess.Popen([sys.executable, "-m", "sim_bridge.backends.random_trips"],
+                                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                            start_new_session=True)
+        args = ["-n", str(self.net), "-o", str(self._file(seed)), "--seed", str(seed), "-b", "0",
+                "-e", f"{self.duration_s:.0f}", "--insertion-density", repr(self.insertion_density),
                 "--vehicle-class", "passenger", "--trip-attributes", 'departLane="best" departSpeed="max"']
-        return seed, out, subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self._worker.stdin.write(json.dumps(args) + "\n")
+        self._worker.stdin.flush()
+        self._pending = seed
+
+    def _answer(self):
+        line = self._worker.stdout.readline().strip()
+        self._pending = None
+        if line != "ok":
+            raise ScenarioError(f"randomTrips.py failed on {self.net}: {line.removeprefix('error: ') or 'it died'}")
+
+    def _file(self, seed):
+        return self.folder / f"trips-{seed}.xml"
 
     def file_for(self, seed):
-        """The trips of `seed` (None on an empty road), then starts drawing seed + 1's."""
+        """The trips of `seed` (None on an empty road), then asks for seed + 1's."""
         if self.insertion_density <= 0:
             return None
-        if self._pending is None or self._pending[0] != seed:
-            self.close()
-            self._pending = self._start(seed)
-        _, out, proc = self._pending
-        _, stderr = proc.communicate()
-        self._pending = self._start(seed + 1)
-        if proc.returncode != 0:
-            raise ScenarioError(f"randomTrips.py failed on {self.net}: {stderr.strip().splitlines()[-1:]}")
+        if self._pending is not None and self._pending != seed:
+            self._answer()  # another seed's, asked for ahead: not this episode's
+        if self._pending != seed:
+            self._ask(seed)
+        self._answer()
         for old in self.folder.glob("trips-*.xml"):
-            if old not in (out, self._pending[1]):
+            if old != self._file(seed):
                 old.unlink(missing_ok=True)
-        return out
+        self._ask(seed + 1)
+        return self._file(seed)
 
     def close(self):
-        if self._pending is not None:
-            self._pending[2].kill()
-            self._pending[2].communicate()
-            self._pending = None
+        if self._worker is not None:
+            os.killpg(self._worker.pid, signal.SIGKILL)
+            self._worker.wait()
+            self._worker = None
 
 
 VEHICLE_TYPES = f"""    <vType id="car" vClass="passenger" length="5" width="1.8" accel="2.6" decel="4.5" sigma="0.5"
