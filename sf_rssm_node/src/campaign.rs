@@ -14,7 +14,6 @@
 //! A round's phases are skipped when their result is already there, so an interrupted campaign continues.
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -24,6 +23,7 @@ use tch::Device;
 use crate::cli::parse_device;
 use crate::config::Config;
 use crate::data::bag::bag_files;
+use crate::launch::{Launcher, default_bridge};
 use crate::policy::PolicyKind;
 use crate::run::{self, RunDir};
 use crate::train::metrics::{self, MetricsLog};
@@ -137,99 +137,25 @@ pub struct RoundResult {
     pub wall_s: f64,
 }
 
-/// The venv's `sim-bridge` beside this checkout's `target/release/sf-rssm`.
-pub fn default_bridge() -> PathBuf {
-    let exe = std::env::current_exe().unwrap_or_default();
-    let root = exe.ancestors().nth(3).map(Path::to_path_buf).unwrap_or_default();
-    root.join(".venv").join("bin").join("sim-bridge")
-}
-
-struct Phase<'a> {
-    options: &'a CampaignOptions,
-    stop: &'a AtomicBool,
-    /// sf-rssm itself, found once at the start: a rebuild during a long campaign replaces the file, and the
-    /// running process's own path then reads as deleted.
-    exe: PathBuf,
-}
-
-fn interrupt(child: &mut Child) {
-    // Safety: sending SIGINT to our own child process.
-    unsafe {
-        libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+/// The flags every bridge of a campaign gets: its config file and the scenario settings given.
+fn bridge_flags(o: &CampaignOptions) -> Vec<String> {
+    let mut flags = Vec::new();
+    if let Some(file) = &o.bridge_config {
+        flags.extend(["--config".to_string(), file.display().to_string()]);
     }
-}
-
-impl Phase<'_> {
-    fn log(&self, name: &str) -> Result<std::fs::File> {
-        let dir = self.options.out.join("logs");
-        std::fs::create_dir_all(&dir)?;
-        std::fs::File::create(dir.join(name)).with_context(|| format!("creating the log {name}"))
+    let settings = [
+        ("--backend", o.backend.clone()),
+        ("--scenario", o.scenario.clone()),
+        ("--condition", o.condition.clone()),
+        ("--episode-steps", o.episode_steps.map(|n| n.to_string())),
+        ("--reward", o.reward.clone()),
+    ];
+    for (flag, value) in settings {
+        if let Some(value) = value {
+            flags.extend([flag.to_string(), value]);
+        }
     }
-
-    /// Runs the node with `node_args` against a lockstep bridge with `bridge_args`; returns the bridge summary.
-    fn drive(&self, name: &str, node_args: &[String], bridge_args: &[String]) -> Result<serde_json::Value> {
-        let o = self.options;
-        let summary = o.out.join("logs").join(format!("{name}_bridge.json"));
-        let node_log = self.log(&format!("{name}_node.log"))?;
-        let mut node = Command::new(&self.exe)
-            .arg("drive")
-            .args(node_args)
-            .stdout(node_log.try_clone()?)
-            .stderr(node_log)
-            .spawn()
-            .context("starting sf-rssm drive")?;
-        let bridge_log = self.log(&format!("{name}_bridge.log"))?;
-        let mut bridge = Command::new(&o.bridge);
-        if let Some(file) = &o.bridge_config {
-            bridge.arg("--config").arg(file);
-        }
-        let settings = [
-            ("--backend", o.backend.clone()),
-            ("--scenario", o.scenario.clone()),
-            ("--condition", o.condition.clone()),
-            ("--episode-steps", o.episode_steps.map(|n| n.to_string())),
-            ("--reward", o.reward.clone()),
-        ];
-        for (flag, value) in settings {
-            if let Some(value) = value {
-                bridge.args([flag, &value]);
-            }
-        }
-        let bridge = bridge
-            .args(bridge_args)
-            .arg("--summary")
-            .arg(&summary)
-            .stdin(Stdio::null())
-            .stdout(bridge_log.try_clone()?)
-            .stderr(bridge_log)
-            .spawn()
-            .with_context(|| format!("starting the bridge {}", o.bridge.display()));
-        let result = bridge.and_then(|mut bridge| {
-            loop {
-                if self.stop.load(Ordering::Relaxed) {
-                    interrupt(&mut bridge);
-                }
-                if let Some(status) = bridge.try_wait()? {
-                    break Ok(status);
-                }
-                std::thread::sleep(Duration::from_millis(100));
-            }
-        });
-        interrupt(&mut node);
-        let node_status = node.wait()?;
-        let status = result?;
-        if self.stop.load(Ordering::Relaxed) {
-            bail!("interrupted during {name}; run the same command again to continue");
-        }
-        if !status.success() {
-            bail!("the bridge failed in {name} ({status}); see {}", o.out.join("logs").display());
-        }
-        if !node_status.success() {
-            bail!("the node failed in {name} ({node_status}); see {}", o.out.join("logs").display());
-        }
-        let text = std::fs::read_to_string(&summary)?;
-        serde_json::from_str(&text).map_err(|e| anyhow!("{}: {e}", summary.display()))
-    }
+    flags
 }
 
 fn read_rounds(path: &Path) -> Result<Vec<RoundResult>> {
@@ -406,7 +332,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         bail!("--collector-file-s must be a positive number of seconds");
     }
     std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
-    let phase = Phase { options, stop, exe: std::env::current_exe().context("finding sf-rssm itself")? };
+    let phase = Launcher::new(&options.bridge, bridge_flags(options), options.out.join("logs"), stop)?;
     let run = RunDir(options.out.join("run"));
     let max_steer = run_config(options, &run)?.action.max_steer.to_string();
     let csv = options.out.join("rounds.csv");
@@ -432,7 +358,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                 eprintln!("[campaign] round 0: prefill of {files} recorded bag files");
             } else if let (Some(collectors), true) = (options.collectors, round > 0) {
                 let train_options = train_options(options, &run, round);
-                collect_while_learning(&phase, &train_options, round, collectors, seeds.collect, &bags)?;
+                collect_while_learning(options, &phase, &train_options, round, collectors, seeds.collect, &bags)?;
             } else {
                 let seed = seeds.collect;
                 let mut node_args =
@@ -550,14 +476,14 @@ fn train_with_all_rounds(train_options: &TrainOptions, stop: &AtomicBool) -> Res
 /// into its own subfolder of `bags` and playing its own block of seeds), while the learner trains on the
 /// finished rounds and on each bag file the collectors close. The nodes reload the run whenever the learner saves it.
 fn collect_while_learning(
-    phase: &Phase,
+    options: &CampaignOptions,
+    phase: &Launcher,
     train_options: &TrainOptions,
     round: u32,
     collectors: u32,
     first_seed: u64,
     bags: &Path,
 ) -> Result<()> {
-    let options = phase.options;
     let steps_each = options.collect_steps.div_ceil(collectors as u64);
     eprintln!(
         "[campaign] round {round}: {collectors} collectors of {steps_each} steps each (learned), learning meanwhile"
@@ -569,7 +495,7 @@ fn collect_while_learning(
     let following = AtomicBool::new(true);
     // Collectors stop on the campaign's stop and when the learner fails.
     let halt = AtomicBool::new(false);
-    let collecting = Phase { options, stop: &halt, exe: phase.exe.clone() };
+    let collecting = Launcher { stop: &halt, ..phase.clone() };
     std::thread::scope(|scope| {
         let learner = scope.spawn(|| {
             let result = train_while(&learner_options, phase.stop, &following);

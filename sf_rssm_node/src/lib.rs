@@ -6,14 +6,17 @@
 //! action to the contract's drive command; `steps` the step assembly and episode rule that the node and the
 //! dataset share; `data` the bags and the training steps read from them; `model` the
 //! dual-branch world model and behaviour learning; `run` a training run's folder (config, checkpoints, progress)
-//! that the trainer writes and the node and campaign read; `train` the trainer and evaluation; `campaign`
-//! the collect-train-evaluate loop over bridge and node processes; `cli` the subcommands' arguments; `threads`
-//! how many intra-op threads training takes.
+//! that the trainer writes and the node and campaign read; `train` the trainer and evaluation; `launch` a node
+//! and bridge started together; `campaign` the collect-train-evaluate loop over them; `evaluation` the scores
+//! of policies across scenarios x conditions; `cli` the subcommands' arguments; `threads` how many intra-op
+//! threads training takes.
 
 pub mod campaign;
 pub mod cli;
 pub mod config;
 pub mod data;
+pub mod evaluation;
+pub mod launch;
 pub mod model;
 pub mod node;
 pub mod observation;

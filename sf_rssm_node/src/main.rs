@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use sf_rssm_node::campaign::{CampaignOptions, campaign, format_rounds};
 use sf_rssm_node::cli::{DriveArgs, EchoArgs, EvalWmArgs, RecordArgs, TrainArgs};
 use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
+use sf_rssm_node::evaluation::{self, EvaluateOptions};
 use sf_rssm_node::node::drive::drive;
 use sf_rssm_node::node::echo::echo;
 use sf_rssm_node::node::record::{RecordOptions, record};
@@ -29,6 +30,8 @@ enum Command {
     EvalWm(EvalWmArgs),
     /// Collect with the current policy while recording, train on all bags so far, evaluate; R rounds.
     Campaign(CampaignOptions),
+    /// Score a learned run and baselines on scenarios x conditions: the CARLA-style return and driving metrics.
+    Evaluate(EvaluateOptions),
     /// Inspect, validate, repair and export recorded bags.
     #[command(subcommand)]
     Bag(BagCommand),
@@ -76,6 +79,11 @@ fn run(cli: Cli, stop: &AtomicBool) -> Result<ExitCode> {
             let results = campaign(&options, stop)?;
             print!("{}", format_rounds(&results));
             println!("wrote {}/rounds.csv and rounds.png", options.out.display());
+        }
+        Command::Evaluate(options) => {
+            let scores = evaluation::evaluate(&options, stop)?;
+            print!("{}", evaluation::format_table(&scores));
+            println!("wrote {}/evaluation.md, evaluation.json and evaluation.png", options.out.display());
         }
         Command::EvalWm(args) => {
             let options = EvalOptions::try_from(args)?;

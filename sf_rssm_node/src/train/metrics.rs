@@ -52,7 +52,7 @@ pub fn read_series(path: &Path) -> Result<BTreeMap<String, Vec<(f64, f64)>>> {
 }
 
 /// DejaVu Sans from the system (Debian's fonts-dejavu-core), registered once; without it panels have no text.
-fn font_available() -> bool {
+pub fn font_available() -> bool {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     *REGISTERED.get_or_init(|| {
         let Ok(bytes) = std::fs::read("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf") else { return false };

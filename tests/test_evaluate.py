@@ -1,0 +1,51 @@
+"""`sf-rssm evaluate`: the lane keeper and random scored on 3 scenarios x 2 conditions through the real bridge and
+node, written as a Markdown table, JSON and a PNG; bad requests refused before anything drives."""
+import json
+import subprocess
+
+import pytest
+from conftest import next_domain_env
+from sim_bridge.launch import NODE_BIN
+
+SCENARIOS = ["highway-fast-v0", "roundabout-v0", "sumo:highway-ramp"]
+CONDITIONS = ["default", "hard_rain_noon"]
+
+
+def evaluate(out, *args, env=None):
+    return subprocess.run([str(NODE_BIN), "evaluate", "--out", str(out), *args], capture_output=True, text=True,
+                          timeout=900, env=env)
+
+
+def test_the_lane_keeper_and_random_are_scored_on_every_scenario_and_condition(tmp_path):
+    proc = evaluate(tmp_path, "--policies", "scripted,random", "--scenarios", ",".join(SCENARIOS),
+                    "--conditions", ",".join(CONDITIONS), "--episodes", "2", "--episode-steps", "30",
+                    env=next_domain_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    scores = json.loads((tmp_path / "evaluation.json").read_text())
+    cells = {(s["scenario"], s["condition"], s["policy"]) for s in scores}
+    assert cells == {(s, c, p) for s in SCENARIOS for c in CONDITIONS for p in ("scripted", "random")}
+    assert all(s["episodes"] == 2 and len(s["carla_returns"]) == 2 for s in scores)
+    by = {(s["scenario"], s["condition"], s["policy"]): s for s in scores}
+    for condition in CONDITIONS:
+        # On the motorway the lane keeper drives on where uniform random steering leaves the road.
+        keeper, random = by["highway-fast-v0", condition, "scripted"], by["highway-fast-v0", condition, "random"]
+        assert keeper["distance_m"] > random["distance_m"] and keeper["offroad"] < random["offroad"] + 1
+        assert keeper["carla_return_mean"] > random["carla_return_mean"]
+    table = (tmp_path / "evaluation.md").read_text().splitlines()
+    assert len(table) == 2 + len(scores) and table[0].startswith("| scenario | condition | policy |")
+    assert any("| sumo:highway-ramp | hard_rain_noon | scripted | 2 |" in row for row in table)
+    png = (tmp_path / "evaluation.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 2000
+    assert "wrote" in proc.stdout and "| roundabout-v0 | default | random |" in proc.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--scenarios", "highway-fast-v0"], "nothing to score: give --checkpoint RUN, --policies, or both"),
+    (["--policies", "scripted", "--scenarios", "sumo:"], "names no SUMO network"),
+    (["--policies", "scripted", "--scenarios", "highway-fast-v0", "--checkpoint", "/nope"], "not a training run"),
+    (["--policies", "scripted", "--scenarios", "highway-fast-v0", "--episodes", "0"], "--episodes must be at least 1"),
+])
+def test_a_request_that_cannot_be_scored_fails_in_one_line_before_driving(tmp_path, args, message):
+    proc = evaluate(tmp_path / "out", *args)
+    assert proc.returncode == 1 and message in proc.stderr, proc.stderr
+    assert not (tmp_path / "out").exists(), "nothing is written for a request that cannot run"
