@@ -247,7 +247,11 @@ fn evaluation(summary: &serde_json::Value) -> Evaluation {
     Evaluation {
         returns: field("episode_return"),
         lengths: field("length"),
-        crashes: episodes.iter().filter(|e| e["terminated"].as_bool() == Some(true)).count(),
+        // Ended early, but not at the scenario's goal (an intersection's exit, the end of a SUMO route).
+        crashes: episodes
+            .iter()
+            .filter(|e| e["terminated"].as_bool() == Some(true) && e["goal_reached"].as_bool() != Some(true))
+            .count(),
         carla_returns: field("carla_return"),
         distances: field("distance_m"),
         speeds: field("mean_speed"),

@@ -28,6 +28,8 @@ def nets(tmp_path_factory):
                          "--spider.space-radius", "60", "--default.lanenumber", "2", "--default-junction-type",
                          "traffic_light")
     grid = netgenerate(d / "grid.net.xml", "--grid", "--grid.number", "3", "--grid.length", "150")
+    left_hand = netgenerate(d / "left_hand.net.xml", "--grid", "--grid.number", "3", "--grid.length", "150",
+                            "--default.lanenumber", "2", "--lefthand")
     no_cars = netgenerate(d / "no_cars.net.xml", "--grid", "--grid.number", "3", "--grid.length", "100",
                           "--default.disallow", "passenger")
     # A SUMO config whose routes duarouter planned (randomTrips -r), vehicles named route_N.
@@ -38,8 +40,8 @@ def nets(tmp_path_factory):
                                     '<route-files value="grid.rou.xml"/></input></configuration>\n')
     corrupt = d / "corrupt.net.xml"
     corrupt.write_bytes(spider.read_bytes()[:5000])
-    return dict(spider=spider, sumocfg=d / "grid.sumocfg", routes=d / "grid.rou.xml", no_cars=no_cars,
-                corrupt=corrupt)
+    return dict(spider=spider, left_hand=left_hand, sumocfg=d / "grid.sumocfg", routes=d / "grid.rou.xml",
+                no_cars=no_cars, corrupt=corrupt)
 
 
 @pytest.fixture(scope="module")
@@ -86,6 +88,23 @@ def test_the_lane_frame_follows_the_route_through_junctions(nets):
         assert state.truncated or state.goal_reached, state
         assert b.route == planned and b.route_index >= 1, (planned, b.route, b.route_index)
         assert np.mean(offsets) < 0.6 and np.median(headings) < 0.1
+    finally:
+        b.close()
+
+
+def test_left_hand_traffic_is_driven_on_its_own_side(nets):
+    """A left-hand network: the route's lanes are the left-hand ones, and the expert keeps to them through the
+    junctions as on a right-hand network."""
+    b = make_backend(BridgeConfig(backend="sumo", net=str(nets["left_hand"]), episode_steps=60).validate())
+    try:
+        for seed in (1, 2):
+            state = b.reset(seed)
+            assert abs(state.lane_offset) < 0.05
+            offsets = []
+            while not (state.terminated or state.truncated):
+                state = b.step(state.expert_accel, state.expert_steer)
+                offsets.append(abs(state.lane_offset))
+            assert (state.truncated or state.goal_reached) and np.mean(offsets) < 0.6, (seed, state)
     finally:
         b.close()
 
