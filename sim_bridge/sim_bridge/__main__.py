@@ -15,7 +15,8 @@ def parse_args(argv):
     p.add_argument("--config", help="YAML file of bridge settings (configs/bridge/*.yaml)")
     p.add_argument("--backend", help=f"simulator: {' or '.join(SCENARIOS)} (default {d.backend})")
     p.add_argument("--scenario", help="; ".join(f"{b}: {', '.join(s)}" for b, s in SCENARIOS.items()) +
-                   " (default: the backend's first)")
+                   " (default: the backend's first); on highway, any other single-car environment highway-env "
+                   "registers too; on sumo, your own network with --net or --sumocfg instead")
     p.add_argument("--net", help="SUMO: your own network (FILE.net.xml), traffic from SUMO's randomTrips.py seeded "
                                  "per episode (implies --backend sumo)")
     p.add_argument("--sumocfg", help="SUMO: your own FILE.sumocfg with the routes it names (implies --backend sumo)")
