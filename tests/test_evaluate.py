@@ -37,6 +37,12 @@ def test_the_lane_keeper_and_random_are_scored_on_every_scenario_and_condition(t
     png = (tmp_path / "evaluation.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 2000
     assert "wrote" in proc.stdout and "| roundabout-v0 | default | random |" in proc.stdout
+    # Run again: every cell is in evaluation.json already, so nothing drives and the scores stay.
+    again = evaluate(tmp_path, "--policies", "scripted,random", "--scenarios", ",".join(SCENARIOS),
+                     "--conditions", ",".join(CONDITIONS), "--episodes", "2", "--episode-steps", "30",
+                     env=next_domain_env())
+    assert again.returncode == 0 and again.stderr.count("scored before") == len(scores), again.stderr[-2000:]
+    assert json.loads((tmp_path / "evaluation.json").read_text()) == scores
 
 
 @pytest.mark.parametrize("args, message", [

@@ -3,14 +3,16 @@
 //!
 //! Every policy drives the same held-out bridge seeds in each cell (paired), through the real bridge and node in
 //! lockstep. Writes `OUT/evaluation.md` (the table), `OUT/evaluation.json` (every number, with each episode),
-//! `OUT/evaluation.png` (the CARLA return of each policy per cell) and `OUT/logs/`.
+//! `OUT/evaluation.png` (the CARLA return of each policy per cell) and `OUT/logs/`. The JSON is rewritten after
+//! every cell, and a cell it already holds (same policy, episodes and seed) is not driven again, so an interrupted
+//! evaluation continues.
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context as _, Result, anyhow, bail};
 use plotters::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::launch::{Launcher, default_bridge};
 use crate::policy::PolicyKind;
@@ -51,12 +53,14 @@ pub struct EvaluateOptions {
 }
 
 /// One policy's episodes in one cell, summarised.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Score {
     pub scenario: String,
     pub condition: String,
     pub policy: String,
     pub episodes: usize,
+    /// The cell's first bridge seed.
+    pub seed: u64,
     pub carla_return_mean: f64,
     /// Half the width of a normal 95% interval of the mean over episodes.
     pub carla_return_ci95: f64,
@@ -88,7 +92,7 @@ fn policy_name(kind: PolicyKind) -> String {
 }
 
 /// A score from a bridge summary's episodes.
-fn score(scenario: &str, condition: &str, policy: &str, summary: &serde_json::Value) -> Score {
+fn score(scenario: &str, condition: &str, policy: &str, seed: u64, summary: &serde_json::Value) -> Score {
     let episodes = summary["episodes"].as_array().cloned().unwrap_or_default();
     let field = |key: &str| episodes.iter().map(|e| e[key].as_f64().unwrap_or(f64::NAN)).collect::<Vec<f64>>();
     let count = |key: &str| episodes.iter().filter(|e| e[key].as_bool() == Some(true)).count();
@@ -105,6 +109,7 @@ fn score(scenario: &str, condition: &str, policy: &str, summary: &serde_json::Va
         condition: condition.to_string(),
         policy: policy.to_string(),
         episodes: episodes.len(),
+        seed,
         carla_return_mean: mean,
         carla_return_ci95: 1.96 * (variance / n).sqrt(),
         crash_free: clean.count() as f64 / n,
@@ -144,12 +149,29 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
     }
     let flags = options.scenarios.iter().map(|s| scenario_flags(s)).collect::<Result<Vec<_>>>()?;
     std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
+    let json = options.out.join("evaluation.json");
+    let before: Vec<Score> = match std::fs::read_to_string(&json) {
+        Ok(text) => serde_json::from_str(&text).with_context(|| format!("reading {}", json.display()))?,
+        Err(_) => Vec::new(),
+    };
     let launcher = Launcher::new(&options.bridge, Vec::new(), options.out.join("logs"), stop)?;
     let cells = options.scenarios.len() * options.conditions.len() * drivers.len();
     let mut scores = Vec::new();
     for (scenario, scenario_flags) in options.scenarios.iter().zip(&flags) {
         for condition in &options.conditions {
             for (policy, node_args) in &drivers {
+                let done = before.iter().find(|s| {
+                    (&s.scenario, &s.condition, &s.policy, s.episodes, s.seed)
+                        == (scenario, condition, policy, options.episodes as usize, options.seed)
+                });
+                if let Some(score) = done {
+                    eprintln!(
+                        "[evaluate] {}/{cells}: {policy} on {scenario}, {condition}: scored before",
+                        scores.len() + 1
+                    );
+                    scores.push(score.clone());
+                    continue;
+                }
                 eprintln!("[evaluate] {}/{cells}: {policy} on {scenario}, {condition}", scores.len() + 1);
                 let mut bridge_args = scenario_flags.clone();
                 bridge_args.extend(
@@ -167,12 +189,13 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
                 );
                 let name = format!("{}_{condition}_{policy}", file_safe(scenario));
                 let summary = launcher.drive(&name, node_args, &bridge_args)?;
-                scores.push(score(scenario, condition, policy, &summary));
+                scores.push(score(scenario, condition, policy, options.seed, &summary));
+                std::fs::write(&json, serde_json::to_string_pretty(&scores)?)?;
             }
         }
     }
+    std::fs::write(&json, serde_json::to_string_pretty(&scores)?)?;
     std::fs::write(options.out.join("evaluation.md"), format_table(&scores))?;
-    std::fs::write(options.out.join("evaluation.json"), serde_json::to_string_pretty(&scores)?)?;
     plot(&scores, &options.out.join("evaluation.png"))?;
     Ok(scores)
 }
@@ -301,7 +324,7 @@ mod tests {
             {"carla_return": 30.0, "distance_m": 1500.0, "mean_speed": 20.0, "crashed": false, "offroad": true,
              "goal_reached": false},
         ]});
-        let s = score("a", "default", "scripted", &summary);
+        let s = score("a", "default", "scripted", 7, &summary);
         assert_eq!((s.episodes, s.offroad, s.goal_reached), (2, 1, 0));
         assert!((s.carla_return_mean - 20.0).abs() < 1e-9 && s.crash_free == 0.0, "one crash, one off the road");
         assert!((s.collisions_per_km - 0.5).abs() < 1e-9 && (s.distance_m - 1000.0).abs() < 1e-9);
@@ -313,7 +336,8 @@ mod tests {
     #[test]
     fn the_table_has_a_row_per_score() {
         let summary = serde_json::json!({"episodes": [{"carla_return": 5.0, "distance_m": 100.0, "mean_speed": 8.0}]});
-        let table = format_table(&[score("a", "default", "random", &summary), score("b", "fog", "zero", &summary)]);
+        let table =
+            format_table(&[score("a", "default", "random", 0, &summary), score("b", "fog", "zero", 0, &summary)]);
         assert_eq!(table.lines().count(), 4);
         assert!(table.contains("| b | fog | zero | 1 | 5.0 [5.0, 5.0] | 100% | 8.0 | 100 |"), "{table}");
     }
