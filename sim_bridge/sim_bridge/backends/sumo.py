@@ -235,8 +235,7 @@ class SumoBackend:
         libsumo.vehicletype.setColor("ego", (0, 255, 0, 255))
 
     def _free_spawn_place(self, seed, rng):
-        """(lane, distance along it, route) of a start clear of the traffic, on a lane from which SUMO finds a
-        route."""
+        """(lane, distance along it, route) of a start clear of the traffic; the route is `_plan_route`'s."""
         others = self._all_boxes()
         for _ in range(SPAWN_TRIES):
             lane_id, (lo, hi) = self.spawn_lanes[rng.integers(len(self.spawn_lanes))]
