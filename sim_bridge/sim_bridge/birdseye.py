@@ -6,9 +6,11 @@ frame costs about the same whatever the network's size, and it is a pure functio
 """
 import hashlib
 import inspect
+import math
 import os
 import sys
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +36,43 @@ class Lane:
     left: str
     right: str
 
+    @cached_property
+    def _segments(self):
+        """(start x, start y, dx, dy, length, distance along the line at the start) of each segment, as floats: a
+        lane has a few points, for which plain Python beats numpy's per-call overhead (the SUMO backend projects
+        the ego on several lanes a tick)."""
+        points = self.shape.tolist()
+        segments, along = [], 0.0
+        for (ax, ay), (bx, by) in zip(points, points[1:]):
+            length = math.hypot(bx - ax, by - ay)
+            segments.append((ax, ay, bx - ax, by - ay, length, along))
+            along += length
+        return segments
+
+    @cached_property
+    def _bounds(self):
+        (x0, y0), (x1, y1) = self.shape.min(axis=0).tolist(), self.shape.max(axis=0).tolist()
+        return x0, y0, x1, y1
+
+    def near(self, x, y, distance):
+        """Whether (x, y) may lie within `distance` of the centre line (its bounding box grown by `distance`): a
+        cheap test before `project`, never false for a point that is that close."""
+        x0, y0, x1, y1 = self._bounds
+        return x0 - distance <= x <= x1 + distance and y0 - distance <= y <= y1 + distance
+
+    def project(self, x, y):
+        """(distance along the centre line, signed offset to its left, heading of the segment) of the nearest
+        point; of the first such segment where several are as near."""
+        best = None
+        for ax, ay, dx, dy, length, start in self._segments:
+            t = min(max(((x - ax) * dx + (y - ay) * dy) / max(length * length, 1e-12), 0.0), 1.0)
+            squared = (x - (ax + t * dx)) ** 2 + (y - (ay + t * dy)) ** 2
+            if best is None or squared < best[0]:
+                best = squared, t, ax, ay, dx, dy, length, start
+        squared, t, ax, ay, dx, dy, length, start = best
+        cross = dx * (y - ay) - dy * (x - ax)
+        return start + t * length, math.sqrt(squared) * (1.0 if cross >= 0 else -1.0), math.atan2(dy, dx)
+
 
 @dataclass(frozen=True)
 class Box:
@@ -43,20 +82,6 @@ class Box:
     yaw: float
     length: float
     width: float
-
-
-def project_on_polyline(shape, x, y):
-    """(distance along the line, signed offset to its left, heading of the segment) of the nearest point."""
-    a, b = shape[:-1], shape[1:]
-    d = b - a
-    seg_len = np.hypot(d[:, 0], d[:, 1])
-    t = np.clip(((x - a[:, 0]) * d[:, 0] + (y - a[:, 1]) * d[:, 1]) / np.maximum(seg_len ** 2, 1e-12), 0.0, 1.0)
-    px, py = a[:, 0] + t * d[:, 0], a[:, 1] + t * d[:, 1]
-    i = int(np.argmin((x - px) ** 2 + (y - py) ** 2))
-    cross = d[i, 0] * (y - a[i, 1]) - d[i, 1] * (x - a[i, 0])
-    offset = float(np.hypot(x - px[i], y - py[i])) * (1.0 if cross >= 0 else -1.0)
-    along = float(seg_len[:i].sum() + t[i] * seg_len[i])
-    return along, offset, float(np.arctan2(d[i, 1], d[i, 0]))
 
 
 def inside_polygon(polygon, px, py):

@@ -72,6 +72,23 @@ def test_random_trips_bring_traffic_drawn_from_the_episode_seed(spider):
     assert traffic(3) != first
 
 
+def test_the_same_seed_drives_the_same_traffic_after_other_episodes(spider):
+    """Each episode quick-loads its seed's warmed-up traffic: what ran before leaves nothing behind, down to the
+    last bit of every car's position and speed and of the camera."""
+    def drive(seed):
+        state = spider.reset(seed)
+        for _ in range(10):
+            state = spider.step(state.expert_accel, state.expert_steer)
+        cars = sorted((v, libsumo.vehicle.getPosition(v), libsumo.vehicle.getSpeed(v))
+                      for v in libsumo.vehicle.getIDList())
+        return cars, spider.camera()
+
+    cars, frame = drive(4)
+    drive(5)
+    cars_again, frame_again = drive(4)
+    assert len(cars) > 10 and cars_again == cars and np.array_equal(frame_again, frame)
+
+
 def test_the_lane_frame_follows_the_route_through_junctions(nets):
     """The expert drives the planned route: it changes to a lane that turns the route's way, the route moves on at
     each junction it crosses (never planned again: the ego never left it), and the lane offset stays within the lane

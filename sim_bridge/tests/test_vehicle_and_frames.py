@@ -1,6 +1,8 @@
 import math
 
+import numpy as np
 import pytest
+from sim_bridge.birdseye import Lane
 from sim_bridge.frames import angle_to_ros, position_to_ros, wrap_angle, yaw_to_quaternion
 from sim_bridge.vehicle import VehicleLimits, command_to_controls, controls_to_command
 
@@ -35,3 +37,12 @@ def test_highway_frame_flips_y_and_angles_for_rep103():
     assert wrap_angle(3 * math.pi) == pytest.approx(-math.pi)
     x, y, z, w = yaw_to_quaternion(math.pi / 2)
     assert (x, y) == (0.0, 0.0) and z == pytest.approx(math.sqrt(0.5)) and w == pytest.approx(math.sqrt(0.5))
+
+
+def test_a_point_projects_on_the_nearest_segment_of_a_lane():
+    """An L-shaped lane: 10 m east, then 10 m north. Offsets are + to the left of the driving direction."""
+    lane = Lane(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), width=3.0, left="", right="")
+    assert lane.project(4.0, 1.0) == pytest.approx((4.0, 1.0, 0.0))
+    assert lane.project(11.0, 6.0) == pytest.approx((16.0, -1.0, math.pi / 2))
+    assert lane.project(-2.0, 0.0) == pytest.approx((0.0, 2.0, 0.0)), "before the start: its first point"
+    assert lane.near(11.0, 6.0, 1.5) and lane.near(-1.0, 0.0, 1.5) and not lane.near(-2.0, 0.0, 1.5)

@@ -1,17 +1,20 @@
 """A long-lived randomTrips.py: SUMO's own random trip generator, run in this process on request, with each
-network read once. randomTrips reads the network again on every run (about 2 s of a 57-junction network's 2.4 s);
-a bridge asks for one trips file per episode.
+network read once, and the traffic's warm-up run by the sumo binary beside it. randomTrips reads the network again
+on every run (about 2 s of a 57-junction network's 2.4 s); a bridge asks for one episode's traffic at a time, and
+the next one's while it drives.
 
-    python -m sim_bridge.backends.random_trips    # then one JSON list of randomTrips arguments per stdin line
+    python -m sim_bridge.backends.random_trips    # then one JSON request per stdin line
 
-Answers one line per request on stdout: `ok`, or `error: MESSAGE`.
+A request is `{"trips": [randomTrips arguments], "warm": [sumo arguments]}`: the trips are drawn, then sumo runs
+`warm` (which saves the warmed-up state). Answers one line per request on stdout: `ok`, or `error: MESSAGE`.
 """
 import contextlib
 import io
 import json
+import subprocess
 import sys
 
-from .sumo_networks import RANDOM_TRIPS
+from .sumo_networks import RANDOM_TRIPS, SUMO_BIN
 
 sys.path.insert(0, str(RANDOM_TRIPS.parent))
 import randomTrips  # noqa: E402  (SUMO's tools folder, put on the path above)
@@ -39,10 +42,20 @@ def generate(args):
     return None if ok else f"randomTrips generated nothing: {chatter.getvalue().strip()[-300:]}"
 
 
+def warm_up(args):
+    """Runs the sumo binary with `args`; None, or its first error line."""
+    result = subprocess.run([str(SUMO_BIN / "sumo"), *args], capture_output=True, text=True)
+    if result.returncode == 0:
+        return None
+    errors = [line for line in result.stderr.splitlines() if line.startswith("Error:")] or [result.stderr.strip()]
+    return f"sumo's warm-up failed: {errors[0]}"
+
+
 def main():
     randomTrips.sumolib.net.readNet = _read_net_once
     for line in sys.stdin:
-        error = generate(json.loads(line))
+        request = json.loads(line)
+        error = generate(request["trips"]) or warm_up(request["warm"])
         print("ok" if error is None else f"error: {' '.join(error.split())}", flush=True)
 
 

@@ -20,7 +20,7 @@ import libsumo
 import numpy as np
 from libsumo import constants as tc
 
-from ..birdseye import BirdsEyeCamera, Box, Lane, cached_road_map, inside_polygon, project_on_polyline
+from ..birdseye import BirdsEyeCamera, Box, Lane, cached_road_map, inside_polygon
 from ..frames import wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
 from . import EGO_MASS_KG, NO_LEADER, RADAR_RANGE_M, EgoState, ScenarioError, SpawnError, idm, radar
@@ -29,7 +29,9 @@ from .sumo_networks import (
     EGO_MAX_SPEED_M_S,
     EGO_WIDTH_M,
     NETWORKS,
-    RandomTrips,
+    SIMULATION_OPTIONS,
+    SUMO_SEEDS,
+    WarmTraffic,
     cache_root,
     check_loads,
     network_file,
@@ -42,8 +44,6 @@ EGO = "ego"
 SUMO_STEP_S = 0.1
 # The road map's resolution is twice the camera's, up to this [px/m] (a motorway at 8 px/m is about 100 MB).
 MAX_MAP_PPM = 8.0
-# SUMO's --seed is a 32-bit int; episode seeds (seed + episode) may run past it.
-SUMO_SEEDS = 2**31
 # The ego is off the road when its centre is this far beyond the border of the nearest lane [m].
 OFFROAD_MARGIN_M = 0.5
 SPAWN_TRIES = 40
@@ -106,6 +106,8 @@ def _allows_cars(lane_id):
 
 class SumoBackend:
     name = "sumo"
+    # libsumo runs one simulation per process: the backend whose network it holds (tests keep several backends).
+    _loaded_by = None
 
     def __init__(self, config):
         self.config = config
@@ -122,14 +124,15 @@ class SumoBackend:
             self.network = NETWORKS[config.scenario]
             self._files = ["-n", str(network_file(config.scenario))]
         self.workdir = Path(tempfile.mkdtemp(prefix="sim_bridge_sumo_"))
-        self.trips = None
-        if config.net:
-            duration = self.network.warmup_s + config.episode_steps * self.dt + 60.0
-            self.trips = RandomTrips(config.net, self.workdir, config.density, duration)
+        self.traffic = None
         try:
             self._load(self._files)
             # The ego integrates with SUMO's own (millisecond-rounded) step, so both move by the same time.
             self.step_length = libsumo.simulation.getDeltaT()
+            if config.net:
+                duration = self.network.warmup_s + config.episode_steps * self.dt + 60.0
+                self.traffic = WarmTraffic(config.net, self.workdir, config.density, duration, self.network.warmup_s,
+                                           self.step_length)
             self._read_geometry()
         except ScenarioError:
             self.close()
@@ -140,12 +143,12 @@ class SumoBackend:
         self.nearby_m = max(self.camera_.radius + 10.0, 12.0)
 
     def _load(self, args):
-        args = [*args, "--step-length", repr(self.step_length), "--no-step-log", "--no-warnings",
-                "--time-to-teleport", "-1", "--collision.action", "none", "--ignore-route-errors"]
+        args = [*args, "--step-length", repr(self.step_length), *SIMULATION_OPTIONS]
         if libsumo.simulation.isLoaded():
             libsumo.load(args)
         else:
             libsumo.start(["sumo", *args])
+        SumoBackend._loaded_by = self
 
     def _read_geometry(self):
         """Lanes (shape, width, markings), junction areas and spawn places, read once from the network."""
@@ -192,18 +195,21 @@ class SumoBackend:
     def reset(self, seed):
         # Its own stream: the conditions draw from [seed, step] keys, which numpy would pad to the same as [seed].
         rng = np.random.default_rng([seed, 0, 2])
-        traffic = []
-        if self.trips is not None:
-            trips = self.trips.file_for(seed)
-            traffic = ["-r", str(trips)] if trips else []
-        elif not self.config.sumocfg:  # a SUMO config brings its own routes
-            routes = self.workdir / "routes.xml"
-            write_routes(self.config.scenario, routes, self.config.density, self.fringe, rng)
-            traffic = ["-r", str(routes)]
-        self._load([*self._files, *traffic, "--seed", str(seed % SUMO_SEEDS)])
+        warm = self.traffic.state_for(seed) if self.traffic is not None else None
+        if warm is not None:
+            if SumoBackend._loaded_by is not self or not libsumo.simulation.isLoaded():
+                self._load(self._files)
+            libsumo.simulation.loadState(str(warm))
+        else:
+            traffic = []
+            if not (self.config.sumocfg or self.config.net):  # a SUMO config brings its own routes
+                routes = self.workdir / "routes.xml"
+                write_routes(self.config.scenario, routes, self.config.density, self.fringe, rng)
+                traffic = ["-r", str(routes)]
+            self._load([*self._files, *traffic, "--seed", str(seed % SUMO_SEEDS)])
+            for _ in range(round(self.network.warmup_s / self.step_length)):
+                libsumo.simulationStep()
         self._add_ego_type()
-        for _ in range(round(self.network.warmup_s / self.step_length)):
-            libsumo.simulationStep()
         lane_id, along, route = self._free_spawn_place(seed, rng)
         shape = self.lanes[lane_id].shape
         x, y, yaw = self._point_on(shape, along)
@@ -278,8 +284,8 @@ class SumoBackend:
 
     def step(self, accel, steer):
         """Applies accel [m/s^2] and steering [rad, +left] for one policy period (several SUMO steps)."""
-        accel = float(np.clip(accel, -self.limits.max_accel, self.limits.max_accel))
-        self.steer = float(np.clip(steer, -self.limits.max_steer, self.limits.max_steer))
+        accel = max(-self.limits.max_accel, min(self.limits.max_accel, float(accel)))
+        self.steer = max(-self.limits.max_steer, min(self.limits.max_steer, float(steer)))
         lane_heading = self.lane_heading  # of the lane at the tick's start, found by the last _state
         start = (self.x, self.y)
         impulse = 0.0
@@ -289,7 +295,7 @@ class SumoBackend:
             self.x += self.speed * math.cos(self.yaw + beta) * h
             self.y += self.speed * math.sin(self.yaw + beta) * h
             self.yaw = wrap_angle(self.yaw + self.speed * math.sin(beta) / (self.limits.length / 2) * h)
-            self.speed = float(np.clip(self.speed + accel * h, 0.0, EGO_MAX_SPEED_M_S))
+            self.speed = max(0.0, min(EGO_MAX_SPEED_M_S, self.speed + accel * h))
             self._place_ego()
             libsumo.simulationStep()
             impulse = self._collision_impulse()
@@ -332,9 +338,11 @@ class SumoBackend:
         lane of the network (convertRoad finds one however far the ego is from the road)."""
         best = None
         for lane_id in self._lanes_ahead():
-            lane = self.lanes[lane_id]
-            along, offset, heading = project_on_polyline(lane.shape, self.x, self.y)
-            if abs(offset) <= lane.width / 2 + OFFROAD_MARGIN_M and (best is None or abs(offset) < abs(best[2])):
+            lane, reach = self.lanes[lane_id], self.lanes[lane_id].width / 2 + OFFROAD_MARGIN_M
+            if not lane.near(self.x, self.y, reach):
+                continue
+            along, offset, heading = lane.project(self.x, self.y)
+            if abs(offset) <= reach and (best is None or abs(offset) < abs(best[2])):
                 best = lane_id, along, offset, heading, lane.width
         if best is not None:
             if self.route_index + 1 < len(self.route) and _edge_of(best[0]) == self.route[self.route_index + 1]:
@@ -343,7 +351,7 @@ class SumoBackend:
         edge, _, index = libsumo.simulation.convertRoad(self.x, self.y, False, "passenger")
         lane_id = f"{edge}_{index}"
         lane = self.lanes[lane_id]
-        along, offset, heading = project_on_polyline(lane.shape, self.x, self.y)
+        along, offset, heading = lane.project(self.x, self.y)
         if not edge.startswith(":") and abs(offset) <= lane.width / 2 + OFFROAD_MARGIN_M:
             # On a road off its route (a turn missed): a navigator plans again from here.
             self.route, self.route_index, self._route_lanes = self._plan_route(edge, self._rng), 0, {}
@@ -421,7 +429,7 @@ class SumoBackend:
         is safe for it and its new follower, and until then brakes for the lane's end as for a stopped car once
         that is within 1.5 times its comfortable stopping distance."""
         lane_id = self._choose_expert_lane(lane_id)
-        along, offset, lane_heading = project_on_polyline(self.lanes[lane_id].shape, self.x, self.y)
+        along, offset, lane_heading = self.lanes[lane_id].project(self.x, self.y)
         desired = libsumo.lane.getMaxSpeed(lane_id)
         leaders = [lead] if lead != NO_LEADER else []
         if self._expert_target is not None:
@@ -443,7 +451,7 @@ class SumoBackend:
                 accel = min(accel, needed)
         # The node's command (a speed setpoint, never below 0) cannot reverse, so the expert stops instead.
         min_accel = min(self.limits.max_accel, max(-self.limits.max_accel, -self.speed / self.dt))
-        accel = float(np.clip(accel, min_accel, self.limits.max_accel))
+        accel = max(min_accel, min(self.limits.max_accel, float(accel)))
         return accel, idm.steering(offset, wrap_angle(self.yaw - lane_heading), self.speed, self.limits)
 
     def _turn_ahead(self, lane_id, along):
@@ -525,8 +533,9 @@ class SumoBackend:
         return self.camera_.render(self._ego_box(), [box for box, _ in self._nearby()])
 
     def close(self):
-        if self.trips is not None:
-            self.trips.close()
+        if self.traffic is not None:
+            self.traffic.close()
         if libsumo.simulation.isLoaded():
             libsumo.close()
+        SumoBackend._loaded_by = None
         shutil.rmtree(self.workdir, ignore_errors=True)

@@ -41,6 +41,17 @@ MAX_FLOW_PROBABILITY = 1.0
 # ego appears.
 USER_INSERTION_DENSITY = 30.0
 USER_WARMUP_S = 60.0
+# SUMO's --seed takes a 32-bit value.
+SUMO_SEEDS = 2**31
+# The options of every SUMO run here: the bridge's own simulation and the traffic's warm-up must agree.
+SIMULATION_OPTIONS = ["--no-step-log", "--no-warnings", "--time-to-teleport", "-1", "--collision.action", "none",
+                      "--ignore-route-errors"]
+# randomTrips' cars: SUMO's passenger type without the Krauss model's random dawdling (sigma 0), so their driving
+# follows from the warmed-up state alone: libsumo's quick-load of a state does not restore SUMO's random streams.
+TRAFFIC_TYPES = """<additional>
+    <vType id="passenger" vClass="passenger" sigma="0"/>
+</additional>
+"""
 
 
 
@@ -149,36 +160,56 @@ def user_network(config):
                    spawn_edges=(), flow_rate=0.0, warmup_s=USER_WARMUP_S)
 
 
+def first_error(stderr):
+    """SUMO's first `Error:` line (without the prefix), or all it printed where it wrote none."""
+    errors = [line for line in stderr.splitlines() if line.startswith("Error:")] or [stderr.strip()]
+    return errors[0].removeprefix("Error: ")
+
+
 def check_loads(args):
     """Raises ScenarioError with SUMO's first error line unless the sumo binary loads `args` (e.g. ["-n", FILE])."""
     result = subprocess.run([str(SUMO_BIN / "sumo"), *args, "--end", "0", "--no-step-log"], capture_output=True,
                             text=True)
     if result.returncode != 0:
-        errors = [line for line in result.stderr.splitlines() if line.startswith("Error:")] or [result.stderr.strip()]
-        raise ScenarioError(f"SUMO cannot load {' '.join(args[1:])}: {errors[0].removeprefix('Error: ')}")
+        raise ScenarioError(f"SUMO cannot load {' '.join(args[1:])}: {first_error(result.stderr)}")
 
 
-class RandomTrips:
-    """Traffic of a user's network from randomTrips.py, one file per episode seed, drawn by a long-lived
-    randomTrips (backends/random_trips.py) that reads the network once. The next episode's (the bridge's episode
-    i + 1 plays seed + i + 1) is drawn while this one drives."""
+class WarmTraffic:
+    """Traffic of a user's network, one episode seed at a time: randomTrips.py's trips, warmed up by the sumo binary
+    for `warmup_s` and saved as a SUMO state that the backend quick-loads (tens of milliseconds, where reloading the
+    network and stepping the warm-up took hundreds). A long-lived worker (backends/random_trips.py) makes them,
+    reading the network once; the next episode's (the bridge's episode i + 1 plays seed + i + 1) is made while this
+    one drives."""
 
-    def __init__(self, net, folder, density, duration_s):
+    def __init__(self, net, folder, density, duration_s, warmup_s, step_length):
         self.net, self.folder, self.duration_s = net, Path(folder), duration_s
+        self.warmup_s, self.step_length = warmup_s, step_length
         self.insertion_density = USER_INSERTION_DENSITY * density
+        (self.folder / "types.xml").write_text(TRAFFIC_TYPES)
         self._worker = None
         self._pending = None  # the seed asked for and not yet answered
 
     def _ask(self, seed):
         if self._worker is None:
-            # Its own process group: randomTrips runs duarouter to drop unroutable trips, which goes with it.
+            # Its own process group, so the warm-up's sumo goes with it.
             self._worker = subprocess.Popen([sys.executable, "-m", "sim_bridge.backends.random_trips"],
                                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                                             start_new_session=True)
-        args = ["-n", str(self.net), "-o", str(self._file(seed)), "--seed", str(seed), "-b", "0",
-                "-e", f"{self.duration_s:.0f}", "--insertion-density", repr(self.insertion_density),
-                "--vehicle-class", "passenger", "--trip-attributes", 'departLane="best" departSpeed="max"']
-        self._worker.stdin.write(json.dumps(args) + "\n")
+        folder = self._folder(seed)
+        folder.mkdir(exist_ok=True)
+        trips = ["-n", str(self.net), "-o", str(folder / "trips.xml"), "--seed", str(seed), "-b", "0",
+                 "-e", f"{self.duration_s:.0f}", "--insertion-density", repr(self.insertion_density),
+                 "--vehicle-class", "passenger", "--vtype-output", str(folder / "randomtrips-types.xml"),
+                 "--trip-attributes", 'departLane="best" departSpeed="max"',
+                 # Not routed by duarouter here (two runs of it, 0.7 s an episode): SUMO drops a trip it cannot
+                 # route when it would depart (--ignore-route-errors).
+                 "--no-validate"]
+        # Every trip loaded at once (--route-steps 0), so the state holds the cars still to depart.
+        warm = ["-n", str(self.net), "-a", str(self.folder / "types.xml"), "-r", str(folder / "trips.xml"),
+                "--route-steps", "0", "--step-length", repr(self.step_length), "--seed", str(seed % SUMO_SEEDS),
+                "--end", repr(self.warmup_s + self.step_length), "--save-state.times", repr(self.warmup_s),
+                "--save-state.files", str(folder / "state.xml"), *SIMULATION_OPTIONS]
+        self._worker.stdin.write(json.dumps({"trips": trips, "warm": warm}) + "\n")
         self._worker.stdin.flush()
         self._pending = seed
 
@@ -186,13 +217,14 @@ class RandomTrips:
         line = self._worker.stdout.readline().strip()
         self._pending = None
         if line != "ok":
-            raise ScenarioError(f"randomTrips.py failed on {self.net}: {line.removeprefix('error: ') or 'it died'}")
+            raise ScenarioError(f"randomTrips.py traffic failed on {self.net}: "
+                                f"{line.removeprefix('error: ') or 'its worker died'}")
 
-    def _file(self, seed):
-        return self.folder / f"trips-{seed}.xml"
+    def _folder(self, seed):
+        return self.folder / f"seed-{seed}"
 
-    def file_for(self, seed):
-        """The trips of `seed` (None on an empty road), then asks for seed + 1's."""
+    def state_for(self, seed):
+        """The warmed-up state of `seed`'s traffic (None on an empty road), then asks for seed + 1's."""
         if self.insertion_density <= 0:
             return None
         if self._pending is not None and self._pending != seed:
@@ -200,11 +232,11 @@ class RandomTrips:
         if self._pending != seed:
             self._ask(seed)
         self._answer()
-        for old in self.folder.glob("trips-*.xml"):
-            if old != self._file(seed):
-                old.unlink(missing_ok=True)
+        for old in self.folder.glob("seed-*"):
+            if old != self._folder(seed):
+                shutil.rmtree(old, ignore_errors=True)
         self._ask(seed + 1)
-        return self._file(seed)
+        return self._folder(seed) / "state.xml"
 
     def close(self):
         if self._worker is not None:
