@@ -228,7 +228,9 @@ class WarmTraffic:
         if self.insertion_density <= 0:
             return None
         if self._pending is not None and self._pending != seed:
-            self._answer()  # another seed's, asked for ahead: not this episode's
+            # Another seed's, asked for ahead: not this episode's, so neither is its failure.
+            self._worker.stdout.readline()
+            self._pending = None
         if self._pending != seed:
             self._ask(seed)
         self._answer()
