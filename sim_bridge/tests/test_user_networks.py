@@ -1,6 +1,7 @@
 """A user's own SUMO network: a .net.xml with randomTrips traffic, or a .sumocfg with its own routes. The networks are
-generated here with SUMO's netgenerate, of kinds the project does not ship (a spider web with traffic lights, a
-random network)."""
+generated here with SUMO's netgenerate and netconvert, of kinds the project does not ship (a spider web with traffic
+lights, grids with left-hand traffic or without car lanes, a roundabout)."""
+import math
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -19,6 +20,26 @@ BRIDGE = [sys.executable, "-m", "sim_bridge"]
 def netgenerate(out, *args):
     run_tool("netgenerate", [*args, "--no-turnarounds", "-o", str(out)], out.parent)
     return out
+
+
+def roundabout(folder, radius=25.0, arm=150.0, corners=8):
+    """A one-lane roundabout (a ring of `corners` nodes, counter-clockwise, which netconvert recognises as one)
+    with four two-way roads to it, from plain node and edge files."""
+    at = [(radius * math.cos(2 * math.pi * i / corners), radius * math.sin(2 * math.pi * i / corners))
+          for i in range(corners)]
+    nodes = [f'<node id="r{i}" x="{x:.2f}" y="{y:.2f}" type="priority"/>' for i, (x, y) in enumerate(at)]
+    edges = [f'<edge id="ring{i}" from="r{i}" to="r{(i + 1) % corners}" numLanes="1" speed="8.33"/>'
+             for i in range(corners)]
+    for i in range(0, corners, corners // 4):
+        x, y = (arm / radius * c for c in at[i])
+        nodes.append(f'<node id="o{i}" x="{x:.2f}" y="{y:.2f}"/>')
+        edges += [f'<edge id="in{i}" from="o{i}" to="r{i}" numLanes="1" speed="13.89"/>',
+                  f'<edge id="out{i}" from="r{i}" to="o{i}" numLanes="1" speed="13.89"/>']
+    (folder / "roundabout.nod.xml").write_text("<nodes>\n" + "\n".join(nodes) + "\n</nodes>\n")
+    (folder / "roundabout.edg.xml").write_text("<edges>\n" + "\n".join(edges) + "\n</edges>\n")
+    run_tool("netconvert", ["--node-files", "roundabout.nod.xml", "--edge-files", "roundabout.edg.xml",
+                            "--no-turnarounds", "-o", "roundabout.net.xml"], folder)
+    return folder / "roundabout.net.xml"
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +61,7 @@ def nets(tmp_path_factory):
                                     '<route-files value="grid.rou.xml"/></input></configuration>\n')
     corrupt = d / "corrupt.net.xml"
     corrupt.write_bytes(spider.read_bytes()[:5000])
-    return dict(spider=spider, left_hand=left_hand, sumocfg=d / "grid.sumocfg", routes=d / "grid.rou.xml",
+    return dict(spider=spider, left_hand=left_hand, roundabout=roundabout(d), sumocfg=d / "grid.sumocfg", routes=d / "grid.rou.xml",
                 no_cars=no_cars, corrupt=corrupt)
 
 
@@ -122,6 +143,26 @@ def test_left_hand_traffic_is_driven_on_its_own_side(nets):
                 state = b.step(state.expert_accel, state.expert_steer)
                 offsets.append(abs(state.lane_offset))
             assert (state.truncated or state.goal_reached) and np.mean(offsets) < 0.6, (seed, state)
+    finally:
+        b.close()
+
+
+def test_a_roundabout_is_driven_round_on_its_ring(nets):
+    """Seed 0's route enters the roundabout and leaves it where it came in, after the whole ring: the lane frame
+    follows the ring's edges and its curved junction lanes, and the expert stays on them."""
+    assert "<roundabout " in nets["roundabout"].read_text(), "netconvert made the ring a roundabout"
+    b = make_backend(BridgeConfig(backend="sumo", net=str(nets["roundabout"]), episode_steps=150).validate())
+    try:
+        state = b.reset(0)
+        ring = [edge for edge in b.route if edge.startswith("ring")]
+        assert len(ring) >= 4, b.route
+        offsets, edges = [], set()
+        while not (state.terminated or state.truncated):
+            state = b.step(state.expert_accel, state.expert_steer)
+            offsets.append(abs(state.lane_offset))
+            edges.add(b.route[b.route_index])
+        assert state.truncated or state.goal_reached, state
+        assert len(edges & set(ring)) >= 4 and np.mean(offsets) < 0.3, (edges, np.mean(offsets))
     finally:
         b.close()
 
