@@ -2,8 +2,14 @@
 preset trains, bad checkpoints and configs are clear errors."""
 import json
 import os
+import random
+import signal
+import struct
 import subprocess
 import sys
+import threading
+import time
+from pathlib import Path
 
 import pytest
 from sim_bridge.launch import NODE_BIN
@@ -51,6 +57,100 @@ def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(fixtur
     assert [r["step"] for r in metrics(split)] == [5, 10, 15, 20, 25, 30]
     assert (split / "model.safetensors").read_bytes() == (straight / "model.safetensors").read_bytes()
     assert (split / "optimizer.safetensors").read_bytes() == (straight / "optimizer.safetensors").read_bytes()
+
+
+def whole_safetensors(path):
+    """Whether `path` is a complete safetensors file: its header parses and its tensors end where the file does."""
+    data = path.read_bytes()
+    if len(data) < 8:
+        return False
+    (size,) = struct.unpack("<Q", data[:8])
+    try:
+        header = json.loads(data[8:8 + size])
+    except ValueError:
+        return False
+    ends = [t["data_offsets"][1] for name, t in header.items() if name != "__metadata__"]
+    return bool(ends) and 8 + size + max(ends) == len(data)
+
+
+def optimizer_step(path):
+    """The step count an optimiser state file holds (its int64 scalar `step`)."""
+    data = path.read_bytes()
+    (size,) = struct.unpack("<Q", data[:8])
+    begin, _ = json.loads(data[8:8 + size])["step"]["data_offsets"]
+    return struct.unpack("<q", data[8 + size + begin:8 + size + begin + 8])[0]
+
+
+def progress_step(run):
+    """The committed step of a run folder; None before its first save."""
+    try:
+        return json.loads((run / "progress.json").read_text())["step"]
+    except FileNotFoundError:
+        return None
+
+
+def test_a_trainer_killed_at_any_moment_leaves_a_whole_checkpoint_that_resumes(fixture_run, tmp_path):
+    """SIGKILL at random moments of a run that saves after every update, until three kills have landed inside a
+    save: every weights file in place is whole at every moment (a reader polls them throughout); after each kill the
+    committed checkpoint (progress.json's step; a file of it not yet renamed into place is read where it waits, as
+    the node's reload does) is one step's: the weights equal that step's snapshot and the optimiser is at that
+    step; --resume continues from it, and the last one completes the run."""
+    out, _ = fixture_run
+    run = tmp_path / "run"
+    base = ["--bags", out / "bags", "--set", "train.steps=150", "--set", "train.checkpoint_every=1", "--threads", "1"]
+    torn, done = [], threading.Event()
+
+    def read_continuously():
+        while not done.is_set():
+            for path in [*run.glob("*.safetensors"), *run.glob("checkpoints/*.safetensors")]:
+                if path.name.startswith("."):
+                    continue  # a pending file, still being written
+                try:
+                    if not whole_safetensors(path):
+                        torn.append(path.name)
+                except FileNotFoundError:
+                    pass  # renamed over between listing and reading
+
+    def committed(name, step):
+        pending = run / Path(name).parent / f".pending-{step}-{Path(name).name}"
+        return pending if pending.exists() else run / name
+
+    reader = threading.Thread(target=read_continuously, daemon=True)
+    reader.start()
+    rng, steps, inside_a_save = random.Random(3), [], 0
+    try:
+        for kill in range(40):
+            args = [*base, "--resume", run] if kill else [*base, "--configs", "debug", "--out", run]
+            proc = subprocess.Popen([NODE_BIN, "train", *map(str, args)], stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.PIPE, text=True)
+            # Killed while it trains: after its first save here, at a random moment of the next few updates.
+            deadline = time.monotonic() + 120
+            while progress_step(run) == (steps[-1] if steps else None) and time.monotonic() < deadline \
+                    and proc.poll() is None:
+                time.sleep(0.005)
+            time.sleep(rng.uniform(0.0, 0.3))
+            proc.send_signal(signal.SIGKILL)
+            stderr = proc.communicate()[1]
+            assert proc.returncode == -signal.SIGKILL, f"the run ended before its kill: {stderr[-2000:]}"
+            assert kill == 0 or "resuming at step" in stderr, stderr[-2000:]
+            inside_a_save += any(p.name.startswith(".") for p in run.rglob("*"))
+            step = progress_step(run)
+            steps.append(step)
+            model = committed("model.safetensors", step).read_bytes()
+            assert model == committed(f"checkpoints/model_{step:07}.safetensors", step).read_bytes(), step
+            assert optimizer_step(committed("optimizer.safetensors", step)) == step
+            if inside_a_save == 3:
+                break
+        proc = train(*base, "--resume", run)
+    finally:
+        done.set()
+        reader.join()
+    assert inside_a_save == 3, f"only {inside_a_save} of {len(steps)} kills landed inside a save"
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not torn, f"torn files seen in place: {sorted(set(torn))}"
+    assert steps == sorted(steps) and steps[-1] < 150, steps
+    assert json.loads((run / "progress.json").read_text())["step"] == 150
+    assert not [p.name for p in run.rglob(".*")], "the last save left no pending or temporary file"
 
 
 # dynamics: the actor learns by backpropagating through the imagined dynamics (and the critic's values).

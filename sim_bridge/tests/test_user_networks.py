@@ -61,8 +61,8 @@ def nets(tmp_path_factory):
                                     '<route-files value="grid.rou.xml"/></input></configuration>\n')
     corrupt = d / "corrupt.net.xml"
     corrupt.write_bytes(spider.read_bytes()[:5000])
-    return dict(spider=spider, left_hand=left_hand, roundabout=roundabout(d), sumocfg=d / "grid.sumocfg", routes=d / "grid.rou.xml",
-                no_cars=no_cars, corrupt=corrupt)
+    return dict(spider=spider, left_hand=left_hand, roundabout=roundabout(d), sumocfg=d / "grid.sumocfg",
+                routes=d / "grid.rou.xml", no_cars=no_cars, corrupt=corrupt)
 
 
 @pytest.fixture(scope="module")

@@ -278,6 +278,14 @@ pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &Atomic
     let mut threads = ThreadGovernor::new(options.threads);
     let run = RunDir(options.out.clone());
     let (config, start_step) = if options.resume {
+        let (finished, dropped) = run::recover(&run).with_context(|| format!("resuming {}", run.0.display()))?;
+        if finished + dropped > 0 {
+            eprintln!(
+                "[sf-rssm train] {}: the last save was interrupted: {finished} files of its committed checkpoint \
+                 moved into place, {dropped} of an uncommitted one removed",
+                run.0.display()
+            );
+        }
         let mut config =
             Config::from_yaml_file(&run.config()).with_context(|| format!("resuming {}", run.0.display()))?;
         if !options.configs.is_empty() {
