@@ -29,7 +29,8 @@ pub struct NodeStats {
     pub rejected: BTreeMap<Reject, u64>,
     pub partial_steps_dropped: u64,
     pub late_parts: u64,
-    pub clock_resets: u64,
+    /// Times the simulator restarted (its /clock went back).
+    pub sim_restarts: u64,
     pub episodes: Vec<EpisodeSummary>,
     latencies_ms: VecDeque<f64>,
 }
@@ -129,6 +130,7 @@ impl NodeStats {
             ("partial_steps_dropped".into(), self.partial_steps_dropped.to_string()),
             ("late_parts".into(), self.late_parts.to_string()),
             ("publish_errors".into(), self.publish_errors.to_string()),
+            ("sim_restarts".into(), self.sim_restarts.to_string()),
         ];
         for reason in Reject::ALL {
             values.push((reason.as_key().into(), self.rejected.get(&reason).copied().unwrap_or(0).to_string()));

@@ -34,8 +34,6 @@ use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
 /// Used when the bridge's status carries no `dt`.
 const DEFAULT_DT: f64 = 0.2;
-/// A /clock jump back by more than this means the simulator restarted.
-const CLOCK_RESET_NS: i64 = 1_000_000_000;
 
 #[derive(Debug, Clone)]
 pub struct DriveOptions {
@@ -82,6 +80,7 @@ pub struct DriveSummary {
     pub partial_steps_dropped: u64,
     pub late_parts: u64,
     pub publish_errors: u64,
+    pub sim_restarts: u64,
     pub latency: LatencySummary,
     pub episodes: Vec<EpisodeSummary>,
     pub wall_s: f64,
@@ -296,11 +295,13 @@ impl Driver {
     fn drain_inputs(&mut self, inputs: &Inputs, outputs: &Outputs) {
         for (clock, received) in take_all(&inputs.clock, &mut self.stats) {
             self.record(&self.topics.clock, received, clock.clock, &clock);
-            if clock.clock.nanos() + CLOCK_RESET_NS < self.clock.nanos() {
+            // Sim time never runs back in one simulator's life: it went back, so the simulator restarted, and the
+            // steps stamped from its new clock are new ones, not late parts of the old.
+            if clock.clock.nanos() < self.clock.nanos() {
                 eprintln!("[sf-rssm] /clock went back from {:?} to {:?}: simulator restarted", self.clock, clock.clock);
                 self.assembler.clear();
                 self.episode_starts.interrupt();
-                self.stats.clock_resets += 1;
+                self.stats.sim_restarts += 1;
             }
             self.clock = clock.clock;
         }
@@ -445,6 +446,7 @@ impl Driver {
             partial_steps_dropped: self.stats.partial_steps_dropped,
             late_parts: self.stats.late_parts,
             publish_errors: self.stats.publish_errors,
+            sim_restarts: self.stats.sim_restarts,
             latency: self.stats.latency(),
             episodes: self.stats.episodes.clone(),
             wall_s: wall.as_secs_f64(),

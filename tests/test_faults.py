@@ -1,0 +1,57 @@
+"""Faults a deployment meets, with real processes on their own ROS domain: a simulator that dies and comes back."""
+import json
+import signal
+import time
+
+import pytest
+from geometry_msgs.msg import TwistStamped
+from rclpy_peer import RclpyPeer
+from rosgraph_msgs.msg import Clock
+from sim_bridge.launch import start_bridge, start_node
+
+STALE_AFTER_S = 0.5
+BRIDGE_ARGS = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps", "100"]
+
+
+# Killed early, its clock had run less than a second: the new clock's first stamps are not newer than the old.
+@pytest.mark.parametrize("ticks_before_kill", [3, 20])
+def test_a_restarted_simulator_gets_a_stop_then_a_fresh_episode(domain_env, tmp_path, ticks_before_kill):
+    """The bridge is SIGKILLed mid-episode and started again: its /clock starts over and its episode number repeats.
+    The node commands a stop within its watchdog time of the last tick, starts a new episode (its policy reset) at
+    the new bridge's first step instead of continuing the old one, keeps the killed episode in its summary, counts
+    the restart, and answers every step of the new bridge."""
+    peer = RclpyPeer(domain_env["ROS_DOMAIN_ID"])
+    clock_at, commands = [], []
+    peer.node.create_subscription(Clock, "/clock", lambda m: clock_at.append(time.monotonic()), 10)
+    peer.node.create_subscription(TwistStamped, "/ego/cmd_vel", lambda m: commands.append((time.monotonic(), m)), 10)
+    node = start_node(domain_env, tmp_path, "--policy", "scripted", "--stale-after", str(STALE_AFTER_S))
+    first = start_bridge(domain_env, tmp_path, *BRIDGE_ARGS, "--max-steps", "1000", name="killed_bridge")
+    try:
+        assert peer.spin_until(lambda: len(clock_at) >= ticks_before_kill, 120), first.output()[-3000:]
+        first.popen.send_signal(signal.SIGKILL)
+        first.wait(10)
+        killed_at = time.monotonic()
+        peer.spin_for(STALE_AFTER_S + 1.0)
+        last_tick = clock_at[-1]
+        stops = [at for at, c in commands if at > killed_at and c.twist.linear.x == 0.0 and c.twist.angular.z == 0.0]
+        assert stops, "no stop command after the bridge died"
+        second = start_bridge(domain_env, tmp_path, *BRIDGE_ARGS, "--max-steps", "30", name="restarted_bridge")
+        assert second.wait(120) == 0, second.output()[-3000:]
+    finally:
+        first.stop()
+        rc = node.stop()
+        peer.close()
+    assert rc == 0, node.output()[-3000:]
+    # The loop wakes at least every 50 ms to check the watchdog; the rest is this test's own spinning.
+    assert stops[0] - last_tick <= STALE_AFTER_S + 0.3, (stops[0] - last_tick, node.output()[-2000:])
+
+    restarted = json.loads(second.summary_path.read_text())
+    assert restarted["ticks"] == 30 and restarted["commands_missing"] == 0 and restarted["timeouts"] == 0, restarted
+    summary = json.loads(node.summary_path.read_text())
+    assert summary["sim_restarts"] == 1, summary
+    killed, after = summary["episodes"][0], summary["episodes"][1:]
+    assert killed["episode"] == 0 and killed["steps"] >= ticks_before_kill // 2, summary["episodes"]
+    assert not (killed["terminated"] or killed["truncated"])
+    # An episode's `steps` is the bridge's step counter at its last tick, 0 at the reset: 29 after 30 ticks.
+    assert [e["episode"] for e in after] == [0] and after[0]["steps"] == 29, summary["episodes"]
+    assert summary["stop_commands"] >= 1 and summary["watchdog_trips"] >= 1
