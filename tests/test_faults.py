@@ -1,13 +1,17 @@
-"""Faults a deployment meets, with real processes on their own ROS domain: a simulator that dies and comes back."""
+"""Faults a deployment meets, with real processes on their own ROS domain: a simulator that dies and comes back, a
+disk that fills up under the recorder."""
 import json
 import signal
+import subprocess
 import time
+from pathlib import Path
 
 import pytest
 from geometry_msgs.msg import TwistStamped
 from rclpy_peer import RclpyPeer
 from rosgraph_msgs.msg import Clock
-from sim_bridge.launch import start_bridge, start_node
+from sim_bridge.launch import NODE_BIN, run_lockstep, start_bridge, start_node
+from test_bags import counts_with_mcap_ros2, counts_with_rosbags
 
 STALE_AFTER_S = 0.5
 BRIDGE_ARGS = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps", "100"]
@@ -55,3 +59,35 @@ def test_a_restarted_simulator_gets_a_stop_then_a_fresh_episode(domain_env, tmp_
     # An episode's `steps` is the bridge's step counter at its last tick, 0 at the reset: 29 after 30 ticks.
     assert [e["episode"] for e in after] == [0] and after[0]["steps"] == 29, summary["episodes"]
     assert summary["stop_commands"] >= 1 and summary["watchdog_trips"] >= 1
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 40 kB tmpfs: a few seconds of recording fill it (mounting needs root, as on this project's CI)."""
+    disk = tmp_path / "small_disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=40k", "tmpfs", str(disk)], capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.decode().strip()}")
+    yield disk
+    subprocess.run(["umount", str(disk)], check=True)
+
+
+def test_a_full_disk_stops_the_recording_not_the_driving(domain_env, tmp_path, small_disk):
+    """The disk fills a few seconds into the run: every tick is still answered, the node exits cleanly with its
+    summary, the lost messages are counted as record errors, and the bag written so far, once `bag recover` has
+    rewritten it (onto a disk with room), opens in both independent readers with whole steps."""
+    args = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps", "100", "--max-steps", "300"]
+    run = run_lockstep(domain_env, tmp_path, "scripted", args, node_args=["--record", small_disk])
+    assert run.bridge["ticks"] == 300 and run.bridge["commands_missing"] == 0 and run.bridge["timeouts"] == 0
+    node = run.node
+    assert node["steps"] == 300 and node["commands"] == 300
+    assert node["record_errors"] > 0 and node["recorded_messages"] > 0, node
+    (bag,) = [Path(b) for b in node["bags"]]
+    recovered = tmp_path / "recovered.mcap"
+    proc = subprocess.run([NODE_BIN, "bag", "recover", bag, recovered], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    counts = counts_with_mcap_ros2([recovered])
+    assert counts == counts_with_rosbags([recovered]) and counts["/clock"] > 0, counts
+    inputs = [counts[t] for t in ("/clock", "/ego/camera/image_raw", "/ego/odom", "/sim/status")]
+    assert max(inputs) - min(inputs) <= 1 and counts["/clock"] < 300, counts

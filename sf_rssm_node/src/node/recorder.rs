@@ -3,6 +3,9 @@
 //! The control loop hands each message to a bounded queue with `try_send` and never waits: when the queue is
 //! full the message is counted as dropped. A writer thread encodes, writes, closes a chunk at least every
 //! `flush_interval` (so a killed node loses at most about that much), and splits files by size or duration.
+//! A failed write (a full disk) leaves the MCAP writer unusable: recording stops there, the file is kept as written
+//! so far (`sf-rssm bag recover` makes it whole), and every message after it is counted as a record error, while
+//! the control loop drives on.
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -61,7 +64,7 @@ struct Entry {
 
 pub struct Recorder {
     sender: Option<SyncSender<Entry>>,
-    thread: Option<JoinHandle<Result<Vec<PathBuf>>>>,
+    thread: Option<JoinHandle<Vec<PathBuf>>>,
     pub stats: Arc<RecorderStats>,
 }
 
@@ -110,7 +113,7 @@ impl Recorder {
     pub fn finish(mut self) -> Result<Vec<PathBuf>> {
         self.sender.take();
         match self.thread.take().map(|t| t.join()) {
-            Some(Ok(result)) => result,
+            Some(Ok(files)) => Ok(files),
             Some(Err(_)) => anyhow::bail!("the recorder thread panicked"),
             None => Ok(Vec::new()),
         }
@@ -169,12 +172,13 @@ impl FileSeries {
 
     fn close_current(&mut self) -> Result<()> {
         if let Some(writer) = self.current.take() {
-            self.finished.push(writer.finish()?);
+            self.finished.push(writer.path().to_path_buf());
+            writer.finish()?;
         }
         Ok(())
     }
 
-    fn run(mut self, receiver: mpsc::Receiver<Entry>) -> Result<Vec<PathBuf>> {
+    fn run(mut self, receiver: mpsc::Receiver<Entry>) -> Vec<PathBuf> {
         let tick = self.options.flush_interval / 2;
         loop {
             match receiver.recv_timeout(tick) {
@@ -186,23 +190,28 @@ impl FileSeries {
                 self.flush();
             }
         }
-        self.close_current()?;
-        Ok(self.finished)
+        if let Err(e) = self.close_current() {
+            self.error(e);
+        }
+        self.finished
     }
 
     fn write(&mut self, entry: Entry) {
-        let Some(writer) = self.current.as_mut() else { return };
-        let result = entry
-            .message
-            .encode()
-            .map_err(anyhow::Error::from)
-            .and_then(|payload| writer.write(&entry.topic, entry.log_time, entry.publish_time, &payload));
-        match result {
+        let Some(writer) = self.current.as_mut() else {
+            // Recording stopped at an earlier failure: this message is lost, and counted.
+            self.stats.errors.fetch_add(1, Ordering::Relaxed);
+            return;
+        };
+        let payload = match entry.message.encode() {
+            Ok(payload) => payload,
+            Err(e) => return self.error(e.into()),
+        };
+        match writer.write(&entry.topic, entry.log_time, entry.publish_time, &payload) {
             Ok(()) => {
                 self.stats.written.fetch_add(1, Ordering::Relaxed);
                 self.dirty = true;
             }
-            Err(e) => self.error(e),
+            Err(e) => self.stop_recording(e),
         }
     }
 
@@ -211,7 +220,7 @@ impl FileSeries {
         let flushed = writer.flush();
         let bytes = writer.bytes_written();
         if let Err(e) = flushed {
-            self.error(e);
+            return self.stop_recording(e);
         }
         self.dirty = false;
         self.last_flush = Instant::now();
@@ -220,7 +229,23 @@ impl FileSeries {
         if (too_big || too_old)
             && let Err(e) = self.open_next()
         {
-            self.error(e);
+            self.stop_recording(e);
+        }
+    }
+
+    /// After a failed write or a file that could not be opened: counts and logs it, keeps the file as written so
+    /// far (its complete chunks), and records nothing more.
+    fn stop_recording(&mut self, e: anyhow::Error) {
+        self.error(e);
+        self.dirty = false;
+        if let Some(writer) = self.current.take() {
+            let path = writer.path().to_path_buf();
+            eprintln!(
+                "[sf-rssm recorder] recording stopped: {} keeps what was written so far (`sf-rssm bag recover` \
+                 makes it whole); later messages are counted as record errors",
+                path.display()
+            );
+            self.finished.push(path);
         }
     }
 
