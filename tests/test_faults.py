@@ -1,17 +1,24 @@
 """Faults a deployment meets, with real processes on their own ROS domain: a simulator that dies and comes back, a
-disk that fills up under the recorder."""
+disk that fills up under the recorder, a flood of messages with stamps no step has."""
 import json
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
 from rclpy_peer import RclpyPeer
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image
 from sim_bridge.launch import NODE_BIN, run_lockstep, start_bridge, start_node
+from test_bad_input import ego_state
 from test_bags import counts_with_mcap_ros2, counts_with_rosbags
+
+from sim_bridge import messages
 
 STALE_AFTER_S = 0.5
 BRIDGE_ARGS = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps", "100"]
@@ -91,3 +98,68 @@ def test_a_full_disk_stops_the_recording_not_the_driving(domain_env, tmp_path, s
     assert counts == counts_with_rosbags([recovered]) and counts["/clock"] > 0, counts
     inputs = [counts[t] for t in ("/clock", "/ego/camera/image_raw", "/ego/odom", "/sim/status")]
     assert max(inputs) - min(inputs) <= 1 and counts["/clock"] < 300, counts
+
+
+def flood(domain_id, stop, sent):
+    """Publishes camera and odometry as fast as rclpy can, stamped a few ticks behind the latest /clock, between two
+    ticks, and 2 to 100 s ahead of it, until `stop` is set; counts what it sent into `sent`."""
+    peer = RclpyPeer(domain_id, name="flooder")
+    latest = [0]
+    peer.node.create_subscription(Clock, "/clock", lambda m: latest.__setitem__(0, messages.stamp_key(m.clock)), 10)
+    camera = peer.publisher(Image, "/ego/camera/image_raw")
+    odometry = peer.publisher(Odometry, "/ego/odom")
+    frame = np.full((64, 64, 3), 90, dtype=np.uint8)
+    offsets_s = [-0.6, -0.2, 0.1, 2.0, 100.0]
+    try:
+        while not stop.is_set():
+            peer.executor.spin_once(timeout_sec=0)
+            for offset in offsets_s:
+                ns = max(0, latest[0] + int(offset * 1e9))
+                stamp = messages.stamp_of(ns / 1e9, 1.0)
+                camera.publish(messages.image_msg(frame, stamp, "ego/camera"))
+                odometry.publish(messages.odometry_msg(ego_state(), stamp, "ego"))
+                sent[0] += 2
+    finally:
+        peer.close()
+
+
+def rss_mb(pid):
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return 0.0
+
+
+def test_a_flood_of_stale_and_future_stamps_is_shed_and_every_tick_answered(domain_env, tmp_path):
+    """A plain rclpy publisher sends camera and odometry many times faster than the ticks, stamped behind the
+    latest /clock, between ticks and far ahead of it, while the bridge runs in lockstep: every tick is answered
+    exactly once with its own stamp and no command answers a stamp that never was a complete step; the node
+    rejects the stamps ahead of its clock and counts the stale ones as late, and its memory stays flat."""
+    stop, sent = threading.Event(), [0]
+    flooder = threading.Thread(target=flood, args=(domain_env["ROS_DOMAIN_ID"], stop, sent))
+    flooder.start()
+    node = start_node(domain_env, tmp_path, "--policy", "scripted")
+    bridge = start_bridge(domain_env, tmp_path, *BRIDGE_ARGS, "--max-steps", "800")
+    rss = []
+    try:
+        while bridge.popen.poll() is None:
+            rss.append(rss_mb(node.popen.pid))
+            time.sleep(0.25)
+        assert bridge.wait(1) == 0, bridge.output()[-3000:]
+    finally:
+        stop.set()
+        flooder.join()
+        bridge.stop()
+        rc = node.stop()
+    assert rc == 0, node.output()[-3000:]
+    run, summary = json.loads(bridge.summary_path.read_text()), json.loads(node.summary_path.read_text())
+    assert run["ticks"] == 800 and run["timeouts"] == 0, run
+    for key in ("commands_missing", "commands_duplicate", "commands_unknown_stamp"):
+        assert run[key] == 0, (key, run)
+    assert summary["steps"] == 800 and summary["commands"] == 800, summary
+    assert sent[0] >= 20 * 800, f"the flood sent {sent[0]} messages for 800 ticks"
+    assert summary["rejected"]["rejected_stamp_ahead_of_clock"] > 0 and summary["late_parts"] > 0, summary
+    # Bounded: the flood's buffers (DDS histories, the allocator's caches) fill within seconds, then the resident
+    # memory stays flat (measured: up about 27 MB over the unflooded run in the first 7 s, then within 3 MB).
+    settled = rss[len(rss) // 2:]
+    assert max(settled) - settled[0] < 8, rss

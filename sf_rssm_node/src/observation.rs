@@ -18,16 +18,21 @@ pub enum Reject {
     StatusMalformed,
     /// Bytes that do not decode as the topic's type at all.
     Undecodable,
+    /// A camera, odometry or status stamped further ahead of the latest `/clock` than a tick can be: the bridge
+    /// stamps each part with the sim time it publishes on `/clock`. Kept open, such stamps would crowd the real
+    /// steps out of the assembler's bounded window.
+    StampAheadOfClock,
 }
 
 impl Reject {
-    pub const ALL: [Reject; 6] = [
+    pub const ALL: [Reject; 7] = [
         Reject::ImageWrongSize,
         Reject::ImageWrongEncoding,
         Reject::ImageBadLength,
         Reject::OdometryNonFinite,
         Reject::StatusMalformed,
         Reject::Undecodable,
+        Reject::StampAheadOfClock,
     ];
 
     pub fn as_key(self) -> &'static str {
@@ -38,6 +43,7 @@ impl Reject {
             Reject::OdometryNonFinite => "rejected_odometry_non_finite",
             Reject::StatusMalformed => "rejected_status_malformed",
             Reject::Undecodable => "rejected_undecodable",
+            Reject::StampAheadOfClock => "rejected_stamp_ahead_of_clock",
         }
     }
 }

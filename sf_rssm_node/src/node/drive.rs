@@ -34,6 +34,9 @@ use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
 /// Used when the bridge's status carries no `dt`.
 const DEFAULT_DT: f64 = 0.2;
+/// How far ahead of the latest `/clock` a part's stamp may be: a part can overtake its tick's `/clock` message
+/// (another topic) by a tick or so, never by a second.
+const AHEAD_OF_CLOCK_NS: i64 = 1_000_000_000;
 
 #[derive(Debug, Clone)]
 pub struct DriveOptions {
@@ -321,6 +324,13 @@ impl Driver {
             parts.push((status.header.stamp, validate_status(&status).map(Part::Status), received));
         }
         for (stamp, part, received) in parts {
+            let part = part.and_then(|p| {
+                if stamp.nanos() > self.clock.nanos() + AHEAD_OF_CLOCK_NS {
+                    Err(Reject::StampAheadOfClock)
+                } else {
+                    Ok(p)
+                }
+            });
             match part {
                 Err(reason) => self.reject(reason, stamp),
                 Ok(part) => {
