@@ -24,6 +24,32 @@ STALE_AFTER_S = 0.5
 BRIDGE_ARGS = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps", "100"]
 
 
+def kill_the_bridge(env, out_dir, ticks_before_kill, stale_after_s):
+    """Starts the node (the lane keeper) and a bridge, SIGKILLs the bridge after `ticks_before_kill` ticks and
+    waits past the watchdog; returns the node, still running, and the seconds from the last tick to its first stop
+    command after the kill (None without one)."""
+    peer = RclpyPeer(env["ROS_DOMAIN_ID"])
+    clock_at, commands = [], []
+    peer.node.create_subscription(Clock, "/clock", lambda m: clock_at.append(time.monotonic()), 10)
+    peer.node.create_subscription(TwistStamped, "/ego/cmd_vel", lambda m: commands.append((time.monotonic(), m)), 10)
+    node = start_node(env, out_dir, "--policy", "scripted", "--stale-after", str(stale_after_s))
+    bridge = start_bridge(env, out_dir, *BRIDGE_ARGS, "--max-steps", "1000", name="killed_bridge")
+    try:
+        assert peer.spin_until(lambda: len(clock_at) >= ticks_before_kill, 120), bridge.output()[-3000:]
+        bridge.popen.send_signal(signal.SIGKILL)
+        bridge.wait(10)
+        killed_at = time.monotonic()
+        peer.spin_for(stale_after_s + 1.0)
+    except BaseException:
+        node.stop()
+        raise
+    finally:
+        bridge.stop()
+        peer.close()
+    stops = [at for at, c in commands if at > killed_at and c.twist.linear.x == 0.0 and c.twist.angular.z == 0.0]
+    return node, (stops[0] - clock_at[-1] if stops else None)
+
+
 # Killed early, its clock had run less than a second: the new clock's first stamps are not newer than the old.
 @pytest.mark.parametrize("ticks_before_kill", [3, 20])
 def test_a_restarted_simulator_gets_a_stop_then_a_fresh_episode(domain_env, tmp_path, ticks_before_kill):
@@ -31,30 +57,16 @@ def test_a_restarted_simulator_gets_a_stop_then_a_fresh_episode(domain_env, tmp_
     The node commands a stop within its watchdog time of the last tick, starts a new episode (its policy reset) at
     the new bridge's first step instead of continuing the old one, keeps the killed episode in its summary, counts
     the restart, and answers every step of the new bridge."""
-    peer = RclpyPeer(domain_env["ROS_DOMAIN_ID"])
-    clock_at, commands = [], []
-    peer.node.create_subscription(Clock, "/clock", lambda m: clock_at.append(time.monotonic()), 10)
-    peer.node.create_subscription(TwistStamped, "/ego/cmd_vel", lambda m: commands.append((time.monotonic(), m)), 10)
-    node = start_node(domain_env, tmp_path, "--policy", "scripted", "--stale-after", str(STALE_AFTER_S))
-    first = start_bridge(domain_env, tmp_path, *BRIDGE_ARGS, "--max-steps", "1000", name="killed_bridge")
+    node, stop_latency = kill_the_bridge(domain_env, tmp_path, ticks_before_kill, STALE_AFTER_S)
     try:
-        assert peer.spin_until(lambda: len(clock_at) >= ticks_before_kill, 120), first.output()[-3000:]
-        first.popen.send_signal(signal.SIGKILL)
-        first.wait(10)
-        killed_at = time.monotonic()
-        peer.spin_for(STALE_AFTER_S + 1.0)
-        last_tick = clock_at[-1]
-        stops = [at for at, c in commands if at > killed_at and c.twist.linear.x == 0.0 and c.twist.angular.z == 0.0]
-        assert stops, "no stop command after the bridge died"
+        assert stop_latency is not None, "no stop command after the bridge died"
         second = start_bridge(domain_env, tmp_path, *BRIDGE_ARGS, "--max-steps", "30", name="restarted_bridge")
         assert second.wait(120) == 0, second.output()[-3000:]
     finally:
-        first.stop()
         rc = node.stop()
-        peer.close()
     assert rc == 0, node.output()[-3000:]
     # The loop wakes at least every 50 ms to check the watchdog; the rest is this test's own spinning.
-    assert stops[0] - last_tick <= STALE_AFTER_S + 0.3, (stops[0] - last_tick, node.output()[-2000:])
+    assert stop_latency <= STALE_AFTER_S + 0.3, (stop_latency, node.output()[-2000:])
 
     restarted = json.loads(second.summary_path.read_text())
     assert restarted["ticks"] == 30 and restarted["commands_missing"] == 0 and restarted["timeouts"] == 0, restarted
