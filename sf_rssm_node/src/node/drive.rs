@@ -34,7 +34,8 @@ use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
 /// Used when the bridge's status carries no `dt`.
 const DEFAULT_DT: f64 = 0.2;
-/// How far ahead of the latest `/clock` a part's stamp may be: a part can overtake its tick's `/clock` message
+/// How far ahead of the sim time the node knows (the latest `/clock`, or the newest step it answered where a
+/// best-effort `/clock` message was lost) a part's stamp may be: a part can overtake its tick's `/clock` message
 /// (another topic) by a tick or so, never by a second.
 const AHEAD_OF_CLOCK_NS: i64 = 1_000_000_000;
 
@@ -126,7 +127,11 @@ struct Driver {
     episode_starts: EpisodeStarts,
     watchdog: Watchdog,
     stats: NodeStats,
+    /// The latest `/clock`, and whether one has come: a simulator without /clock is not held to it.
     clock: Time,
+    clock_seen: bool,
+    /// The stamp of the newest step answered.
+    newest_step: Time,
     frame_id: String,
     /// The latest (curiosity, branch distance) of a learned policy, for diagnostics.
     insight: Option<(f32, f32)>,
@@ -168,6 +173,8 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
         watchdog: Watchdog::new(options.stale_after),
         stats: NodeStats::default(),
         clock: Time::default(),
+        clock_seen: false,
+        newest_step: Time::default(),
         frame_id: options.role.clone(),
         insight: None,
         options,
@@ -305,8 +312,10 @@ impl Driver {
                 self.assembler.clear();
                 self.episode_starts.interrupt();
                 self.stats.sim_restarts += 1;
+                self.newest_step = Time::default();
             }
             self.clock = clock.clock;
+            self.clock_seen = true;
         }
         let (w, h) = (self.options.image_width, self.options.image_height);
         let mut parts = Vec::new();
@@ -324,8 +333,9 @@ impl Driver {
             parts.push((status.header.stamp, validate_status(&status).map(Part::Status), received));
         }
         for (stamp, part, received) in parts {
+            let known = self.clock.nanos().max(self.newest_step.nanos());
             let part = part.and_then(|p| {
-                if stamp.nanos() > self.clock.nanos() + AHEAD_OF_CLOCK_NS {
+                if self.clock_seen && stamp.nanos() > known + AHEAD_OF_CLOCK_NS {
                     Err(Reject::StampAheadOfClock)
                 } else {
                     Ok(p)
@@ -382,6 +392,7 @@ impl Driver {
             }
         }
         self.stats.count_step(status);
+        self.newest_step = step.stamp;
         self.watchdog.step_arrived(Instant::now());
     }
 
