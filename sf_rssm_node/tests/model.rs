@@ -10,6 +10,14 @@ use tch::{Device, Kind, Tensor};
 const B: i64 = 2;
 const T: i64 = 12;
 
+/// libtorch's random generator is one per process and the harness runs tests on several threads, while these tests
+/// seed it (`manual_seed`) and expect the same draws: each holds this for its whole run.
+static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn hold_rng() -> std::sync::MutexGuard<'static, ()> {
+    RNG.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 fn debug_config(layers: &[&str]) -> Config {
     let mut names = vec!["debug".to_string()];
     names.extend(layers.iter().map(|l| l.to_string()));
@@ -42,6 +50,7 @@ fn assert_same(a: &Tensor, b: &Tensor, what: &str) {
 
 #[test]
 fn online_stepping_matches_the_batched_pass() {
+    let _rng = hold_rng();
     let (_vs, wm) = model(&debug_config(&[]));
     let (images, actions, is_first) = inputs();
     let batched = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
@@ -68,6 +77,7 @@ fn online_stepping_matches_the_batched_pass() {
 
 #[test]
 fn changing_later_inputs_changes_no_earlier_state() {
+    let _rng = hold_rng();
     let (_vs, wm) = model(&debug_config(&[]));
     let (images, actions, is_first) = inputs();
     let a = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
@@ -87,6 +97,7 @@ fn changing_later_inputs_changes_no_earlier_state() {
 
 #[test]
 fn a_new_episode_inside_a_sequence_starts_from_the_initial_state_in_both_branches() {
+    let _rng = hold_rng();
     let (_vs, wm) = model(&debug_config(&[]));
     let (images, actions, is_first) = inputs();
     let whole = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
@@ -101,6 +112,7 @@ fn a_new_episode_inside_a_sequence_starts_from_the_initial_state_in_both_branche
 
 #[test]
 fn the_slow_branch_ticks_every_k_steps_from_the_episode_start() {
+    let _rng = hold_rng();
     let (_vs, wm) = model(&debug_config(&[]));
     let (images, actions, is_first) = inputs();
     let obs = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
@@ -117,6 +129,7 @@ fn the_slow_branch_ticks_every_k_steps_from_the_episode_start() {
 
 #[test]
 fn the_slow_branch_never_sees_an_observation_between_its_ticks() {
+    let _rng = hold_rng();
     let (_vs, wm) = model(&debug_config(&[]));
     let (images, actions, is_first) = inputs();
     let a = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
@@ -158,6 +171,7 @@ fn grad_norm(vs: &VarStore, loss: &Tensor, prefix: &str) -> f64 {
 
 #[test]
 fn the_cross_timescale_loss_teaches_only_the_fast_branch() {
+    let _rng = hold_rng();
     let config = debug_config(&[]);
     let (vs, wm) = model(&config);
     tch::manual_seed(2);
@@ -177,6 +191,7 @@ fn the_cross_timescale_loss_teaches_only_the_fast_branch() {
 
 #[test]
 fn ablation_switches_change_the_computation() {
+    let _rng = hold_rng();
     let full = debug_config(&["full"]);
     let (vs, wm) = model(&full);
     tch::manual_seed(3);
@@ -211,6 +226,7 @@ fn ablation_switches_change_the_computation() {
 
 #[test]
 fn the_residual_fast_state_stays_bounded() {
+    let _rng = hold_rng();
     let (_vs, wm) = model(&debug_config(&[]));
     let (images, actions, is_first) = inputs();
     let obs = tch::no_grad(|| wm.observe(&images, &actions, &is_first, None, false));
@@ -220,6 +236,7 @@ fn the_residual_fast_state_stays_bounded() {
 
 #[test]
 fn parameter_names_are_pinned() {
+    let _rng = hold_rng();
     let (vs, _) = model(&debug_config(&[]));
     let mut names: Vec<String> = vs.variables().into_keys().collect();
     names.sort();
@@ -299,6 +316,7 @@ fn parameter_names_are_pinned() {
 
 #[test]
 fn the_reward_head_starts_at_zero() {
+    let _rng = hold_rng();
     let (_vs, wm) = model(&debug_config(&[]));
     let features = Tensor::randn([5, 32 + 16], (Kind::Float, Device::Cpu));
     let mean = wm.reward_mean(&features).abs().max().double_value(&[]);
@@ -307,6 +325,7 @@ fn the_reward_head_starts_at_zero() {
 
 #[test]
 fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
+    let _rng = hold_rng();
     let dir = tempfile::tempdir().unwrap();
     let (vs, _) = model(&debug_config(&[]));
     let good = dir.path().join("good.safetensors");
@@ -342,6 +361,7 @@ fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
 
 #[test]
 fn no_actor_or_critic_gradient_reaches_the_world_model() {
+    let _rng = hold_rng();
     use sf_rssm_node::model::behavior::{Behavior, BehaviorState};
     use sf_rssm_node::model::returns::ReturnNorm;
     let config = debug_config(&[]);
@@ -384,6 +404,7 @@ fn all_continue() -> Tensor {
 
 #[test]
 fn the_actor_starts_near_zero_with_the_configured_spread() {
+    let _rng = hold_rng();
     use sf_rssm_node::model::behavior::Behavior;
     for init_std in [0.3, 0.8927] {
         let config = debug_config(&[]).with_overrides(&[format!("behavior.init_std={init_std}")]).unwrap();
@@ -400,6 +421,7 @@ fn the_actor_starts_near_zero_with_the_configured_spread() {
 
 #[test]
 fn imagination_samples_are_scored_unclamped_and_commands_are_clamped() {
+    let _rng = hold_rng();
     use sf_rssm_node::model::behavior::Behavior;
     let config = debug_config(&[]).with_overrides(&["behavior.init_std=0.99".into()]).unwrap();
     let (vs, _) = model(&config);
@@ -424,6 +446,7 @@ fn imagination_samples_are_scored_unclamped_and_commands_are_clamped() {
 
 #[test]
 fn terminal_imagination_starts_carry_no_weight() {
+    let _rng = hold_rng();
     use sf_rssm_node::model::behavior::imagination_weights;
     let start_cont = Tensor::from_slice(&[1.0f32, 0.0]);
     let conts = Tensor::from_slice(&[9.0f32, 1.0, 0.5, 1.0, 9.0, 1.0, 1.0, 1.0]).view([2, 4]);
@@ -435,6 +458,7 @@ fn terminal_imagination_starts_carry_no_weight() {
 
 #[test]
 fn dynamics_backpropagation_reaches_the_actor_and_no_world_model_parameter() {
+    let _rng = hold_rng();
     use sf_rssm_node::model::behavior::{Behavior, BehaviorState};
     use sf_rssm_node::model::returns::ReturnNorm;
     use sf_rssm_node::train::trainer::{is_behavior, set_world_model_trainable};
@@ -479,6 +503,7 @@ fn dynamics_backpropagation_reaches_the_actor_and_no_world_model_parameter() {
 
 #[test]
 fn cloning_learns_only_from_demonstration_steps() {
+    let _rng = hold_rng();
     use sf_rssm_node::model::behavior::Behavior;
     use sf_rssm_node::train::adam::Adam;
     let config = debug_config(&[]);
@@ -521,6 +546,7 @@ fn cloning_learns_only_from_demonstration_steps() {
 
 #[test]
 fn measurements_reach_the_posterior_and_are_reconstructed() {
+    let _rng = hold_rng();
     let config = debug_config(&[]).with_overrides(&["model.measurements=true".into()]).unwrap();
     let (_vs, wm) = model(&config);
     let b = batch();
