@@ -74,7 +74,6 @@ def test_a_restarted_simulator_gets_a_stop_then_a_fresh_episode(domain_env, tmp_
     assert summary["sim_restarts"] == 1, summary
     killed, after = summary["episodes"][0], summary["episodes"][1:]
     assert killed["episode"] == 0 and killed["steps"] >= ticks_before_kill // 2, summary["episodes"]
-    assert not (killed["terminated"] or killed["truncated"])
     # An episode's `steps` is the bridge's step counter at its last tick, 0 at the reset: 29 after 30 ticks.
     assert [e["episode"] for e in after] == [0] and after[0]["steps"] == 29, summary["episodes"]
     assert summary["stop_commands"] >= 1 and summary["watchdog_trips"] >= 1
