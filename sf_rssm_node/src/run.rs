@@ -145,21 +145,13 @@ pub fn save(
 /// Finishes or drops a checkpoint that a killed trainer left half-saved: the pending files of the committed step
 /// (progress.json's) are renamed into place, those of a step never committed are removed. Returns how many of each.
 pub fn recover(run: &RunDir) -> Result<(usize, usize)> {
-    let step = load_progress(run)?.step;
-    let pending = |folder: &Path| -> Result<usize> {
-        Ok(std::fs::read_dir(folder)
-            .map(|entries| entries.flatten().filter(|e| e.file_name().to_string_lossy().starts_with(PENDING)).count())
-            .unwrap_or(0))
-    };
-    let before = pending(&run.0)? + pending(&run.0.join("checkpoints"))?;
-    let finished = settle(run, step)?;
-    Ok((finished, before - finished))
+    settle(run, load_progress(run)?.step)
 }
 
 /// Renames the pending files of `step` into place and removes every other pending or temporary file (of a kill);
-/// returns how many it renamed.
-fn settle(run: &RunDir, step: u64) -> Result<usize> {
-    let mut renamed = 0;
+/// returns how many pending files it renamed and how many it removed.
+fn settle(run: &RunDir, step: u64) -> Result<(usize, usize)> {
+    let (mut renamed, mut dropped) = (0, 0);
     for folder in [run.0.clone(), run.0.join("checkpoints")] {
         let Ok(entries) = std::fs::read_dir(&folder) else { continue };
         for entry in entries.flatten() {
@@ -172,11 +164,12 @@ fn settle(run: &RunDir, step: u64) -> Result<usize> {
                 renamed += 1;
             } else if name.starts_with(PENDING) || name.starts_with(".tmp-") {
                 std::fs::remove_file(entry.path()).with_context(|| format!("removing {}", entry.path().display()))?;
+                dropped += usize::from(name.starts_with(PENDING));
             }
         }
         flush_folder(&folder)?;
     }
-    Ok(renamed)
+    Ok((renamed, dropped))
 }
 
 pub fn load_progress(run: &RunDir) -> Result<Progress> {
