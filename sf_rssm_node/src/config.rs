@@ -70,6 +70,10 @@ pub enum ActorGradient {
     Dynamics,
 }
 
+/// The largest model a config may ask for (4 GB of weights): a mistyped or corrupt size must be an error, not an
+/// allocation that the kernel's OOM killer answers (tests/fuzz.rs found such a checkpoint config).
+pub const MAX_PARAMETERS: f64 = 1e9;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
@@ -90,6 +94,36 @@ pub struct ModelConfig {
     /// The ego's measurements (speed, lane offset, heading error) in the embedding beside the camera.
     #[serde(default)]
     pub measurements: bool,
+}
+
+impl ModelConfig {
+    /// The parameter count of the world model, actor and critics from the sizes alone, within a fifth (the weight
+    /// matrices; norms and biases left out), so an oversized config is refused before it allocates.
+    pub fn approximate_parameters(&self) -> f64 {
+        let f = |v: i64| v.max(0) as f64;
+        let (deter, hidden, latent, depth) =
+            (f(self.deter), f(self.hidden), f(self.stoch) * f(self.classes), f(self.depth));
+        let pixels = (f(self.image_size) / 16.0).powi(2);
+        let embed = 8.0 * depth * pixels + if self.measurements { hidden } else { 0.0 };
+        let features = deter + latent;
+        let branch = |action_inputs: f64| {
+            (latent + action_inputs) * hidden
+                + (deter + hidden) * 3.0 * deter
+                + (2.0 * deter + embed) * hidden
+                + 2.0 * hidden * latent
+        };
+        let convs = 16.0 * (3.0 * depth + 42.0 * depth * depth);
+        let head =
+            |outputs: f64| features * hidden + f(self.head_layers as i64 - 1) * hidden * hidden + hidden * outputs;
+        let slow = if self.slow { branch(f(self.action_dim) * f(self.slow_k)) } else { 0.0 };
+        branch(f(self.action_dim))
+            + slow
+            + 2.0 * convs
+            + features * 8.0 * depth * pixels
+            + 3.0 * head(f(self.reward_bins))
+            + head(2.0 * f(self.action_dim))
+            + head(1.0)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -314,6 +348,13 @@ impl Config {
         if self.train.batch == 0 || self.train.length < 2 {
             return out_of_range("train.batch must be at least 1 and train.length at least 2".into());
         }
+        let parameters = m.approximate_parameters();
+        if parameters > MAX_PARAMETERS {
+            return out_of_range(format!(
+                "the model would have about {parameters:.1e} parameters, more than {MAX_PARAMETERS:.0e}: check the \
+                 model sizes"
+            ));
+        }
         Ok(())
     }
 
@@ -332,6 +373,21 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_parameter_estimate_is_within_a_fifth_of_the_built_model_and_refuses_huge_sizes() {
+        for preset in ["debug", "cpu", "full", "single_scale", "small"] {
+            let config = Config::resolve(&[preset.to_string()], &[]).unwrap();
+            let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+            let _model = crate::model::world_model::WorldModel::new(&vs.root(), &config.model);
+            let _behavior = crate::model::behavior::Behavior::new(&vs.root(), &config.model, &config.behavior);
+            let built: usize = vs.variables().values().map(|t| t.numel()).sum();
+            let ratio = config.model.approximate_parameters() / built as f64;
+            assert!((0.8..1.2).contains(&ratio), "{preset}: estimate over built {ratio}");
+        }
+        let error = Config::resolve(&["cpu".into()], &["model.deter=99999".into()]).unwrap_err().to_string();
+        assert!(error.contains("parameters"), "{error}");
+    }
 
     #[test]
     fn presets_layer_in_order_and_overrides_come_last() {

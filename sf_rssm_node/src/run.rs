@@ -12,7 +12,7 @@
 //! what it left), and a reader ([`load_run`], the node's hot reload) takes the committed step's files.
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context as _, Result, anyhow};
+use anyhow::{Context as _, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use tch::Device;
 use tch::nn::VarStore;
@@ -267,6 +267,18 @@ fn load_committed(run: &RunDir, snapshot: Option<&Path>, device: Device) -> Resu
     let progress = load_progress(run)?;
     let config = Config::from_yaml_file(&run.committed(&run.config(), progress.step))?;
     let weights = snapshot.map_or_else(|| run.committed(&run.model(), progress.step), Path::to_path_buf);
+    // A config that asks for far more than the weights file holds is not this run's: refuse it before building
+    // a model of that size (float32 weights, the estimate within a fifth, slack for the file's header).
+    let file_bytes = std::fs::metadata(&weights).map(|m| m.len()).unwrap_or(0) as f64;
+    let parameters = config.model.approximate_parameters();
+    if parameters * 4.0 > 2.0 * file_bytes + 1e6 {
+        bail!(
+            "{}: the config asks for about {parameters:.1e} parameters, {} holds at most {:.1e}",
+            run.config().display(),
+            weights.display(),
+            file_bytes / 4.0
+        );
+    }
     let mut vs = VarStore::new(device);
     let model = WorldModel::new(&vs.root(), &config.model);
     let behavior = config.behavior.enabled.then(|| Behavior::new(&vs.root(), &config.model, &config.behavior));

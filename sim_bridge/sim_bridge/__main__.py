@@ -54,7 +54,7 @@ def parse_args(argv):
 def load_yaml(path):
     try:
         values = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
         raise ConfigError(f"cannot read config {path}: {e}") from None
     if not isinstance(values, dict):
         raise ConfigError(f"config {path} must be a mapping of setting: value")

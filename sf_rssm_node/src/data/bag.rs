@@ -1,9 +1,11 @@
 //! Opening and reading one MCAP bag, with one clear error per way a file can be wrong.
 use std::borrow::Cow;
+use std::collections::HashMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use mcap::records::Record;
 use memmap2::Mmap;
 use msgs::diagnostic_msgs::DiagnosticArray;
 use msgs::geometry_msgs::TwistStamped;
@@ -29,6 +31,27 @@ pub enum BagError {
     Truncated { path: PathBuf, detail: String },
     #[error("{path}: corrupt MCAP: {source}")]
     Corrupt { path: PathBuf, source: mcap::McapError },
+    #[error("{path}: corrupt MCAP: {detail}")]
+    Malformed { path: PathBuf, detail: String },
+}
+
+/// Runs a call into the `mcap` crate, turning a panic into an error: a bad file must not take down the trainer
+/// or `bag check`. Its streaming reader panicked on corrupt files in tests/fuzz.rs (mcap 0.26: a record longer than
+/// its uncompressed chunk underflows a subtraction), so chunks are read here instead (see [`Records`]); the guard
+/// stays on the calls that remain (record framing, footer, summary, metadata).
+fn guarded<T>(path: &Path, read: impl FnOnce() -> Result<T, BagError>) -> Result<T, BagError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(read)).unwrap_or_else(|panic| {
+        let detail = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("a panic")
+            .to_string();
+        Err(BagError::Malformed {
+            path: path.to_path_buf(),
+            detail: format!("the MCAP reader failed on it ({detail})"),
+        })
+    })
 }
 
 /// A memory-mapped bag whose header says profile `ros2`.
@@ -57,40 +80,170 @@ impl BagMessage<'_> {
     }
 }
 
-/// Messages in file order; see [`Bag::messages`].
-pub struct Messages<'a> {
+/// Every record of a bag in file order, each chunk replaced by the records it holds (what mcap's ChunkFlattener
+/// does), each chunk read whole: mcap 0.26's streaming reader trusts the record lengths inside a chunk and reserves
+/// them before reading, so one corrupt length aborts the process (found by tests/fuzz.rs). Here a chunk inflates
+/// into at most its declared size, itself bounded by [`chunk_size_limit`], its CRC is checked when it has one, and
+/// its records are parsed with every length bounded by that buffer. A chunk cut off by the end of the file is
+/// not read: a cut-off file yields its complete chunks, then a `Truncated` error.
+pub struct Records<'a> {
     bag: &'a Bag,
-    stream: mcap::MessageStream<'a>,
+    file: mcap::read::LinearReader<'a>,
+    chunk: std::vec::IntoIter<Record<'static>>,
     done: bool,
+}
+
+impl<'a> Iterator for Records<'a> {
+    type Item = Result<Record<'a>, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            if let Some(record) = self.chunk.next() {
+                return Some(Ok(record));
+            }
+            if self.done {
+                return None;
+            }
+            let next = match guarded(&self.bag.path, || Ok(self.file.next())) {
+                Ok(next) => next.map(Ok),
+                Err(e) => Some(Err(e)),
+            };
+            let outcome = match next {
+                Some(Ok(Ok(Record::Chunk { header, data }))) => match inflate(&header, &data) {
+                    Ok(records) => {
+                        self.chunk = records.into_iter();
+                        continue;
+                    }
+                    Err(detail) => {
+                        Err(BagError::Malformed { path: self.bag.path.clone(), detail: format!("a chunk: {detail}") })
+                    }
+                },
+                Some(Ok(Ok(Record::DataEnd(_)))) | None => {
+                    self.done = true;
+                    return (!self.bag.is_complete()).then(|| Err(self.bag.truncated("no footer or end magic")));
+                }
+                Some(Ok(Ok(record))) => return Some(Ok(record)),
+                Some(Ok(Err(
+                    mcap::McapError::UnexpectedEof
+                    | mcap::McapError::UnexpectedEoc
+                    | mcap::McapError::RecordTooLarge { .. },
+                ))) => Err(self.bag.truncated("ends in the middle of a record")),
+                Some(Ok(Err(e))) => Err(self.bag.corrupt(e)),
+                Some(Err(e)) => Err(e),
+            };
+            self.done = true;
+            return Some(outcome);
+        }
+    }
+}
+
+/// The most a chunk may inflate: 1024 times its compressed size, and 64 MiB whatever its size (a recorder's chunk
+/// is 1 MiB, a single large image in its own chunk some megabytes).
+fn chunk_size_limit(compressed: usize) -> u64 {
+    (compressed as u64).saturating_mul(1024).max(64 << 20)
+}
+
+/// The records of one chunk, or why it cannot be read.
+fn inflate(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<Record<'static>>, String> {
+    let size = header.uncompressed_size;
+    if size > chunk_size_limit(data.len()) {
+        return Err(format!("it claims {size} uncompressed bytes from {} compressed ones", data.len()));
+    }
+    let inflated: Cow<[u8]> = match header.compression.as_str() {
+        "" => Cow::Borrowed(data),
+        "zstd" => Cow::Owned(zstd::bulk::decompress(data, size as usize).map_err(|e| format!("zstd: {e}"))?),
+        "lz4" => {
+            let mut out = Vec::with_capacity(size as usize);
+            let decoder = lz4::Decoder::new(data).map_err(|e| format!("lz4: {e}"))?;
+            std::io::Read::read_to_end(&mut std::io::Read::take(decoder, size), &mut out)
+                .map_err(|e| format!("lz4: {e}"))?;
+            Cow::Owned(out)
+        }
+        other => return Err(format!("unsupported compression {other:?}")),
+    };
+    if inflated.len() as u64 != size {
+        return Err(format!("it inflates to {} bytes, its header says {size}", inflated.len()));
+    }
+    let crc = crc32fast::hash(&inflated);
+    if header.uncompressed_crc != 0 && crc != header.uncompressed_crc {
+        return Err(format!("CRC {crc:08x}, its header says {:08x}", header.uncompressed_crc));
+    }
+    mcap::read::LinearReader::sans_magic(&inflated)
+        .map(|record| record.map(Record::into_owned).map_err(|e| e.to_string()))
+        .collect()
+}
+
+/// Messages in file order, with their channels; see [`Bag::messages`].
+pub struct Messages<'a> {
+    records: Records<'a>,
+    schemas: HashMap<u16, Arc<mcap::Schema<'a>>>,
+    channels: HashMap<u16, Arc<mcap::Channel<'a>>>,
+    done: bool,
+}
+
+impl<'a> Messages<'a> {
+    /// Keeps a schema or channel for the messages that follow; a channel must name a known schema (or none, 0).
+    fn learn(&mut self, record: Record<'a>) -> Result<(), String> {
+        match record {
+            Record::Schema { header, data } => {
+                let schema = mcap::Schema { id: header.id, name: header.name, encoding: header.encoding, data };
+                self.schemas.insert(header.id, Arc::new(schema));
+            }
+            Record::Channel(channel) => {
+                let schema = match channel.schema_id {
+                    0 => None,
+                    id => Some(
+                        self.schemas
+                            .get(&id)
+                            .cloned()
+                            .ok_or(format!("channel {} names schema {id}, which no record defined", channel.topic))?,
+                    ),
+                };
+                let channel = mcap::Channel {
+                    id: channel.id,
+                    topic: channel.topic,
+                    schema,
+                    message_encoding: channel.message_encoding,
+                    metadata: channel.metadata,
+                };
+                self.channels.insert(channel.id, Arc::new(channel));
+            }
+            _ => {}
+        }
+        Ok(())
+    }
 }
 
 impl<'a> Iterator for Messages<'a> {
     type Item = Result<BagMessage<'a>, BagError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        if self.done {
-            return None;
+        while !self.done {
+            let error = match self.records.next()? {
+                Ok(Record::Message { header, data }) => match self.channels.get(&header.channel_id) {
+                    Some(channel) => {
+                        return Some(Ok(BagMessage {
+                            channel: channel.clone(),
+                            log_time: header.log_time,
+                            publish_time: header.publish_time,
+                            data,
+                        }));
+                    }
+                    None => format!("a message on channel {}, which no record defined", header.channel_id),
+                },
+                Ok(record) => match self.learn(record) {
+                    Ok(()) => continue,
+                    Err(detail) => detail,
+                },
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(e));
+                }
+            };
+            self.done = true;
+            return Some(Err(BagError::Malformed { path: self.records.bag.path.clone(), detail: error }));
         }
-        match self.stream.next() {
-            Some(Ok(m)) => Some(Ok(BagMessage {
-                channel: m.channel,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-                data: m.data,
-            })),
-            Some(Err(mcap::McapError::UnexpectedEof | mcap::McapError::UnexpectedEoc)) => {
-                self.done = true;
-                Some(Err(self.bag.truncated("ends in the middle of a record")))
-            }
-            Some(Err(e)) => {
-                self.done = true;
-                Some(Err(self.bag.corrupt(e)))
-            }
-            None => {
-                self.done = true;
-                (!self.bag.is_complete()).then(|| Err(self.bag.truncated("no footer or end magic")))
-            }
-        }
+        None
     }
 }
 
@@ -125,19 +278,21 @@ impl Bag {
         if self.map.len() < mcap::MAGIC.len() || !self.map.starts_with(mcap::MAGIC) {
             return Err(BagError::NotMcap { path: self.path.clone() });
         }
-        let mut records =
-            mcap::read::LinearReader::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
-                .map_err(|e| self.corrupt(e))?;
-        match records.next() {
-            Some(Ok(mcap::records::Record::Header(h))) => Ok((h.profile, h.library)),
-            Some(Err(e)) => Err(self.corrupt(e)),
-            _ => Err(BagError::NotMcap { path: self.path.clone() }),
-        }
+        guarded(&self.path, || {
+            let mut records =
+                mcap::read::LinearReader::new_with_options(&self.map, mcap::read::Options::IgnoreEndMagic.into())
+                    .map_err(|e| self.corrupt(e))?;
+            match records.next() {
+                Some(Ok(mcap::records::Record::Header(h))) => Ok((h.profile, h.library)),
+                Some(Err(e)) => Err(self.corrupt(e)),
+                _ => Err(BagError::NotMcap { path: self.path.clone() }),
+            }
+        })
     }
 
     /// Whether the file ends with its footer and magic (a clean close).
     pub fn is_complete(&self) -> bool {
-        mcap::read::footer(&self.map).is_ok()
+        guarded(&self.path, || Ok(mcap::read::footer(&self.map).is_ok())).unwrap_or(false)
     }
 
     /// The summary of a complete file.
@@ -145,11 +300,11 @@ impl Bag {
         if !self.is_complete() {
             return Err(self.truncated("no footer or end magic"));
         }
-        match mcap::Summary::read(&self.map) {
+        guarded(&self.path, || match mcap::Summary::read(&self.map) {
             Ok(Some(summary)) => Ok(summary),
             Ok(None) => Err(self.truncated("no summary section")),
             Err(e) => Err(self.corrupt(e)),
-        }
+        })
     }
 
     /// The recorder's `sf_rssm` metadata record (version, policy, checkpoint, max_steer, ...); empty when the
@@ -158,18 +313,25 @@ impl Bag {
         let mut recording = std::collections::BTreeMap::new();
         let Ok(summary) = self.summary() else { return recording };
         for index in summary.metadata_indexes.iter().filter(|i| i.name == "sf_rssm") {
-            if let Ok(m) = mcap::read::metadata(self.bytes(), index) {
+            if let Ok(m) =
+                guarded(&self.path, || mcap::read::metadata(self.bytes(), index).map_err(|e| self.corrupt(e)))
+            {
                 recording.extend(m.metadata);
             }
         }
         recording
     }
 
+    /// Every record in file order, the chunks' records in place of the chunks (see [`Records`]).
+    pub fn records(&self) -> Result<Records<'_>, BagError> {
+        let options = mcap::read::Options::IgnoreEndMagic.into();
+        let file = mcap::read::LinearReader::new_with_options(&self.map, options).map_err(|e| self.corrupt(e))?;
+        Ok(Records { bag: self, file, chunk: Vec::new().into_iter(), done: false })
+    }
+
     /// Every message in file order. A cut-off file yields its complete chunks, then a `Truncated` error.
     pub fn messages(&self) -> Result<Messages<'_>, BagError> {
-        let options = mcap::read::Options::IgnoreEndMagic.into();
-        let stream = mcap::MessageStream::new_with_options(&self.map, options).map_err(|e| self.corrupt(e))?;
-        Ok(Messages { bag: self, stream, done: false })
+        Ok(Messages { records: self.records()?, schemas: HashMap::new(), channels: HashMap::new(), done: false })
     }
 
     fn corrupt(&self, source: mcap::McapError) -> BagError {

@@ -23,20 +23,24 @@ pub struct RecoverReport {
 }
 
 pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
+    rewrite(input, output, write_options())
+}
+
+/// Copies every complete record of `input` into a new bag written with `options` (what `recover` does with the
+/// recorder's own settings; the fuzz tests write an uncompressed copy of a recording with it).
+pub fn rewrite(input: &Path, output: &Path, options: mcap::WriteOptions) -> Result<RecoverReport> {
     if input.canonicalize().ok().is_some_and(|i| output.canonicalize().ok() == Some(i)) {
         bail!("recover writes a new file: OUT must differ from IN");
     }
     let bag = Bag::open(input)?;
     let mut report = RecoverReport { input_complete: bag.is_complete(), ..Default::default() };
     let file = std::fs::File::create(output).with_context(|| format!("creating {}", output.display()))?;
-    let mut writer = write_options().create(BufWriter::new(file)).map_err(|e| anyhow!("{}: {e}", output.display()))?;
+    let mut writer = options.create(BufWriter::new(file)).map_err(|e| anyhow!("{}: {e}", output.display()))?;
     let mut schemas: HashMap<u16, u16> = HashMap::new();
     let mut channels: HashMap<u16, u16> = HashMap::new();
-    let records = mcap::read::ChunkFlattener::new_with_options(bag.bytes(), mcap::read::Options::IgnoreEndMagic.into())
-        .map_err(|e| anyhow!("{}: {e}", input.display()))?;
-    for record in records {
+    for record in bag.records()? {
         let record = match record {
-            Ok(r) => r,
+            Ok(record) => record,
             Err(e) => {
                 report.stopped = Some(e.to_string());
                 break;
