@@ -108,6 +108,10 @@ pub struct DriveArgs {
     /// Seconds between chunk flushes: at most this much is lost if the node is killed.
     #[arg(long, default_value = "1", value_parser = parse_seconds)]
     flush_interval: Duration,
+    /// Serve every topic live over the Foxglove WebSocket protocol (Foxglove, Lichtblick) on [ADDR:]PORT; a port
+    /// alone binds 127.0.0.1, 0 picks a free port.
+    #[arg(long, value_name = "[ADDR:]PORT", value_parser = crate::node::foxglove::parse_address)]
+    foxglove: Option<(String, u16)>,
     /// Drive with the world model and actor of this training run (a newer checkpoint is picked up live).
     #[arg(long, value_name = "RUN")]
     checkpoint: Option<PathBuf>,
@@ -150,6 +154,7 @@ impl TryFrom<DriveArgs> for DriveOptions {
             summary: a.summary,
             progress_every: a.progress_every,
             record,
+            foxglove: a.foxglove,
             checkpoint: a.checkpoint,
             greedy: a.greedy,
             max_steer: a.max_steer,

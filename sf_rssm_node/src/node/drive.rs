@@ -20,6 +20,7 @@ use serde::Serialize;
 
 use super::assembler::{Assembled, Part, StepAssembler};
 use super::diagnostics::{EpisodeSummary, LatencySummary, NodeStats};
+use super::foxglove::Viewer;
 use super::outgoing;
 use super::recorder::{Recorder, RecorderOptions};
 use super::ros;
@@ -55,6 +56,8 @@ pub struct DriveOptions {
     pub progress_every: Duration,
     /// Record every topic to MCAP files in this folder.
     pub record: Option<RecordSettings>,
+    /// Serve every topic over the Foxglove WebSocket protocol on this host and port.
+    pub foxglove: Option<(String, u16)>,
     /// Drive with the world model and actor of this training run (overrides `policy`).
     pub checkpoint: Option<PathBuf>,
     /// With a checkpoint: the actor's mode instead of a sample.
@@ -92,6 +95,9 @@ pub struct DriveSummary {
     pub record_dropped: u64,
     pub record_errors: u64,
     pub bags: Vec<PathBuf>,
+    /// Messages sent to Foxglove viewers, and those the viewer queue dropped.
+    pub viewer_sent: u64,
+    pub viewer_dropped: u64,
 }
 
 impl DriveSummary {
@@ -137,6 +143,7 @@ struct Driver {
     insight: Option<(f32, f32)>,
     topics: Topics,
     recorder: Option<Recorder>,
+    viewer: Option<Viewer>,
 }
 
 pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
@@ -163,10 +170,19 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
         None => None,
         Some(settings) => Some(start_recorder(settings, &topics, &options, policy.as_ref())?),
     };
+    let viewer = match &options.foxglove {
+        None => None,
+        Some((host, port)) => {
+            let viewer = Viewer::start(host, *port, &topics.all())?;
+            eprintln!("[sf-rssm] serving Foxglove on ws://{host}:{} (open it in Foxglove or Lichtblick)", viewer.port);
+            Some(viewer)
+        }
+    };
     let mut driver = Driver {
         policy,
         topics: topics.clone(),
         recorder,
+        viewer,
         limits: VehicleLimits::with_max_steer(options.max_steer),
         assembler: StepAssembler::default(),
         episode_starts: EpisodeStarts::default(),
@@ -261,6 +277,12 @@ impl Driver {
             summary.recorded_messages = stats.written.load(Ordering::Relaxed);
             summary.record_dropped = stats.dropped.load(Ordering::Relaxed);
             summary.record_errors = stats.errors.load(Ordering::Relaxed);
+        }
+        if let Some(viewer) = self.viewer.take() {
+            let stats = viewer.stats.clone();
+            drop(viewer); // drains the queue
+            summary.viewer_sent = stats.sent.load(Ordering::Relaxed);
+            summary.viewer_dropped = stats.dropped.load(Ordering::Relaxed);
         }
         if let Some(path) = &self.options.summary {
             std::fs::write(path, serde_json::to_string_pretty(&summary)?)
@@ -412,10 +434,13 @@ impl Driver {
         self.stats.stop_commands += 1;
     }
 
-    /// Hands a received message to the recorder, if recording.
+    /// Hands a received or published message to the recorder and the Foxglove viewers, where they run.
     fn record<M: RosMessage + Clone + Send + 'static>(&self, topic: &str, received: SystemTime, stamp: Time, msg: &M) {
         if let Some(recorder) = &self.recorder {
             recorder.record(topic, received, stamp.nanos(), msg.clone());
+        }
+        if let Some(viewer) = &self.viewer {
+            viewer.publish(topic, received, msg.clone());
         }
     }
 
@@ -475,6 +500,8 @@ impl Driver {
             record_dropped: 0,
             record_errors: 0,
             bags: Vec::new(),
+            viewer_sent: 0,
+            viewer_dropped: 0,
         }
     }
 }

@@ -4,6 +4,7 @@ pub mod assembler;
 pub mod diagnostics;
 pub mod drive;
 pub mod echo;
+pub mod foxglove;
 pub mod outgoing;
 pub mod record;
 pub mod recorder;

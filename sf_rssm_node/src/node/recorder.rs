@@ -44,8 +44,8 @@ pub struct RecorderStats {
     pub files: AtomicU64,
 }
 
-/// A message on its way to the writer; encoding happens on the writer's thread.
-trait Encode: Send {
+/// A message on its way to the writer (or the Foxglove viewer); encoding happens on that thread.
+pub(super) trait Encode: Send {
     fn encode(&self) -> Result<Vec<u8>, CdrError>;
 }
 

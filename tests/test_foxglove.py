@@ -1,0 +1,155 @@
+"""Watching the node live: `sf-rssm drive --foxglove` serves every topic over the Foxglove WebSocket protocol. A plain
+WebSocket client speaking the protocol's documented messages (subprotocol foxglove.sdk.v1: serverInfo, advertise,
+subscribe, binary message data) sees each channel advertised with its schema and receives the ROS topics' bytes."""
+import json
+import re
+import struct
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import websocket
+from conftest import next_domain_env
+from rclpy.qos import QoSProfile
+from rclpy_peer import RclpyPeer
+from sensor_msgs.msg import Image
+from sim_bridge.launch import NODE_BIN, start_bridge, start_node
+from std_msgs.msg import Float32
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+MESSAGE_DATA = 0x01
+ROOT = Path(__file__).resolve().parents[1]
+TOPICS = {"/clock", "/ego/camera/image_raw", "/ego/odom", "/sim/status", "/ego/cmd_vel", "/sf_rssm/action",
+          "/sf_rssm/curiosity", "/sf_rssm/prediction", "/sf_rssm/diagnostics"}
+
+
+@pytest.fixture(scope="module")
+def learned_run(fixture_run, tmp_path_factory):
+    """A debug-preset SF-RSSM trained for two updates: it publishes curiosity and predictions."""
+    bags, _ = fixture_run
+    out = tmp_path_factory.mktemp("foxglove_run")
+    subprocess.run([str(NODE_BIN), "train", "--bags", str(bags / "bags"), "--configs", "debug", "--set",
+                    "train.steps=2", "--out", str(out)], check=True, capture_output=True, timeout=300)
+    return out
+
+
+def serving_node(env, tmp_path, run):
+    """The learned node serving Foxglove on a free port; returns it and the port."""
+    node = start_node(env, tmp_path, "--checkpoint", run, "--greedy", "--foxglove", "127.0.0.1:0")
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        found = re.search(r"serving Foxglove on ws://127\.0\.0\.1:(\d+)", node.output())
+        if found:
+            return node, int(found.group(1))
+        assert node.popen.poll() is None, node.output()
+        time.sleep(0.1)
+    raise AssertionError(f"the node never said where it serves:\n{node.output()}")
+
+
+def connect(port):
+    ws = websocket.create_connection(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], timeout=10)
+    assert ws.getsubprotocol() == SUBPROTOCOL
+    return ws
+
+
+def next_op(ws, op):
+    """The next JSON message with this `op`, skipping the others."""
+    while True:
+        frame = ws.recv()
+        if isinstance(frame, str) and json.loads(frame)["op"] == op:
+            return json.loads(frame)
+
+
+def stamp_of(cdr):
+    """The header stamp of a CDR-encoded message with a header first (4-byte encapsulation, then sec, nanosec)."""
+    return struct.unpack_from("<iI", cdr, 4)
+
+
+def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run, tmp_path):
+    env = next_domain_env()
+    peer = RclpyPeer(env["ROS_DOMAIN_ID"])
+    ros_camera, ros_curiosity = {}, []
+    peer.node.create_subscription(Image, "/ego/camera/image_raw", lambda b: ros_camera.__setitem__(stamp_of(b), b),
+                                  QoSProfile(depth=100), raw=True)
+    peer.node.create_subscription(Float32, "/sf_rssm/curiosity", lambda m: ros_curiosity.append(m.data),
+                                  QoSProfile(depth=100))
+    node, port = serving_node(env, tmp_path, learned_run)
+    ws = connect(port)
+    try:
+        assert next_op(ws, "serverInfo")["name"] == "sf-rssm"
+        advertised = {c["topic"]: c for c in next_op(ws, "advertise")["channels"]}
+        assert set(advertised) == TOPICS
+        for channel in advertised.values():
+            assert channel["encoding"] == "cdr" and channel["schemaEncoding"] == "ros2msg", channel
+            assert "/msg/" in channel["schemaName"] and channel["schema"].strip(), channel
+        assert advertised["/ego/camera/image_raw"]["schemaName"] == "sensor_msgs/msg/Image"
+        subscriptions = {1: "/ego/camera/image_raw", 2: "/sf_rssm/curiosity"}
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": sid, "channelId": advertised[topic]["id"]} for sid, topic in subscriptions.items()]}))
+        received = {topic: [] for topic in subscriptions.values()}
+
+        def read():
+            ws.settimeout(1.0)
+            while True:
+                try:
+                    frame = ws.recv()
+                except websocket.WebSocketTimeoutException:
+                    continue
+                except websocket.WebSocketException:
+                    return
+                if isinstance(frame, bytes) and frame[0] == MESSAGE_DATA:
+                    sid, _log_time = struct.unpack_from("<IQ", frame, 1)
+                    received[subscriptions[sid]].append(frame[13:])
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        assert peer.spin_until(peer.matched, 20)
+        bridge = start_bridge(env, tmp_path, "--max-steps", "40", "--episode-steps", "30")
+        assert peer.spin_until(lambda: bridge.popen.poll() is not None, 120), bridge.output()
+        peer.spin_for(1.0)
+        assert bridge.stop() == 0
+    finally:
+        ws.close()
+        node.stop()
+        peer.close()
+    frames = received["/ego/camera/image_raw"]
+    assert len(frames) >= 38 and len(ros_camera) >= 38, (len(frames), len(ros_camera))
+    for frame in frames:
+        assert frame == ros_camera[stamp_of(frame)], "the viewer's camera frame differs from the ROS topic's"
+    curiosity = [struct.unpack_from("<f", c, 4)[0] for c in received["/sf_rssm/curiosity"]]
+    assert len(curiosity) >= 38 and curiosity == ros_curiosity, (curiosity[:5], ros_curiosity[:5])
+
+
+def test_garbage_and_unknown_channels_are_refused_and_the_node_drives_on(learned_run, tmp_path):
+    env = next_domain_env()
+    node, port = serving_node(env, tmp_path, learned_run)
+    ws = connect(port)
+    try:
+        next_op(ws, "advertise")
+        ws.send_binary(bytes(range(256)) * 4)
+        ws.send("{not json")
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": 99999}]}))
+        errors = [next_op(ws, "status") for _ in range(3)]
+        assert all(e["level"] == 2 for e in errors), errors
+        assert any("99999" in e["message"] for e in errors), errors
+        bridge = start_bridge(env, tmp_path, "--max-steps", "30", "--episode-steps", "30", name="after_garbage")
+        assert bridge.wait(120) == 0, bridge.output()
+    finally:
+        ws.close()
+        node.stop()
+    summary = json.loads(bridge.summary_path.read_text())
+    assert summary["commands_missing"] == 0 and summary["timeouts"] == 0, summary
+
+
+def test_the_shipped_layout_shows_only_contract_topics():
+    layout = json.loads((ROOT / "configs" / "foxglove" / "sf_rssm.json").read_text())
+    shown = re.findall(r'"(/[a-z_/]+)(?:[.\[][^"]*)?"', json.dumps(layout["configById"]))
+    assert {"/ego/camera/image_raw", "/sf_rssm/prediction", "/sf_rssm/curiosity", "/sf_rssm/diagnostics"} <= set(shown)
+    assert set(shown) <= TOPICS, set(shown) - TOPICS
+
+    def panels(node):
+        return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])
+
+    assert sorted(panels(layout["layout"])) == sorted(layout["configById"]), "every panel placed once"
