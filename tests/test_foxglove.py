@@ -9,10 +9,12 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import websocket
 from conftest import next_domain_env
 from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
 from rclpy_peer import RclpyPeer
 from sensor_msgs.msg import Image
 from sim_bridge.launch import NODE_BIN, start_bridge, start_node
@@ -21,8 +23,9 @@ from std_msgs.msg import Float32
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 0x01
 ROOT = Path(__file__).resolve().parents[1]
-TOPICS = {"/clock", "/ego/camera/image_raw", "/ego/odom", "/sim/status", "/ego/cmd_vel", "/sf_rssm/action",
-          "/sf_rssm/curiosity", "/sf_rssm/prediction", "/sf_rssm/diagnostics"}
+CONTRACT = {"/clock", "/ego/camera/image_raw", "/ego/odom", "/sim/status", "/ego/cmd_vel", "/sf_rssm/action",
+            "/sf_rssm/curiosity", "/sf_rssm/prediction", "/sf_rssm/diagnostics"}
+COMPARISON = "/sf_rssm/comparison"  # the viewer's own: camera | prediction | difference
 
 
 @pytest.fixture(scope="module")
@@ -80,12 +83,12 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
     try:
         assert next_op(ws, "serverInfo")["name"] == "sf-rssm"
         advertised = {c["topic"]: c for c in next_op(ws, "advertise")["channels"]}
-        assert set(advertised) == TOPICS
+        assert set(advertised) == CONTRACT | {COMPARISON}
         for channel in advertised.values():
             assert channel["encoding"] == "cdr" and channel["schemaEncoding"] == "ros2msg", channel
             assert "/msg/" in channel["schemaName"] and channel["schema"].strip(), channel
         assert advertised["/ego/camera/image_raw"]["schemaName"] == "sensor_msgs/msg/Image"
-        subscriptions = {1: "/ego/camera/image_raw", 2: "/sf_rssm/curiosity"}
+        subscriptions = {1: "/ego/camera/image_raw", 2: "/sf_rssm/curiosity", 3: COMPARISON}
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [
             {"id": sid, "channelId": advertised[topic]["id"]} for sid, topic in subscriptions.items()]}))
         received = {topic: [] for topic in subscriptions.values()}
@@ -106,7 +109,8 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
         assert peer.spin_until(peer.matched, 20)
-        bridge = start_bridge(env, tmp_path, "--max-steps", "40", "--episode-steps", "30")
+        # The peer discovers the new bridge's publishers while it runs: the first ticks may reach only the node.
+        bridge = start_bridge(env, tmp_path, "--max-steps", "120", "--episode-steps", "60")
         assert peer.spin_until(lambda: bridge.popen.poll() is not None, 120), bridge.output()
         peer.spin_for(1.0)
         assert bridge.stop() == 0
@@ -115,11 +119,20 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
         node.stop()
         peer.close()
     frames = received["/ego/camera/image_raw"]
-    assert len(frames) >= 38 and len(ros_camera) >= 38, (len(frames), len(ros_camera))
-    for frame in frames:
-        assert frame == ros_camera[stamp_of(frame)], "the viewer's camera frame differs from the ROS topic's"
+    pairs = [(frame, ros_camera[stamp_of(frame)]) for frame in frames if stamp_of(frame) in ros_camera]
+    assert len(frames) == 120 and len(pairs) >= 60, (len(frames), len(ros_camera))
+    assert all(ours == ros for ours, ros in pairs), "a viewer's camera frame differs from the ROS topic's"
     curiosity = [struct.unpack_from("<f", c, 4)[0] for c in received["/sf_rssm/curiosity"]]
-    assert len(curiosity) >= 38 and curiosity == ros_curiosity, (curiosity[:5], ros_curiosity[:5])
+    assert len(curiosity) == 120 and curiosity == ros_curiosity, (curiosity[:5], ros_curiosity[:5])
+    comparisons = [deserialize_message(c, Image) for c in received[COMPARISON]]
+    assert len(comparisons) == 120
+    for comparison in (c for c in comparisons if (c.header.stamp.sec, c.header.stamp.nanosec) in ros_camera):
+        camera = deserialize_message(ros_camera[(comparison.header.stamp.sec, comparison.header.stamp.nanosec)], Image)
+        assert (comparison.width, comparison.height) == (3 * camera.width, camera.height)
+        rows = np.frombuffer(bytes(comparison.data), np.uint8).reshape(camera.height, 3, camera.width * 3)
+        assert np.array_equal(rows[:, 0], np.frombuffer(bytes(camera.data), np.uint8).reshape(camera.height, -1))
+        difference = np.abs(rows[:, 0].astype(int) - rows[:, 1].astype(int))
+        assert np.array_equal(rows[:, 2], difference), "the third frame is camera minus prediction"
 
 
 def test_garbage_and_unknown_channels_are_refused_and_the_node_drives_on(learned_run, tmp_path):
@@ -147,7 +160,7 @@ def test_the_shipped_layout_shows_only_contract_topics():
     layout = json.loads((ROOT / "configs" / "foxglove" / "sf_rssm.json").read_text())
     shown = re.findall(r'"(/[a-z_/]+)(?:[.\[][^"]*)?"', json.dumps(layout["configById"]))
     assert {"/ego/camera/image_raw", "/sf_rssm/prediction", "/sf_rssm/curiosity", "/sf_rssm/diagnostics"} <= set(shown)
-    assert set(shown) <= TOPICS, set(shown) - TOPICS
+    assert set(shown) <= CONTRACT | {COMPARISON}, set(shown) - CONTRACT
 
     def panels(node):
         return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])

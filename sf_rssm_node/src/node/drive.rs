@@ -408,6 +408,9 @@ impl Driver {
             let topic = self.topics.curiosity.clone();
             self.emit(&outputs.curiosity, &topic, step.stamp, Float32 { data: insight.curiosity });
             if let Some(frame) = insight.prediction {
+                if let Some(viewer) = &self.viewer {
+                    viewer.compare(step.stamp, &format!("{}/camera", self.frame_id), &step.camera, &frame);
+                }
                 let image = outgoing::prediction(step.stamp, format!("{}/camera", self.frame_id), frame);
                 let topic = self.topics.prediction.clone();
                 self.emit(&outputs.prediction, &topic, step.stamp, image);

@@ -1,7 +1,8 @@
 //! `drive --foxglove [ADDR:]PORT`: every topic the node subscribes to and publishes, served live over the Foxglove
 //! WebSocket protocol by the Foxglove SDK's server, for Foxglove or Lichtblick. Each topic is a channel of its ROS
 //! type, CDR-encoded with the ros2msg schema the recorder writes, so a viewer decodes the very bytes of the ROS
-//! topic and the layout that opens a recorded bag opens the live node too.
+//! topic and the layout that opens a recorded bag opens the live node too. One channel is the viewer's own:
+//! `/sf_rssm/comparison`, the step's camera | the model's prediction of it | their absolute difference, side by side.
 //!
 //! Serving never costs the control path a wait: the control loop hands each message to a bounded queue with
 //! `try_send` (a full queue counts a drop); the viewer thread encodes a message only when a client subscribes to
@@ -16,15 +17,21 @@ use std::time::SystemTime;
 
 use anyhow::{Context as _, Result, anyhow};
 use foxglove::{Context, RawChannel, Schema, WebSocketServer};
-use msgs::RosMessage;
+use msgs::builtin_interfaces::Time;
 use msgs::contract::TopicSpec;
+use msgs::sensor_msgs::Image;
+use msgs::{CdrError, RosMessage};
 
+use super::outgoing;
 use super::recorder::{Encode, unix_nanos};
+use crate::observation::CameraFrame;
 
 /// Messages the queue holds before it drops (about 170 steps).
 const QUEUE_CAPACITY: usize = 1024;
 /// Messages the SDK keeps per client before it drops that client's oldest.
 const CLIENT_BACKLOG: usize = 256;
+/// The viewer's side-by-side channel (a sensor_msgs/Image three frames wide).
+pub const COMPARISON_TOPIC: &str = "/sf_rssm/comparison";
 
 /// Where `--foxglove` serves: `PORT` alone binds 127.0.0.1.
 pub fn parse_address(text: &str) -> Result<(String, u16), String> {
@@ -67,15 +74,16 @@ impl Viewer {
             .context("starting the Foxglove server's runtime")?;
         let context = Context::new();
         let mut channels = BTreeMap::new();
-        for topic in topics {
-            let schema = Schema::new(topic.type_name, "ros2msg", msgs::schema_text(topic.type_name)?.into_bytes());
+        let comparison = (COMPARISON_TOPIC.to_string(), Image::TYPE_NAME);
+        for (name, type_name) in topics.iter().map(|t| (t.name.clone(), t.type_name)).chain([comparison]) {
+            let schema = Schema::new(type_name, "ros2msg", msgs::schema_text(type_name)?.into_bytes());
             let channel = context
-                .channel_builder(topic.name.as_str())
+                .channel_builder(name.as_str())
                 .message_encoding("cdr")
                 .schema(schema)
                 .build_raw()
-                .map_err(|e| anyhow!("Foxglove channel {}: {e}", topic.name))?;
-            channels.insert(topic.name.clone(), channel);
+                .map_err(|e| anyhow!("Foxglove channel {name}: {e}"))?;
+            channels.insert(name, channel);
         }
         let server = WebSocketServer::new()
             .name("sf-rssm")
@@ -103,12 +111,60 @@ impl Viewer {
     }
 
     /// Queues one message for the viewers; never blocks.
-    pub fn publish<M: RosMessage + Send + 'static>(&self, topic: &str, logged: SystemTime, message: M) {
+    pub fn publish<M: Encode + 'static>(&self, topic: &str, logged: SystemTime, message: M) {
         let Some(sender) = &self.sender else { return };
         let entry = Entry { topic: topic.to_string(), log_time: unix_nanos(logged), message: Box::new(message) };
         if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = sender.try_send(entry) {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);
         }
+    }
+}
+
+impl Viewer {
+    /// Queues the side-by-side comparison of a step's camera and the model's prediction of it.
+    pub fn compare(&self, stamp: Time, frame_id: &str, camera: &CameraFrame, prediction: &CameraFrame) {
+        let comparison = Comparison {
+            stamp,
+            frame_id: frame_id.to_string(),
+            camera: camera.clone(),
+            prediction: prediction.clone(),
+        };
+        self.publish(COMPARISON_TOPIC, SystemTime::now(), comparison);
+    }
+}
+
+/// A camera frame and its prediction, composed into one image on the viewer thread.
+struct Comparison {
+    stamp: Time,
+    frame_id: String,
+    camera: CameraFrame,
+    prediction: CameraFrame,
+}
+
+impl Comparison {
+    /// `camera | prediction | |camera - prediction|`, row by row (both rgb8 of one size, else the camera alone).
+    fn image(&self) -> Image {
+        let (camera, prediction) = (&self.camera, &self.prediction);
+        let same = camera.width == prediction.width && camera.height == prediction.height;
+        let row = camera.width as usize * 3;
+        let mut rgb = Vec::with_capacity(camera.rgb.len() * 3);
+        for (real, predicted) in camera.rgb.chunks_exact(row).zip(prediction.rgb.chunks_exact(row)).filter(|_| same) {
+            rgb.extend_from_slice(real);
+            rgb.extend_from_slice(predicted);
+            rgb.extend(real.iter().zip(predicted).map(|(a, b)| a.abs_diff(*b)));
+        }
+        let frame = if same && rgb.len() == camera.rgb.len() * 3 {
+            CameraFrame { width: camera.width * 3, height: camera.height, rgb }
+        } else {
+            camera.clone()
+        };
+        outgoing::prediction(self.stamp, self.frame_id.clone(), frame)
+    }
+}
+
+impl Encode for Comparison {
+    fn encode(&self) -> Result<Vec<u8>, CdrError> {
+        msgs::encode(&self.image())
     }
 }
 
@@ -132,7 +188,19 @@ impl Drop for Viewer {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_address;
+    use super::*;
+
+    #[test]
+    fn the_comparison_is_camera_prediction_and_difference_side_by_side() {
+        let camera = CameraFrame { width: 2, height: 1, rgb: vec![10, 20, 30, 40, 50, 60] };
+        let prediction = CameraFrame { width: 2, height: 1, rgb: vec![15, 20, 25, 40, 0, 255] };
+        let comparison = Comparison { stamp: Time::default(), frame_id: "c".into(), camera, prediction };
+        let image = comparison.image();
+        assert_eq!((image.width, image.height, image.step), (6, 1, 18));
+        assert_eq!(image.data, [10, 20, 30, 40, 50, 60, 15, 20, 25, 40, 0, 255, 5, 0, 5, 0, 50, 195]);
+        let odd = Comparison { prediction: CameraFrame { width: 1, height: 1, rgb: vec![0; 3] }, ..comparison };
+        assert_eq!(odd.image().width, 2, "a prediction of another size shows the camera alone");
+    }
 
     #[test]
     fn an_address_is_a_port_or_a_host_and_port() {

@@ -45,7 +45,7 @@ pub struct RecorderStats {
 }
 
 /// A message on its way to the writer (or the Foxglove viewer); encoding happens on that thread.
-pub(super) trait Encode: Send {
+pub trait Encode: Send {
     fn encode(&self) -> Result<Vec<u8>, CdrError>;
 }
 
