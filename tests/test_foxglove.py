@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONTRACT = {"/clock", "/ego/camera/image_raw", "/ego/odom", "/sim/status", "/ego/cmd_vel", "/sf_rssm/action",
             "/sf_rssm/curiosity", "/sf_rssm/prediction", "/sf_rssm/diagnostics"}
 COMPARISON = "/sf_rssm/comparison"  # the viewer's own: camera | prediction | difference
+SCENE = "/sf_rssm/scene"  # the viewer's own: the ego and its radar's lead as foxglove.SceneUpdate boxes
 
 
 @pytest.fixture(scope="module")
@@ -83,12 +84,16 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
     try:
         assert next_op(ws, "serverInfo")["name"] == "sf-rssm"
         advertised = {c["topic"]: c for c in next_op(ws, "advertise")["channels"]}
-        assert set(advertised) == CONTRACT | {COMPARISON}
+        assert set(advertised) == CONTRACT | {COMPARISON, SCENE}
+        scene = advertised.pop(SCENE)
+        assert (scene["encoding"], scene["schemaName"], scene["schemaEncoding"]) == (
+            "protobuf", "foxglove.SceneUpdate", "protobuf"), scene
         for channel in advertised.values():
             assert channel["encoding"] == "cdr" and channel["schemaEncoding"] == "ros2msg", channel
             assert "/msg/" in channel["schemaName"] and channel["schema"].strip(), channel
         assert advertised["/ego/camera/image_raw"]["schemaName"] == "sensor_msgs/msg/Image"
-        subscriptions = {1: "/ego/camera/image_raw", 2: "/sf_rssm/curiosity", 3: COMPARISON}
+        advertised[SCENE] = scene
+        subscriptions = {1: "/ego/camera/image_raw", 2: "/sf_rssm/curiosity", 3: COMPARISON, 4: SCENE}
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [
             {"id": sid, "channelId": advertised[topic]["id"]} for sid, topic in subscriptions.items()]}))
         received = {topic: [] for topic in subscriptions.values()}
@@ -124,6 +129,7 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
     assert all(ours == ros for ours, ros in pairs), "a viewer's camera frame differs from the ROS topic's"
     curiosity = [struct.unpack_from("<f", c, 4)[0] for c in received["/sf_rssm/curiosity"]]
     assert len(curiosity) == 120 and curiosity == ros_curiosity, (curiosity[:5], ros_curiosity[:5])
+    assert len(received[SCENE]) == 120 and all(received[SCENE]), "one scene per step"
     comparisons = [deserialize_message(c, Image) for c in received[COMPARISON]]
     assert len(comparisons) == 120
     for comparison in (c for c in comparisons if (c.header.stamp.sec, c.header.stamp.nanosec) in ros_camera):
@@ -160,7 +166,7 @@ def test_the_shipped_layout_shows_only_contract_topics():
     layout = json.loads((ROOT / "configs" / "foxglove" / "sf_rssm.json").read_text())
     shown = re.findall(r'"(/[a-z_/]+)(?:[.\[][^"]*)?"', json.dumps(layout["configById"]))
     assert {"/ego/camera/image_raw", "/sf_rssm/prediction", "/sf_rssm/curiosity", "/sf_rssm/diagnostics"} <= set(shown)
-    assert set(shown) <= CONTRACT | {COMPARISON}, set(shown) - CONTRACT
+    assert set(shown) <= CONTRACT | {COMPARISON, SCENE}, set(shown) - CONTRACT
 
     def panels(node):
         return [node] if isinstance(node, str) else panels(node["first"]) + panels(node["second"])

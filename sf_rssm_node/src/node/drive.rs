@@ -400,6 +400,9 @@ impl Driver {
         let action = self.policy.act(step);
         let command = self.limits.command(action, step.odometry.speed, status.dt.unwrap_or(DEFAULT_DT));
         self.publish_command(outputs, step.stamp, command, Some(action));
+        if let Some(viewer) = &self.viewer {
+            viewer.scene(&step.odometry, status.radar.map(|(gap, _)| gap));
+        }
         let latency = SystemTime::now().duration_since(assembled.last_part_received).unwrap_or_default();
         self.stats.record_latency(latency.as_secs_f64() * 1e3);
         // Off the control path: the slow branch, curiosity and the model's prediction.

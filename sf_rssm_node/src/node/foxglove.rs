@@ -1,8 +1,9 @@
 //! `drive --foxglove [ADDR:]PORT`: every topic the node subscribes to and publishes, served live over the Foxglove
 //! WebSocket protocol by the Foxglove SDK's server, for Foxglove or Lichtblick. Each topic is a channel of its ROS
 //! type, CDR-encoded with the ros2msg schema the recorder writes, so a viewer decodes the very bytes of the ROS
-//! topic and the layout that opens a recorded bag opens the live node too. One channel is the viewer's own:
-//! `/sf_rssm/comparison`, the step's camera | the model's prediction of it | their absolute difference, side by side.
+//! topic and the layout that opens a recorded bag opens the live node too. Two channels are the viewer's own:
+//! `/sf_rssm/comparison`, the step's camera | the model's prediction of it | their absolute difference, side by
+//! side, and `/sf_rssm/scene`, a Foxglove `SceneUpdate` with the ego and the vehicle its front radar sees as boxes.
 //!
 //! Serving never costs the control path a wait: the control loop hands each message to a bounded queue with
 //! `try_send` (a full queue counts a drop); the viewer thread encodes a message only when a client subscribes to
@@ -16,6 +17,7 @@ use std::thread::JoinHandle;
 use std::time::SystemTime;
 
 use anyhow::{Context as _, Result, anyhow};
+use foxglove::messages::{Color, CubePrimitive, Pose, Quaternion, SceneEntity, SceneUpdate, Vector3};
 use foxglove::{Context, RawChannel, Schema, WebSocketServer};
 use msgs::builtin_interfaces::Time;
 use msgs::contract::TopicSpec;
@@ -24,7 +26,7 @@ use msgs::{CdrError, RosMessage};
 
 use super::outgoing;
 use super::recorder::{Encode, unix_nanos};
-use crate::observation::CameraFrame;
+use crate::observation::{CameraFrame, EgoOdometry};
 
 /// Messages the queue holds before it drops (about 170 steps).
 const QUEUE_CAPACITY: usize = 1024;
@@ -32,6 +34,10 @@ const QUEUE_CAPACITY: usize = 1024;
 const CLIENT_BACKLOG: usize = 256;
 /// The viewer's side-by-side channel (a sensor_msgs/Image three frames wide).
 pub const COMPARISON_TOPIC: &str = "/sf_rssm/comparison";
+/// The viewer's scene channel (foxglove.SceneUpdate, protobuf).
+pub const SCENE_TOPIC: &str = "/sf_rssm/scene";
+/// A car's box [m]: length, width, height.
+const CAR: (f64, f64, f64) = (4.5, 1.8, 1.5);
 
 /// Where `--foxglove` serves: `PORT` alone binds 127.0.0.1.
 pub fn parse_address(text: &str) -> Result<(String, u16), String> {
@@ -75,11 +81,21 @@ impl Viewer {
         let context = Context::new();
         let mut channels = BTreeMap::new();
         let comparison = (COMPARISON_TOPIC.to_string(), Image::TYPE_NAME);
-        for (name, type_name) in topics.iter().map(|t| (t.name.clone(), t.type_name)).chain([comparison]) {
-            let schema = Schema::new(type_name, "ros2msg", msgs::schema_text(type_name)?.into_bytes());
+        let ros = topics.iter().map(|t| (t.name.clone(), t.type_name)).chain([comparison]);
+        let mut specs = Vec::new();
+        for (name, type_name) in ros {
+            specs.push((
+                name,
+                "cdr".to_string(),
+                Schema::new(type_name, "ros2msg", msgs::schema_text(type_name)?.into_bytes()),
+            ));
+        }
+        let scene_schema = <SceneUpdate as foxglove::Encode>::get_schema().context("the SceneUpdate schema")?;
+        specs.push((SCENE_TOPIC.to_string(), <SceneUpdate as foxglove::Encode>::get_message_encoding(), scene_schema));
+        for (name, encoding, schema) in specs {
             let channel = context
                 .channel_builder(name.as_str())
-                .message_encoding("cdr")
+                .message_encoding(encoding)
                 .schema(schema)
                 .build_raw()
                 .map_err(|e| anyhow!("Foxglove channel {name}: {e}"))?;
@@ -130,6 +146,56 @@ impl Viewer {
             prediction: prediction.clone(),
         };
         self.publish(COMPARISON_TOPIC, SystemTime::now(), comparison);
+    }
+}
+
+impl Viewer {
+    /// Queues the scene of a step: the ego at its odometry pose, and the vehicle `lead_gap` metres ahead.
+    pub fn scene(&self, odometry: &EgoOdometry, lead_gap: Option<f64>) {
+        self.publish(SCENE_TOPIC, SystemTime::now(), Scene { odometry: *odometry, lead_gap });
+    }
+}
+
+/// The ego and the vehicle its radar sees, as boxes in the odometry frame, made on the viewer thread.
+struct Scene {
+    odometry: EgoOdometry,
+    lead_gap: Option<f64>,
+}
+
+impl Scene {
+    fn update(&self) -> SceneUpdate {
+        let EgoOdometry { x, y, yaw, .. } = self.odometry;
+        let (half_sin, half_cos) = (yaw / 2.0).sin_cos();
+        let car = |id: &str, x: f64, y: f64, color: Color| SceneEntity {
+            frame_id: "map".into(),
+            id: id.into(),
+            cubes: vec![CubePrimitive {
+                pose: Some(Pose {
+                    position: Some(Vector3 { x, y, z: CAR.2 / 2.0 }),
+                    orientation: Some(Quaternion { x: 0.0, y: 0.0, z: half_sin, w: half_cos }),
+                }),
+                size: Some(Vector3 { x: CAR.0, y: CAR.1, z: CAR.2 }),
+                color: Some(color),
+            }],
+            ..Default::default()
+        };
+        let mut entities = vec![car("ego", x, y, Color { r: 0.1, g: 0.6, b: 1.0, a: 1.0 })];
+        // The radar's gap is bumper to bumper: the lead's centre is a car length further on, along the ego's heading.
+        if let Some(gap) = self.lead_gap.filter(|g| g.is_finite() && *g >= 0.0) {
+            let ahead = gap + CAR.0;
+            let lead = Color { r: 1.0, g: 0.4, b: 0.1, a: 1.0 };
+            entities.push(car("lead", x + ahead * yaw.cos(), y + ahead * yaw.sin(), lead));
+        }
+        SceneUpdate { deletions: Vec::new(), entities }
+    }
+}
+
+impl Encode for Scene {
+    fn encode(&self) -> Result<Vec<u8>, CdrError> {
+        let mut buffer = Vec::new();
+        // Protobuf into a growing Vec cannot run out of room, its only failure.
+        let _ = foxglove::Encode::encode(&self.update(), &mut buffer);
+        Ok(buffer)
     }
 }
 
@@ -189,6 +255,17 @@ impl Drop for Viewer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_scene_has_the_ego_and_the_lead_a_gap_and_a_car_length_ahead() {
+        let odometry = EgoOdometry { x: 10.0, y: 2.0, yaw: std::f64::consts::FRAC_PI_2, speed: 20.0, yaw_rate: 0.0 };
+        let update = Scene { odometry, lead_gap: Some(30.0) }.update();
+        let centre = |i: usize| update.entities[i].cubes[0].pose.unwrap().position.unwrap();
+        assert_eq!(update.entities.len(), 2);
+        assert!((centre(0).x - 10.0).abs() < 1e-9 && (centre(0).y - 2.0).abs() < 1e-9);
+        assert!((centre(1).x - 10.0).abs() < 1e-9 && (centre(1).y - 36.5).abs() < 1e-9, "{:?}", centre(1));
+        assert_eq!(Scene { odometry, lead_gap: None }.update().entities.len(), 1, "an empty road: the ego alone");
+    }
 
     #[test]
     fn the_comparison_is_camera_prediction_and_difference_side_by_side() {
