@@ -68,9 +68,10 @@ def main():
         "",
         f"**{total:,}** executions without a crash (goal at least 1,000,000, 0 crashes open). Crashes found while "
         "writing these targets, now fixed and kept as regression tests: mcap 0.26's streaming reader panicked or "
-        "aborted on corrupt chunks (bags are now read chunk by chunk, data/bag.rs); a checkpoint config with a huge "
-        "size made the loader allocate until the OOM killer came (sizes are now bounded, config.rs and run.rs); a "
-        "bridge config that is not UTF-8 raised UnicodeDecodeError.",
+        "aborted on corrupt chunks (bags are now read chunk by chunk, data/bag.rs); a corrupt statistics record made "
+        "Dataset::load reserve 1e17 bytes for frames and abort (the reservation is now bounded and fallible, "
+        "data/dataset.rs); a checkpoint config with a huge size made the loader allocate until the OOM killer came "
+        "(sizes are now bounded, config.rs and run.rs); a bridge config that is not UTF-8 raised UnicodeDecodeError.",
     ])
     write_section("fuzz", "python benchmarks/fuzz.py " + " ".join(sys.argv[1:]), body,
                   {"fuzz_execs_without_crash": str(total)})

@@ -65,6 +65,37 @@ fn bags_that_crashed_the_reader_are_clean_errors() {
     }
 }
 
+/// The recording with its statistics record claiming 2^56 messages on every channel: the fuzzer's abort in
+/// `Dataset::load`, which reserved room for as many frames as the summary counted. It loads as recorded.
+#[test]
+fn a_summary_that_claims_too_many_frames_loads_as_recorded() {
+    let mut bytes = std::fs::read(recording()).expect("the recording");
+    let (mut at, mut patched) = (8, 0);
+    while at + 9 <= bytes.len() - 8 {
+        let length = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().expect("8 bytes")) as usize;
+        let body = at + 9;
+        if bytes[at] == 0x0b {
+            // message, schema, channel, attachment, metadata and chunk counts, start and end times; then the
+            // channel counts, a byte length and (u16 channel, u64 count) pairs.
+            let counts = body + 42;
+            let map_length = u32::from_le_bytes(bytes[counts..counts + 4].try_into().expect("4 bytes")) as usize;
+            for entry in (counts + 4..counts + 4 + map_length).step_by(10) {
+                bytes[entry + 2..entry + 10].copy_from_slice(&(1u64 << 56).to_le_bytes());
+                patched += 1;
+            }
+        }
+        at = body + length;
+    }
+    assert!(patched >= 6, "the statistics record's channel counts");
+    let dir = tempfile::tempdir().expect("a temp dir");
+    let path = dir.path().join("claims.mcap");
+    std::fs::write(&path, &bytes).expect("written");
+    let stats = Bag::open(&path).and_then(|b| b.summary()).expect("the summary reads").stats.expect("statistics");
+    assert!(stats.channel_message_counts.values().all(|&n| n == 1 << 56));
+    let dataset = Dataset::load(std::slice::from_ref(&path), "ego", Some((16, 16))).expect("loads");
+    assert_eq!(dataset.len(), 12);
+}
+
 #[test]
 fn recorded_bag() {
     fuzz_bag("recorded_bag", &std::fs::read(recording()).expect("the recording"));

@@ -137,10 +137,10 @@ impl<'a> Iterator for Records<'a> {
     }
 }
 
-/// The most a chunk may inflate: 1024 times its compressed size, and 64 MiB whatever its size (a recorder's chunk
-/// is 1 MiB, a single large image in its own chunk some megabytes).
+/// The most a chunk may inflate: 1024 times its compressed size, 64 MiB whatever its size and 1 GiB at most (a
+/// recorder's chunk is 1 MiB, a single large image in its own chunk some megabytes; the decompressor reserves it).
 fn chunk_size_limit(compressed: usize) -> u64 {
-    (compressed as u64).saturating_mul(1024).max(64 << 20)
+    (compressed as u64).saturating_mul(1024).clamp(64 << 20, 1 << 30)
 }
 
 /// The records of one chunk, or why it cannot be read.
@@ -153,7 +153,7 @@ fn inflate(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<Recor
         "" => Cow::Borrowed(data),
         "zstd" => Cow::Owned(zstd::bulk::decompress(data, size as usize).map_err(|e| format!("zstd: {e}"))?),
         "lz4" => {
-            let mut out = Vec::with_capacity(size as usize);
+            let mut out = Vec::new();
             let decoder = lz4::Decoder::new(data).map_err(|e| format!("lz4: {e}"))?;
             std::io::Read::read_to_end(&mut std::io::Read::take(decoder, size), &mut out)
                 .map_err(|e| format!("lz4: {e}"))?;

@@ -150,7 +150,7 @@ fn first_frame_bytes(bag: &Bag, default_role: &str) -> usize {
         .filter_map(Result::ok)
         .find(|m| m.topic() == camera_topic)
         .and_then(|m| msgs::decode::<msgs::sensor_msgs::Image>(&m.data).ok())
-        .map(|image| image.width as usize * image.height as usize * 3)
+        .map(|image| (image.width as usize).saturating_mul(image.height as usize).saturating_mul(3))
         .unwrap_or(0)
 }
 
@@ -215,13 +215,18 @@ impl Dataset {
             progress.set_draw_target(indicatif::ProgressDrawTarget::hidden());
         }
         // Reserve the images once from the summaries' camera counts: growing by doubling would briefly hold up
-        // to three times the pixels.
+        // to three times the pixels. The counts are the files' word, so a reservation beyond what they could hold
+        // (at 64 times compression) is skipped, and a failed one is not fatal (tests/fuzz.rs: a corrupt statistics
+        // record claimed 1e17 bytes of frames).
         let frames = camera_messages(files, role);
         let frame_bytes = match self.image_size {
             Some((w, h)) => w as usize * h as usize * 3,
             None => files.first().and_then(|f| Bag::open(f).ok()).map_or(0, |bag| first_frame_bytes(&bag, role)),
         };
-        self.steps.images.reserve_exact(frames * frame_bytes);
+        let pixels = frames.saturating_mul(frame_bytes);
+        if pixels as u64 <= total.saturating_mul(64) {
+            let _ = self.steps.images.try_reserve_exact(pixels);
+        }
         for file in files {
             self.add_file(file, role, &progress)?;
         }
