@@ -54,3 +54,12 @@ def test_a_mutated_bridge_config_loads_or_is_a_config_error(config, tmp_path):
             pytest.fail(f"{config.name}, execution {execution}: {type(e).__name__}: {e}\ninput:\n{path.read_bytes()!r}")
     assert 0 < accepted < EXECS, f"{accepted} of {EXECS} mutations loaded: the mutator is idle"
     print(f"fuzz bridge_config_{config.stem}: {EXECS} execs, {accepted} accepted, 0 crashes")
+
+
+@pytest.mark.parametrize("text", ["backend: sumo\n? null\n", "1: 2\nseed: 3\n", "&anchor : urban-grid\n"])
+def test_settings_that_are_not_names_are_a_config_error(text, tmp_path):
+    """Found by the long run: a YAML key that is null (or a number) broke the unknown-settings check."""
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="mapping of setting: value"):
+        config_from_args(parse_args(["--config", str(path)]))

@@ -80,8 +80,9 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
     peer.node.create_subscription(Float32, "/sf_rssm/curiosity", lambda m: ros_curiosity.append(m.data),
                                   QoSProfile(depth=100))
     node, port = serving_node(env, tmp_path, learned_run)
-    ws = connect(port)
+    ws = None
     try:
+        ws = connect(port)
         assert next_op(ws, "serverInfo")["name"] == "sf-rssm"
         advertised = {c["topic"]: c for c in next_op(ws, "advertise")["channels"]}
         assert set(advertised) == CONTRACT | {COMPARISON, SCENE}
@@ -120,7 +121,8 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
         peer.spin_for(1.0)
         assert bridge.stop() == 0
     finally:
-        ws.close()
+        if ws:
+            ws.close()
         node.stop()
         peer.close()
     frames = received["/ego/camera/image_raw"]
@@ -144,8 +146,9 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
 def test_garbage_and_unknown_channels_are_refused_and_the_node_drives_on(learned_run, tmp_path):
     env = next_domain_env()
     node, port = serving_node(env, tmp_path, learned_run)
-    ws = connect(port)
+    ws = None
     try:
+        ws = connect(port)
         next_op(ws, "advertise")
         ws.send_binary(bytes(range(256)) * 4)
         ws.send("{not json")
@@ -156,7 +159,8 @@ def test_garbage_and_unknown_channels_are_refused_and_the_node_drives_on(learned
         bridge = start_bridge(env, tmp_path, "--max-steps", "30", "--episode-steps", "30", name="after_garbage")
         assert bridge.wait(120) == 0, bridge.output()
     finally:
-        ws.close()
+        if ws:
+            ws.close()
         node.stop()
     summary = json.loads(bridge.summary_path.read_text())
     assert summary["commands_missing"] == 0 and summary["timeouts"] == 0, summary

@@ -56,7 +56,7 @@ def load_yaml(path):
         values = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
         raise ConfigError(f"cannot read config {path}: {e}") from None
-    if not isinstance(values, dict):
+    if not isinstance(values, dict) or not all(isinstance(key, str) for key in values):
         raise ConfigError(f"config {path} must be a mapping of setting: value")
     unknown = sorted(set(values) - set(BridgeConfig.field_names()))
     if unknown:
