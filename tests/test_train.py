@@ -119,7 +119,8 @@ def test_a_trainer_killed_at_any_moment_leaves_a_whole_checkpoint_that_resumes(f
     reader.start()
     rng, steps, inside_a_save = random.Random(3), [], 0
     try:
-        for kill in range(40):
+        # Under load fewer kills land inside a save (a CI run: 2 of 40), so up to 100 are tried.
+        for kill in range(100):
             args = [*base, "--resume", run] if kill else [*base, "--configs", "debug", "--out", run]
             proc = subprocess.Popen([NODE_BIN, "train", *map(str, args)], stdout=subprocess.DEVNULL,
                                     stderr=subprocess.PIPE, text=True)
