@@ -71,7 +71,8 @@ def main():
         "aborted on corrupt chunks (bags are now read chunk by chunk, data/bag.rs); a corrupt statistics record made "
         "Dataset::load reserve 1e17 bytes for frames and abort (the reservation is now bounded and fallible, "
         "data/dataset.rs); a checkpoint config with a huge size made the loader allocate until the OOM killer came "
-        "(sizes are now bounded, config.rs and run.rs); a bridge config that is not UTF-8 raised UnicodeDecodeError.",
+        "(sizes are now bounded, config.rs and run.rs); a bridge config that is not UTF-8, or with a key that is not a "
+        "name, raised UnicodeDecodeError or TypeError.",
     ])
     write_section("fuzz", "python benchmarks/fuzz.py " + " ".join(sys.argv[1:]), body,
                   {"fuzz_execs_without_crash": str(total)})
