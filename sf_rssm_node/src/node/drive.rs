@@ -411,10 +411,11 @@ impl Driver {
             let topic = self.topics.curiosity.clone();
             self.emit(&outputs.curiosity, &topic, step.stamp, Float32 { data: insight.curiosity });
             if let Some(frame) = insight.prediction {
+                let camera_frame_id = format!("{}/camera", self.frame_id);
                 if let Some(viewer) = &self.viewer {
-                    viewer.compare(step.stamp, &format!("{}/camera", self.frame_id), &step.camera, &frame);
+                    viewer.compare(step.stamp, &camera_frame_id, &step.camera, &frame);
                 }
-                let image = outgoing::prediction(step.stamp, format!("{}/camera", self.frame_id), frame);
+                let image = outgoing::prediction(step.stamp, camera_frame_id, frame);
                 let topic = self.topics.prediction.clone();
                 self.emit(&outputs.prediction, &topic, step.stamp, image);
             }

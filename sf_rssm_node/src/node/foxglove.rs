@@ -134,9 +134,7 @@ impl Viewer {
             self.stats.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
-}
 
-impl Viewer {
     /// Queues the side-by-side comparison of a step's camera and the model's prediction of it.
     pub fn compare(&self, stamp: Time, frame_id: &str, camera: &CameraFrame, prediction: &CameraFrame) {
         let comparison = Comparison {
@@ -147,9 +145,7 @@ impl Viewer {
         };
         self.publish(COMPARISON_TOPIC, SystemTime::now(), comparison);
     }
-}
 
-impl Viewer {
     /// Queues the scene of a step: the ego at its odometry pose, and the vehicle `lead_gap` metres ahead.
     pub fn scene(&self, odometry: &EgoOdometry, lead_gap: Option<f64>) {
         self.publish(SCENE_TOPIC, SystemTime::now(), Scene { odometry: *odometry, lead_gap });
@@ -211,15 +207,16 @@ impl Comparison {
     /// `camera | prediction | |camera - prediction|`, row by row (both rgb8 of one size, else the camera alone).
     fn image(&self) -> Image {
         let (camera, prediction) = (&self.camera, &self.prediction);
-        let same = camera.width == prediction.width && camera.height == prediction.height;
-        let row = camera.width as usize * 3;
-        let mut rgb = Vec::with_capacity(camera.rgb.len() * 3);
-        for (real, predicted) in camera.rgb.chunks_exact(row).zip(prediction.rgb.chunks_exact(row)).filter(|_| same) {
-            rgb.extend_from_slice(real);
-            rgb.extend_from_slice(predicted);
-            rgb.extend(real.iter().zip(predicted).map(|(a, b)| a.abs_diff(*b)));
-        }
-        let frame = if same && rgb.len() == camera.rgb.len() * 3 {
+        let whole = |f: &CameraFrame| f.rgb.len() == f.width as usize * f.height as usize * 3;
+        let comparable = camera.width == prediction.width && camera.height == prediction.height;
+        let frame = if comparable && whole(camera) && whole(prediction) && camera.width > 0 {
+            let mut rgb = Vec::with_capacity(camera.rgb.len() * 3);
+            let row = camera.width as usize * 3;
+            for (real, predicted) in camera.rgb.chunks_exact(row).zip(prediction.rgb.chunks_exact(row)) {
+                rgb.extend_from_slice(real);
+                rgb.extend_from_slice(predicted);
+                rgb.extend(real.iter().zip(predicted).map(|(a, b)| a.abs_diff(*b)));
+            }
             CameraFrame { width: camera.width * 3, height: camera.height, rgb }
         } else {
             camera.clone()
