@@ -1,6 +1,7 @@
 """Faults a deployment meets, with real processes on their own ROS domain: a simulator that dies and comes back, a
 disk that fills up under the recorder, a flood of messages with stamps no step has."""
 import json
+import os
 import signal
 import subprocess
 import threading
@@ -111,9 +112,11 @@ def test_a_full_disk_stops_the_recording_not_the_driving(domain_env, tmp_path, s
     assert max(inputs) - min(inputs) <= 1 and counts["/clock"] < 300, counts
 
 
-def flood(domain_id, stop, sent):
-    """Publishes camera and odometry as fast as rclpy can, stamped a few ticks behind the latest /clock, between two
-    ticks, and 2 to 100 s ahead of it, until `stop` is set; counts what it sent into `sent`."""
+def flood(domain_id, stop, sent, per_tick=None):
+    """Publishes camera and odometry stamped a few ticks behind the latest /clock, between two ticks, and 2 to 100 s
+    ahead of it, until `stop` is set; counts what it sent into `sent`. With `per_tick`, that many of each topic in a
+    burst as each new /clock arrives (the issue's "20x the tick rate", landing as the tick's own parts do); without,
+    as fast as rclpy can."""
     peer = RclpyPeer(domain_id, name="flooder")
     latest = [0]
     peer.node.create_subscription(Clock, "/clock", lambda m: latest.__setitem__(0, messages.stamp_key(m.clock)), 10)
@@ -121,11 +124,15 @@ def flood(domain_id, stop, sent):
     odometry = peer.publisher(Odometry, "/ego/odom")
     frame = np.full((64, 64, 3), 90, dtype=np.uint8)
     offsets_s = [-0.6, -0.2, 0.1, 2.0, 100.0]
+    flooded_tick = None
     try:
         while not stop.is_set():
-            peer.executor.spin_once(timeout_sec=0)
-            for offset in offsets_s:
-                ns = max(0, latest[0] + int(offset * 1e9))
+            peer.executor.spin_once(timeout_sec=0 if per_tick is None else 0.005)
+            if per_tick is not None and latest[0] == flooded_tick:
+                continue
+            flooded_tick = latest[0]
+            for k in range(per_tick or len(offsets_s)):
+                ns = max(0, latest[0] + int(offsets_s[k % len(offsets_s)] * 1e9))
                 stamp = messages.stamp_of(ns / 1e9, 1.0)
                 camera.publish(messages.image_msg(frame, stamp, "ego/camera"))
                 odometry.publish(messages.odometry_msg(ego_state(), stamp, "ego"))
@@ -174,3 +181,57 @@ def test_a_flood_of_stale_and_future_stamps_is_shed_and_every_tick_answered(doma
     # memory stays flat (measured: up about 27 MB over the unflooded run in the first 7 s, then within 3 MB).
     settled = rss[len(rss) // 2:]
     assert max(settled) - settled[0] < 8, rss
+
+
+def thread_policies(pid):
+    """{thread name: (scheduling policy, real-time priority)} of a process's threads, from /proc."""
+    policies = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        stat = (task / "stat").read_text()
+        fields = stat.rsplit(")", 1)[1].split()  # fields 3 onwards; the name may hold spaces
+        policies[(task / "comm").read_text().strip()] = (int(fields[38]), int(fields[37]))
+    return policies
+
+
+def realtime_run(env, tmp_path, name, node_bin=NODE_BIN):
+    """The lane keeper with --realtime-priority 10, recording and serving Foxglove, for 60 ticks; returns the
+    node's thread policies while it drove, its summary and its log."""
+    node = start_node(env, tmp_path, "--policy", "scripted", "--realtime-priority", "10", "--record",
+                      tmp_path / f"{name}_bags", "--foxglove", "0", "--max-steps", "60", name=name, node_bin=node_bin)
+    bridge = start_bridge(env, tmp_path, *BRIDGE_ARGS, "--max-steps", "60", name=f"{name}_bridge")
+    try:
+        deadline = time.monotonic() + 60
+        while "driving with policy" not in node.output() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        policies = thread_policies(node.popen.pid)
+        assert bridge.wait(120) == 0, bridge.output()[-3000:]
+        assert node.wait(30) == 0, node.output()[-3000:]
+    finally:
+        bridge.stop()
+        node.stop()
+    summary = json.loads(node.summary_path.read_text())
+    assert summary["steps"] == 60 and summary["commands"] == 60, summary
+    return policies, summary, node.output()
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not Path("/usr/bin/setpriv").exists(),
+                    reason="needs root and setpriv to grant and deny SCHED_FIFO")
+def test_realtime_priority_raises_the_control_loop_and_dds_only_and_a_refusal_drives_on(domain_env, tmp_path):
+    """With the permission, the control thread and the DDS threads run under SCHED_FIFO and the recorder, the
+    Foxglove viewer and its server stay ordinary (they must not preempt the simulator); without it (no
+    CAP_SYS_NICE, RLIMIT_RTPRIO 0) the node warns, says so in its summary and drives every tick all the same."""
+    fifo, other = 1, 0
+    policies, summary, _ = realtime_run(domain_env, tmp_path, "granted")
+    assert summary["realtime_priority"] == 10, summary
+    assert policies["sf-rssm"] == (fifo, 10), policies
+    dds = [p for name, p in policies.items() if name.startswith("RustDDS")]
+    assert dds and all(p == (fifo, 10) for p in dds), policies
+    for name in ("sf-rssm-recorde", "sf-rssm-viewer", "sf-rssm-foxglov"):
+        assert policies[name] == (other, 0), (name, policies)
+    denied = tmp_path / "denied_node.sh"
+    denied.write_text(f'#!/bin/sh\nexec prlimit --rtprio=0:0 setpriv --bounding-set=-sys_nice "{NODE_BIN}" "$@"\n')
+    denied.chmod(0o755)
+    policies, summary, log = realtime_run(domain_env, tmp_path, "denied", node_bin=str(denied))
+    assert summary["realtime_priority"] is None, summary
+    assert "cannot run under SCHED_FIFO at priority 10" in log, log[-3000:]
+    assert all(p == (other, 0) for p in policies.values()), policies

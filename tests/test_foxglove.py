@@ -144,6 +144,9 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
         assert np.array_equal(rows[:, 2], difference), "the third frame is camera minus prediction"
 
 
+GARBAGE_TEXT_FRAMES = 6
+
+
 def test_garbage_and_unknown_channels_are_refused_and_the_node_drives_on(learned_run, tmp_path):
     env = next_domain_env()
     node, port = serving_node(env, tmp_path, learned_run)
@@ -152,9 +155,10 @@ def test_garbage_and_unknown_channels_are_refused_and_the_node_drives_on(learned
         ws = connect(port)
         next_op(ws, "advertise")
         ws.send_binary(bytes(range(256)) * 4)
-        ws.send("{not json")
+        for _ in range(GARBAGE_TEXT_FRAMES):
+            ws.send("{not json")
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": 99999}]}))
-        errors = [next_op(ws, "status") for _ in range(3)]
+        errors = [next_op(ws, "status") for _ in range(2 + GARBAGE_TEXT_FRAMES)]
         assert all(e["level"] == 2 for e in errors), errors
         assert any("99999" in e["message"] for e in errors), errors
         bridge = start_bridge(env, tmp_path, "--max-steps", "30", "--episode-steps", "30", name="after_garbage")
@@ -165,6 +169,9 @@ def test_garbage_and_unknown_channels_are_refused_and_the_node_drives_on(learned
         node.stop()
     summary = json.loads(bridge.summary_path.read_text())
     assert summary["commands_missing"] == 0 and summary["timeouts"] == 0, summary
+    # The node says so in its log, the first time and then at powers of two, not once per frame.
+    invalid = [line for line in node.output().splitlines() if "foxglove error: Invalid message" in line]
+    assert 1 <= len(invalid) <= 3, invalid
 
 
 def test_the_shipped_layout_shows_only_contract_topics():

@@ -125,6 +125,10 @@ pub struct DriveArgs {
     /// speed), and every action gets Gaussian noise of that level (the executed action is recorded).
     #[arg(long, value_name = "SIGMA", default_value_t = 0.0)]
     action_noise: f64,
+    /// Run the control loop and DDS under SCHED_FIFO at this priority (1-99; needs root, CAP_SYS_NICE or
+    /// `ulimit -r`), so a busy machine cannot delay a step's command; refused: a warning, and it drives on.
+    #[arg(long, value_name = "PRIORITY", value_parser = clap::value_parser!(i32).range(1..=99))]
+    realtime_priority: Option<i32>,
 }
 
 impl TryFrom<DriveArgs> for DriveOptions {
@@ -159,6 +163,7 @@ impl TryFrom<DriveArgs> for DriveOptions {
             greedy: a.greedy,
             max_steer: a.max_steer,
             action_noise: a.action_noise,
+            realtime_priority: a.realtime_priority,
         })
     }
 }

@@ -21,6 +21,7 @@ pub mod model;
 pub mod node;
 pub mod observation;
 pub mod policy;
+pub mod realtime;
 pub mod run;
 pub mod steps;
 pub mod threads;

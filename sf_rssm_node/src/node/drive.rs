@@ -30,6 +30,7 @@ use super::wiring::{Inputs, Outputs, take_all, wire};
 use crate::data::{MAX_STEER_KEY, NAMESPACE_KEY};
 use crate::observation::{Reject, validate_image, validate_odometry, validate_status};
 use crate::policy::{LearnedPolicy, Policy, PolicyKind, make_policy};
+use crate::realtime;
 use crate::steps::EpisodeStarts;
 use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
@@ -66,6 +67,8 @@ pub struct DriveOptions {
     pub max_steer: f64,
     /// The scripted lane keeper's largest per-episode action noise (0: none).
     pub action_noise: f64,
+    /// SCHED_FIFO priority of the control loop and the DDS threads (`realtime`); None: the ordinary policy.
+    pub realtime_priority: Option<i32>,
 }
 
 #[derive(Debug, Clone)]
@@ -98,6 +101,8 @@ pub struct DriveSummary {
     /// Messages sent to Foxglove viewers, and those the viewer queue dropped.
     pub viewer_sent: u64,
     pub viewer_dropped: u64,
+    /// The SCHED_FIFO priority the control loop ran at (None: the ordinary policy, asked for or not).
+    pub realtime_priority: Option<i32>,
 }
 
 impl DriveSummary {
@@ -144,6 +149,7 @@ struct Driver {
     topics: Topics,
     recorder: Option<Recorder>,
     viewer: Option<Viewer>,
+    realtime_priority: Option<i32>,
 }
 
 pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummary> {
@@ -164,8 +170,7 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
             options.action_noise,
         ),
     };
-    // The node must outlive its subscriptions and publishers: it is held until the loop ends.
-    let (_node, inputs, outputs, mut poll) = wire(&topics)?;
+    // The recorder's and the viewer's threads start before the control thread is raised, so they stay ordinary.
     let recorder = match &options.record {
         None => None,
         Some(settings) => Some(start_recorder(settings, &topics, &options, policy.as_ref())?),
@@ -178,6 +183,19 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
             Some(viewer)
         }
     };
+    let realtime_priority = options.realtime_priority.filter(|&priority| match realtime::enter_fifo(priority) {
+        Ok(()) => {
+            eprintln!("[sf-rssm] control loop and DDS under SCHED_FIFO at priority {priority}");
+            true
+        }
+        Err(e) => {
+            eprintln!("[sf-rssm] warning: cannot run under SCHED_FIFO at priority {priority} ({e}); driving without");
+            false
+        }
+    });
+    // The node must outlive its subscriptions and publishers: it is held until the loop ends. Its DDS threads
+    // start here, with the control thread's policy.
+    let (_node, inputs, outputs, mut poll) = wire(&topics)?;
     let mut driver = Driver {
         policy,
         topics: topics.clone(),
@@ -193,6 +211,7 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
         newest_step: Time::default(),
         frame_id: options.role.clone(),
         insight: None,
+        realtime_priority,
         options,
     };
     eprintln!(
@@ -245,6 +264,7 @@ impl Driver {
             let now = Instant::now();
             let timeout = next_diagnostics.saturating_duration_since(now).min(Duration::from_millis(50));
             ros::poll_events(poll, &mut events, timeout).context("polling the subscriptions")?;
+            let steps_before = self.stats.steps;
             self.drain_inputs(inputs, outputs);
             let now = Instant::now();
             if self.watchdog.check(now) {
@@ -268,6 +288,9 @@ impl Driver {
             if now >= next_progress {
                 self.print_progress();
                 next_progress = now + self.options.progress_every;
+            }
+            if let Some(viewer) = &self.viewer {
+                viewer.hand_over(self.stats.steps > steps_before);
             }
         }
         let mut summary = self.summary(started.elapsed());
@@ -509,6 +532,7 @@ impl Driver {
             bags: Vec::new(),
             viewer_sent: 0,
             viewer_dropped: 0,
+            realtime_priority: self.realtime_priority,
         }
     }
 }

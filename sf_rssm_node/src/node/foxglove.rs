@@ -5,16 +5,18 @@
 //! `/sf_rssm/comparison`, the step's camera | the model's prediction of it | their absolute difference, side by
 //! side, and `/sf_rssm/scene`, a Foxglove `SceneUpdate` with the ego and the vehicle its front radar sees as boxes.
 //!
-//! Serving never costs the control path a wait: the control loop hands each message to a bounded queue with
-//! `try_send` (a full queue counts a drop); the viewer thread encodes a message only when a client subscribes to
-//! its channel and logs it to the SDK, which queues per client and drops a slow client's oldest messages. The
-//! SDK's server runs on a runtime of one worker thread.
+//! Serving never costs the control path a wait: the control loop holds a step's messages until it has answered
+//! the step (so the viewer's encoding and sending never share the cores with the step's inference), then hands
+//! them to a bounded queue with `try_send` (a full queue counts a drop); the viewer thread encodes a message only
+//! when a client subscribes to its channel and logs it to the SDK, which queues per client and drops a slow
+//! client's oldest messages. The SDK's server runs on a runtime of one worker thread.
+use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, SyncSender, TrySendError};
 use std::thread::JoinHandle;
-use std::time::SystemTime;
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context as _, Result, anyhow};
 use foxglove::messages::{Color, CubePrimitive, Pose, Quaternion, SceneEntity, SceneUpdate, Vector3};
@@ -36,6 +38,9 @@ const CLIENT_BACKLOG: usize = 256;
 pub const COMPARISON_TOPIC: &str = "/sf_rssm/comparison";
 /// The viewer's scene channel (foxglove.SceneUpdate, protobuf).
 pub const SCENE_TOPIC: &str = "/sf_rssm/scene";
+/// The longest the control loop holds messages for the viewer while no step completes (a bridge that sends
+/// only parts still shows them).
+const HOLD_AT_MOST: Duration = Duration::from_millis(50);
 /// A car's box [m]: length, width, height.
 const CAR: (f64, f64, f64) = (4.5, 1.8, 1.5);
 
@@ -63,6 +68,8 @@ struct Entry {
 
 pub struct Viewer {
     sender: Option<SyncSender<Entry>>,
+    /// Messages held on the control thread until its step is answered, with when the first of them came.
+    held: RefCell<(Vec<Entry>, Option<Instant>)>,
     thread: Option<JoinHandle<()>>,
     pub stats: Arc<ViewerStats>,
     pub port: u16,
@@ -72,6 +79,7 @@ pub struct Viewer {
 impl Viewer {
     /// Starts the server on `host:port` (port 0 picks a free one) with a channel for each of `topics`.
     pub fn start(host: &str, port: u16, topics: &[TopicSpec]) -> Result<Viewer> {
+        super::sdk_log::forward_sdk_reports();
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .thread_name("sf-rssm-foxglove")
@@ -123,15 +131,30 @@ impl Viewer {
                 }
             })
             .context("starting the viewer thread")?;
-        Ok(Viewer { sender: Some(sender), thread: Some(thread), stats, port, _runtime: runtime })
+        let held = RefCell::new((Vec::new(), None));
+        Ok(Viewer { sender: Some(sender), held, thread: Some(thread), stats, port, _runtime: runtime })
     }
 
-    /// Queues one message for the viewers; never blocks.
+    /// Holds one message for the viewers until `hand_over`; never blocks.
     pub fn publish<M: Encode + 'static>(&self, topic: &str, logged: SystemTime, message: M) {
-        let Some(sender) = &self.sender else { return };
         let entry = Entry { topic: topic.to_string(), log_time: unix_nanos(logged), message: Box::new(message) };
-        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = sender.try_send(entry) {
-            self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        let mut held = self.held.borrow_mut();
+        held.0.push(entry);
+        held.1.get_or_insert_with(Instant::now);
+    }
+
+    /// Queues the held messages for the viewer thread when a step was just answered or they waited long enough.
+    pub fn hand_over(&self, step_answered: bool) {
+        let mut held = self.held.borrow_mut();
+        if !step_answered && held.1.is_none_or(|since| since.elapsed() < HOLD_AT_MOST) {
+            return;
+        }
+        held.1 = None;
+        let Some(sender) = &self.sender else { return };
+        for entry in held.0.drain(..) {
+            if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = sender.try_send(entry) {
+                self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+            }
         }
     }
 
@@ -242,6 +265,7 @@ fn log(channels: &BTreeMap<String, Arc<RawChannel>>, entry: Entry, stats: &Viewe
 
 impl Drop for Viewer {
     fn drop(&mut self) {
+        self.hand_over(true);
         self.sender.take();
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();

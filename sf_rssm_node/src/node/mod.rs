@@ -1,5 +1,5 @@
 //! The ROS 2 runtime of the node: contract topics, step assembly, watchdog, diagnostics, the outgoing messages,
-//! the DDS wiring, `drive` and `echo`.
+//! the DDS wiring, `drive` and `echo`, and the Foxglove viewer with its SDK's log.
 pub mod assembler;
 pub mod diagnostics;
 pub mod drive;
@@ -9,6 +9,7 @@ pub mod outgoing;
 pub mod record;
 pub mod recorder;
 pub mod ros;
+pub mod sdk_log;
 pub mod topics;
 pub mod watchdog;
 pub mod wiring;

@@ -150,6 +150,8 @@ impl LearnedPolicy {
             let (tx, rx) = mpsc::channel();
             let run = self.run.clone();
             std::thread::spawn(move || {
+                // Loading must not preempt the simulator when the control thread runs under SCHED_FIFO.
+                crate::realtime::leave();
                 let _ = tx.send(load_run(&run, Device::Cpu));
             });
             self.reloading = Some(rx);
