@@ -1,6 +1,7 @@
-"""What a Foxglove viewer costs the node, written to BENCHMARKS.md (`foxglove`).
+"""What a Foxglove viewer costs the node, written to BENCHMARKS.md (`foxglove`, and `foxglove-memory`).
 
     .venv/bin/python benchmarks/foxglove.py [--steps 600] [--rounds 2]
+    .venv/bin/python benchmarks/foxglove.py --memory-steps 6000
 
 The `cpu`-preset SF-RSSM (trained briefly on fixture bags) drives highway-fast-v0 in lockstep with `--foxglove`
 three ways per round, alternated: no viewer connected; a viewer (a plain WebSocket client on the protocol's
@@ -8,7 +9,8 @@ subprotocol) subscribed to every channel and reading every frame; and one subscr
 reads, so the server's queue for it fills. Latency is the node's own, from a step's last part to its command. The
 figures: p50 with the reading viewer over p50 without (goal at most 1.05), p99 with the stuck viewer over p99
 without (goal at most 1.1), the node's anonymous memory growth beside the stuck viewer, and the camera frames per
-second the reading viewer received against the lockstep rate.
+second the reading viewer received against the lockstep rate. `--memory-steps` runs instead one long drive without a
+viewer and one beside a stuck viewer, and reports the heap's growth after the first third of each.
 """
 import argparse
 import json
@@ -90,13 +92,40 @@ def run(tmp, model, steps, domain, viewer_kind, name):
     return {"p50": driven["latency"]["p50_ms"], "p99": driven["latency"]["p99_ms"], "steps_per_s":
             bridged["steps_per_s"], "wall_s": bridged["ticks"] / bridged["steps_per_s"],
             "camera_frames": viewer.camera_frames if viewer else 0, "memory_growth_mb": memory[-1] - memory[1]
-            if len(memory) > 2 else 0.0, "sent": driven["viewer_sent"], "dropped": driven["viewer_dropped"]}
+            if len(memory) > 2 else 0.0, "sent": driven["viewer_sent"], "dropped": driven["viewer_dropped"],
+            "memory": memory}
+
+
+def memory_section(tmp, model, steps):
+    """One long run without a viewer and one beside a stuck viewer; the heap after the first third (the SDK's
+    per-client backlog and the allocator's caches fill early) must stay flat beside the stuck viewer."""
+    growth, minutes = {}, {}
+    for i, kind in enumerate(("none", "stuck")):
+        result = run(tmp, model, steps, 220 + i, kind, f"long_{kind}")
+        memory = result["memory"]
+        growth[kind] = memory[-1] - memory[len(memory) // 3]
+        minutes[kind] = result["wall_s"] / 60
+        print(kind, f"{growth[kind]:+.2f} MB after the first third", memory, flush=True)
+    body = "\n".join([
+        f"The `cpu`-preset SF-RSSM with `--foxglove`, {steps} lockstep steps of highway-fast-v0 without a viewer and "
+        "beside a viewer subscribed to every channel that never reads; the node's anonymous resident memory "
+        "(RssAnon) every 2 s, its growth from a third of the run to its end.",
+        "",
+        "| viewer | minutes | heap growth after the first third MB |",
+        "|---|---|---|",
+        *[f"| {kind} | {minutes[kind]:.1f} | {growth[kind]:+.2f} |" for kind in growth],
+    ])
+    write_section("foxglove-memory", "python benchmarks/foxglove.py " + " ".join(sys.argv[1:]), body, {
+        "foxglove_stuck_viewer_heap_growth_mb": f"{growth['stuck']:.2f}",
+    })
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=600)
     p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--memory-steps", type=int, metavar="STEPS",
+                   help="instead: one long run without a viewer and one beside a stuck viewer, their heap growth")
     args = p.parse_args()
     results = {kind: [] for kind in VIEWERS}
     with tempfile.TemporaryDirectory() as tmp:
@@ -104,11 +133,14 @@ def main():
         make_fixture_bags.make(tmp / "data", steps=300, episode_steps=150, seed=0)
         subprocess.run([NODE_BIN, "train", "--bags", tmp / "data" / "bags", "--configs", "cpu", "--set",
                         "train.steps=2", "--out", tmp / "model"], check=True, capture_output=True)
+        if args.memory_steps:
+            return memory_section(tmp, tmp / "model", args.memory_steps)
         for r in range(args.rounds):
             for i, kind in enumerate(VIEWERS):
                 results[kind].append(run(tmp, tmp / "model", args.steps, 200 + 3 * r + i, kind, f"{kind}{r}"))
                 print(kind, results[kind][-1], flush=True)
-    median = {kind: {key: statistics.median(r[key] for r in rs) for key in rs[0]} for kind, rs in results.items()}
+    median = {kind: {key: statistics.median(r[key] for r in rs) for key in rs[0] if key != "memory"}
+              for kind, rs in results.items()}
     p50_ratio = median["reading"]["p50"] / median["none"]["p50"]
     p99_ratio = median["stuck"]["p99"] / median["none"]["p99"]
     fps = median["reading"]["camera_frames"] / median["reading"]["wall_s"]
