@@ -47,6 +47,8 @@ def parse_args(argv):
                    help=f"lockstep: seconds to wait for the node to appear (default {d.wait_for_node_s:.0f})")
     p.add_argument("--summary", help="write a JSON summary of the run here")
     p.add_argument("--controls-log", help="write the applied 'accel steer' of every tick here")
+    p.add_argument("--foxglove", metavar="[ADDR:]PORT", help="serve the simulator's view (every vehicle as a box, "
+                   "the camera) to Foxglove or Lichtblick; a port alone binds 127.0.0.1, 0 picks a free one")
     p.add_argument("--dump-steps", help="save every published tick (image, reward, flags, controls) to this .npz")
     return p.parse_args(argv)
 
@@ -96,6 +98,9 @@ def main(argv=None):
         return 2
     try:
         summary = run_bridge(config, backend)
+    except ConfigError as e:
+        print(f"sim-bridge: error: {e}", file=sys.stderr)
+        return 2
     except (TimeoutError, SpawnError) as e:
         print(f"sim-bridge: error: {e}", file=sys.stderr)
         return 3

@@ -95,7 +95,8 @@ class StepDump:
         self.rows = []
 
     def tick(self, stamp_key, frame, state, episode, step):
-        self.rows.append(dict(stamp=stamp_key, wall_ns=time.time_ns(), image=frame.copy(), reward=state.reward,
+        self.rows.append(dict(stamp=stamp_key, wall_ns=time.time_ns(), image=frame.copy(), x=state.x, y=state.y,
+                              reward=state.reward,
                               terminated=state.terminated, truncated=state.truncated, episode=episode, step=step,
                               lane_offset=state.lane_offset, heading_error=state.heading_error,
                               expert_accel=np.nan if state.expert_accel is None else state.expert_accel,
@@ -135,6 +136,11 @@ class Bridge(Node):
         self.dump = StepDump() if config.dump_steps else None
         self.condition = Condition(config.condition)
         self.reward = rewarder(config, backend.limits)
+        self.view = None
+        if config.foxglove:
+            from .view import SimView  # the Foxglove SDK loads only when asked for
+            self.view = SimView(config.foxglove)
+            self.get_logger().info(f"serving Foxglove on ws://{self.view.host}:{self.view.port} (the simulator's view)")
 
     def _on_command(self, msg):
         key = messages.stamp_key(msg.header.stamp)
@@ -164,6 +170,8 @@ class Bridge(Node):
                                                     self.condition.name, self.backend.dt))
         self.pub_odom.publish(messages.odometry_msg(state, stamp, self.child_frame))
         self.pub_camera.publish(messages.image_msg(frame, stamp, self.camera_frame))
+        if self.view:
+            self.view.tick(stamp, self.backend, frame, self.camera_frame)
         return messages.stamp_key(stamp)
 
     def _await_command(self, key):
@@ -310,5 +318,7 @@ def run_bridge(config, backend):
                  f"{summary['steps_per_s']:.1f} steps/s")
         return summary
     finally:
+        if bridge.view:
+            bridge.view.close()
         bridge.destroy_node()
         rclpy.try_shutdown()

@@ -22,6 +22,14 @@ class ConfigError(ValueError):
     """A configuration value that cannot work; the message says which and why."""
 
 
+def parse_address(text):
+    """`PORT` (binds 127.0.0.1) or `ADDR:PORT` -> (host, port), as `sf-rssm drive --foxglove` reads it."""
+    host, _, port = text.rpartition(":")
+    if not (port.isdigit() and int(port) <= 65535):
+        raise ConfigError(f"foxglove {text!r}: expected [ADDR:]PORT, e.g. 8765 or 0.0.0.0:8765")
+    return host.strip("[]") or "127.0.0.1", int(port)
+
+
 @dataclass
 class BridgeConfig:
     backend: str = "highway"
@@ -68,6 +76,9 @@ class BridgeConfig:
     controls_log: str = ""
     # Save every published tick (image, reward, flags, applied controls) to this .npz (tests compare bags with it).
     dump_steps: str = ""
+    # Serve the simulator's view (every vehicle as a box, the camera) over the Foxglove WebSocket protocol on
+    # [ADDR:]PORT (a port alone binds 127.0.0.1; 0 picks a free one); empty: no server.
+    foxglove: str = ""
     extra: dict = field(default_factory=dict)
 
     def _check_types(self):
@@ -127,6 +138,8 @@ class BridgeConfig:
         if self.namespace and not (self.namespace.startswith("/")
                                    and all(s.isidentifier() for s in self.namespace[1:].split("/"))):
             raise ConfigError(f"namespace {self.namespace!r} must be empty or like /c0 or /fleet/car_1")
+        if self.foxglove:
+            parse_address(self.foxglove)
         return self
 
     def _check_user_network(self):

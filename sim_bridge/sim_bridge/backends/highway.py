@@ -17,6 +17,7 @@ import warnings
 
 import numpy as np
 
+from ..birdseye import Box
 from ..frames import angle_to_ros, position_to_ros, wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
 from . import EGO_MASS_KG, NO_LEADER, EgoState, ScenarioError, radar
@@ -175,6 +176,13 @@ class HighwayBackend:
         if frame is None or frame.shape != expected:
             raise RuntimeError(f"highway-env rendered {None if frame is None else frame.shape}, expected {expected}")
         return np.ascontiguousarray(frame, dtype=np.uint8)
+
+    def footprints(self):
+        """The ego's and every other vehicle's footprint on the road, in the odometry frame (REP-103)."""
+        def box(v):
+            return Box(*position_to_ros(*v.position), angle_to_ros(v.heading), float(v.LENGTH), float(v.WIDTH))
+        ego = self._vehicle
+        return box(ego), [box(v) for v in self.env.road.vehicles if v is not ego]
 
     @property
     def _vehicle(self):

@@ -317,6 +317,10 @@ class SumoBackend:
         return [(_box_of(v[tc.VAR_POSITION], v[tc.VAR_ANGLE], v[tc.VAR_LENGTH], v[tc.VAR_WIDTH]), v[tc.VAR_SPEED])
                 for vid, v in sorted(found.items()) if vid != EGO]
 
+    def footprints(self):
+        """The ego's footprint and those of the vehicles within `nearby_m` of it (SUMO's context subscription)."""
+        return self._ego_box(), [box for box, _ in self._nearby()]
+
     def _ego_box(self):
         return Box(self.x, self.y, self.yaw, self.limits.length, EGO_WIDTH_M)
 
