@@ -10,11 +10,13 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 from sim_bridge.launch import BRIDGE_BIN, start_bridge, start_node
 from test_foxglove import MESSAGE_DATA, connect, next_op
 
-ARGS = ["--scenario", "highway-fast-v0", "--seed", "3", "--episode-steps", "100"]
-WANTED = 25  # of each channel
+ARGS = ["--scenario", "highway-fast-v0", "--seed", "3", "--episode-steps", "100", "--vehicles", "20"]
+SUMO_ARGS = ["--backend", "sumo", "--scenario", "highway-ramp", "--seed", "3", "--episode-steps", "100"]
+WANTED = 150  # of each channel
 
 
 def fields(buf):
@@ -61,10 +63,14 @@ def served_port(bridge):
     raise AssertionError(f"the bridge never said where it serves:\n{bridge.output()}")
 
 
-def test_the_bridge_serves_every_vehicle_and_its_camera(domain_env, tmp_path):
+# highway-env's whole road (its 20 vehicles, every tick); SUMO's vehicles near the ego, which the ramp's flows
+# bring in over the first ticks (0 to 4 of them here).
+@pytest.mark.parametrize("args, traffic", [(ARGS, lambda n: min(n) == 20), (SUMO_ARGS, lambda n: max(n) >= 2)],
+                         ids=["highway-env", "sumo"])
+def test_the_bridge_serves_every_vehicle_and_its_camera(domain_env, tmp_path, args, traffic):
     dump = tmp_path / "steps.npz"
     node = start_node(domain_env, tmp_path, "--policy", "scripted")
-    bridge = start_bridge(domain_env, tmp_path, *ARGS, "--max-steps", "300", "--foxglove", "0",
+    bridge = start_bridge(domain_env, tmp_path, *args, "--max-steps", "300", "--foxglove", "0",
                           "--dump-steps", dump)
     scenes, cameras = [], []
     try:
@@ -101,7 +107,7 @@ def test_the_bridge_serves_every_vehicle_and_its_camera(domain_env, tmp_path):
         x, y = (struct.unpack("<d", position[k][0])[0] if k in position else 0.0 for k in (1, 2))
         assert abs(x - steps["x"][row]) < 1e-6 and abs(y - steps["y"][row]) < 1e-6, "the ego at its odometry pose"
         others.append(len(entities) - 1)
-    assert min(others) >= 3, f"the traffic around the ego, per scene: {others}"
+    assert traffic(others), f"the traffic around the ego, per scene: {others}"
 
 
 def test_a_bad_address_or_a_taken_port_is_a_clear_error(tmp_path):
