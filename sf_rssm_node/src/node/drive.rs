@@ -289,8 +289,12 @@ impl Driver {
                 self.print_progress();
                 next_progress = now + self.options.progress_every;
             }
+            let step_answered = self.stats.steps > steps_before;
+            if let Some(recorder) = &self.recorder {
+                recorder.hand_over(step_answered);
+            }
             if let Some(viewer) = &self.viewer {
-                viewer.hand_over(self.stats.steps > steps_before);
+                viewer.hand_over(step_answered);
             }
         }
         let mut summary = self.summary(started.elapsed());
@@ -303,7 +307,7 @@ impl Driver {
         }
         if let Some(viewer) = self.viewer.take() {
             let stats = viewer.stats.clone();
-            drop(viewer); // drains the queue
+            drop(viewer); // hands over what it holds and drains the queue
             summary.viewer_sent = stats.sent.load(Ordering::Relaxed);
             summary.viewer_dropped = stats.dropped.load(Ordering::Relaxed);
         }
@@ -325,7 +329,7 @@ impl Driver {
             let s = &recorder.stats;
             for (key, counter) in [
                 ("record_written", &s.written),
-                ("record_dropped", &s.dropped),
+                ("record_dropped", &*s.dropped),
                 ("record_errors", &s.errors),
                 ("record_files", &s.files),
             ] {

@@ -5,18 +5,15 @@
 //! `/sf_rssm/comparison`, the step's camera | the model's prediction of it | their absolute difference, side by
 //! side, and `/sf_rssm/scene`, a Foxglove `SceneUpdate` with the ego and the vehicle its front radar sees as boxes.
 //!
-//! Serving never costs the control path a wait: the control loop holds a step's messages until it has answered
-//! the step (so the viewer's encoding and sending never share the cores with the step's inference), then hands
-//! them to a bounded queue with `try_send` (a full queue counts a drop); the viewer thread encodes a message only
-//! when a client subscribes to its channel and logs it to the SDK, which queues per client and drops a slow
-//! client's oldest messages. The SDK's server runs on a runtime of one worker thread.
-use std::cell::RefCell;
+//! Serving never costs the control path a wait: the control loop hands messages to the viewer thread through an
+//! [`OffPath`] (a step's messages once its command is out, so the viewer's encoding and sending never share the
+//! cores with the step's inference; a full queue counts a drop); the viewer thread encodes a message only when a
+//! client subscribes to its channel and logs it to the SDK, which queues per client and drops a slow client's
+//! oldest messages. The SDK's server runs on a runtime of one worker thread.
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, SyncSender, TrySendError};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::SystemTime;
 
 use anyhow::{Context as _, Result, anyhow};
 use foxglove::messages::{Color, CubePrimitive, Pose, Quaternion, SceneEntity, SceneUpdate, Vector3};
@@ -26,6 +23,7 @@ use msgs::contract::TopicSpec;
 use msgs::sensor_msgs::Image;
 use msgs::{CdrError, RosMessage};
 
+use super::offpath::OffPath;
 use super::outgoing;
 use super::recorder::{Encode, unix_nanos};
 use crate::observation::{CameraFrame, EgoOdometry};
@@ -38,9 +36,6 @@ const CLIENT_BACKLOG: usize = 256;
 pub const COMPARISON_TOPIC: &str = "/sf_rssm/comparison";
 /// The viewer's scene channel (foxglove.SceneUpdate, protobuf).
 pub const SCENE_TOPIC: &str = "/sf_rssm/scene";
-/// The longest the control loop holds messages for the viewer while no step completes (a bridge that sends
-/// only parts still shows them).
-const HOLD_AT_MOST: Duration = Duration::from_millis(50);
 /// A car's box [m]: length, width, height.
 const CAR: (f64, f64, f64) = (4.5, 1.8, 1.5);
 
@@ -57,7 +52,7 @@ pub fn parse_address(text: &str) -> Result<(String, u16), String> {
 #[derive(Debug, Default)]
 pub struct ViewerStats {
     pub sent: AtomicU64,
-    pub dropped: AtomicU64,
+    pub dropped: Arc<AtomicU64>,
 }
 
 struct Entry {
@@ -67,10 +62,7 @@ struct Entry {
 }
 
 pub struct Viewer {
-    sender: Option<SyncSender<Entry>>,
-    /// Messages held on the control thread until its step is answered, with when the first of them came.
-    held: RefCell<(Vec<Entry>, Option<Instant>)>,
-    thread: Option<JoinHandle<()>>,
+    queue: OffPath<Entry, ()>,
     pub stats: Arc<ViewerStats>,
     pub port: u16,
     _runtime: tokio::runtime::Runtime,
@@ -119,43 +111,25 @@ impl Viewer {
             .map_err(|e| anyhow!("serving Foxglove on {host}:{port}: {e}"))?;
         let port = server.port();
         let stats = Arc::new(ViewerStats::default());
-        let (sender, receiver) = mpsc::sync_channel::<Entry>(QUEUE_CAPACITY);
         let thread_stats = stats.clone();
-        let thread = std::thread::Builder::new()
-            .name("sf-rssm-viewer".into())
-            .spawn(move || {
-                // The context owns the channels' registration with the server: both live as long as messages come.
-                let (_context, _server) = (context, server);
-                for entry in receiver {
-                    log(&channels, entry, &thread_stats);
-                }
-            })
-            .context("starting the viewer thread")?;
-        let held = RefCell::new((Vec::new(), None));
-        Ok(Viewer { sender: Some(sender), held, thread: Some(thread), stats, port, _runtime: runtime })
-    }
-
-    /// Holds one message for the viewers until `hand_over`; never blocks.
-    pub fn publish<M: Encode + 'static>(&self, topic: &str, logged: SystemTime, message: M) {
-        let entry = Entry { topic: topic.to_string(), log_time: unix_nanos(logged), message: Box::new(message) };
-        let mut held = self.held.borrow_mut();
-        held.0.push(entry);
-        held.1.get_or_insert_with(Instant::now);
-    }
-
-    /// Queues the held messages for the viewer thread when a step was just answered or they waited long enough.
-    pub fn hand_over(&self, step_answered: bool) {
-        let mut held = self.held.borrow_mut();
-        if !step_answered && held.1.is_none_or(|since| since.elapsed() < HOLD_AT_MOST) {
-            return;
-        }
-        held.1 = None;
-        let Some(sender) = &self.sender else { return };
-        for entry in held.0.drain(..) {
-            if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = sender.try_send(entry) {
-                self.stats.dropped.fetch_add(1, Ordering::Relaxed);
+        let queue = OffPath::spawn("sf-rssm-viewer", QUEUE_CAPACITY, stats.dropped.clone(), move |entries| {
+            // The context owns the channels' registration with the server: both live as long as messages come.
+            let (_context, _server) = (context, server);
+            for entry in entries {
+                log(&channels, entry, &thread_stats);
             }
-        }
+        })?;
+        Ok(Viewer { queue, stats, port, _runtime: runtime })
+    }
+
+    /// Holds one message for the viewers until [`Viewer::hand_over`]; never blocks.
+    pub fn publish<M: Encode + 'static>(&self, topic: &str, logged: SystemTime, message: M) {
+        self.queue.push(Entry { topic: topic.to_string(), log_time: unix_nanos(logged), message: Box::new(message) });
+    }
+
+    /// Queues the held messages: see [`OffPath::hand_over`].
+    pub fn hand_over(&self, step_answered: bool) {
+        self.queue.hand_over(step_answered);
     }
 
     /// Queues the side-by-side comparison of a step's camera and the model's prediction of it.
@@ -260,16 +234,6 @@ fn log(channels: &BTreeMap<String, Arc<RawChannel>>, entry: Entry, stats: &Viewe
     if let Ok(payload) = entry.message.encode() {
         channel.log_with_meta(&payload, foxglove::PartialMetadata { log_time: Some(entry.log_time) });
         stats.sent.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-impl Drop for Viewer {
-    fn drop(&mut self) {
-        self.hand_over(true);
-        self.sender.take();
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
     }
 }
 

@@ -5,6 +5,7 @@ pub mod diagnostics;
 pub mod drive;
 pub mod echo;
 pub mod foxglove;
+pub mod offpath;
 pub mod outgoing;
 pub mod record;
 pub mod recorder;

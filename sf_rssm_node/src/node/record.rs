@@ -97,6 +97,8 @@ impl<M: RosMessage + Stamped + Send + 'static> Tap for Typed<M> {
                     let received = received_at(&info);
                     let stamp = message.stamp().map_or(unix_nanos(received) as i64, Time::nanos);
                     recorder.record(&self.topic, received, stamp, message);
+                    // No steps here to wait for: every message goes to the writer at once.
+                    recorder.hand_over(true);
                     recorded += 1;
                 }
                 Ok(None) => break,

@@ -1,7 +1,7 @@
 //! Recording every subscribed and published topic to rosbag2-compatible MCAP, off the control path.
 //!
-//! The control loop hands each message to a bounded queue with `try_send` and never waits: when the queue is
-//! full the message is counted as dropped. A writer thread encodes, writes, closes a chunk at least every
+//! The control loop hands each message to the writer thread through an [`OffPath`] and never waits: the messages
+//! of a step go once its command is out, and a full queue counts them as dropped. The writer thread encodes, writes, closes a chunk at least every
 //! `flush_interval` (so a killed node loses at most about that much), and splits files by size or duration.
 //! A failed write (a full disk) leaves the MCAP writer unusable: recording stops there, the file is kept as written
 //! so far (`sf-rssm bag recover` makes it whole), and every message after it is counted as a record error, while
@@ -10,14 +10,14 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, RecvTimeoutError, SyncSender, TrySendError};
-use std::thread::JoinHandle;
+use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context as _, Result};
 use msgs::contract::TopicSpec;
 use msgs::{CdrError, RosMessage};
 
+use super::offpath::OffPath;
 use crate::data::writer::BagWriter;
 
 /// Messages the queue holds before it drops (at 4 inputs + 2 outputs per step: about 170 steps).
@@ -39,7 +39,7 @@ pub struct RecorderOptions {
 #[derive(Debug, Default)]
 pub struct RecorderStats {
     pub written: AtomicU64,
-    pub dropped: AtomicU64,
+    pub dropped: Arc<AtomicU64>,
     pub errors: AtomicU64,
     pub files: AtomicU64,
 }
@@ -63,8 +63,7 @@ struct Entry {
 }
 
 pub struct Recorder {
-    sender: Option<SyncSender<Entry>>,
-    thread: Option<JoinHandle<Vec<PathBuf>>>,
+    queue: OffPath<Entry, Vec<PathBuf>>,
     pub stats: Arc<RecorderStats>,
 }
 
@@ -76,17 +75,15 @@ impl Recorder {
     pub fn start(options: RecorderOptions) -> Result<Recorder> {
         std::fs::create_dir_all(&options.dir).with_context(|| format!("creating {}", options.dir.display()))?;
         let stats = Arc::new(RecorderStats::default());
-        let (sender, receiver) = mpsc::sync_channel::<Entry>(QUEUE_CAPACITY);
         let mut writer = FileSeries::new(options, stats.clone());
         writer.open_next()?;
-        let thread = std::thread::Builder::new()
-            .name("sf-rssm-recorder".into())
-            .spawn(move || writer.run(receiver))
-            .context("starting the recorder thread")?;
-        Ok(Recorder { sender: Some(sender), thread: Some(thread), stats })
+        let queue = OffPath::spawn("sf-rssm-recorder", QUEUE_CAPACITY, stats.dropped.clone(), move |entries| {
+            writer.run(entries)
+        })?;
+        Ok(Recorder { queue, stats })
     }
 
-    /// Queues one message; never blocks.
+    /// Holds one message for the writer until [`Recorder::hand_over`]; never blocks.
     pub fn record<M: RosMessage + Send + 'static>(
         &self,
         topic: &str,
@@ -94,38 +91,22 @@ impl Recorder {
         publish_time_ns: i64,
         message: M,
     ) {
-        let Some(sender) = &self.sender else { return };
-        let entry = Entry {
+        self.queue.push(Entry {
             topic: topic.to_string(),
             log_time: unix_nanos(received),
             publish_time: publish_time_ns.max(0) as u64,
             message: Box::new(message),
-        };
-        match sender.try_send(entry) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.stats.dropped.fetch_add(1, Ordering::Relaxed);
-            }
-        }
+        });
+    }
+
+    /// Queues the held messages: see [`OffPath::hand_over`].
+    pub fn hand_over(&self, step_answered: bool) {
+        self.queue.hand_over(step_answered);
     }
 
     /// Drains the queue, closes the current file, and returns the files written.
-    pub fn finish(mut self) -> Result<Vec<PathBuf>> {
-        self.sender.take();
-        match self.thread.take().map(|t| t.join()) {
-            Some(Ok(files)) => Ok(files),
-            Some(Err(_)) => anyhow::bail!("the recorder thread panicked"),
-            None => Ok(Vec::new()),
-        }
-    }
-}
-
-impl Drop for Recorder {
-    fn drop(&mut self) {
-        self.sender.take();
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
+    pub fn finish(self) -> Result<Vec<PathBuf>> {
+        self.queue.finish().ok_or_else(|| anyhow::anyhow!("the recorder thread panicked"))
     }
 }
 
