@@ -20,15 +20,6 @@ pub fn leave() {
     let _ = set(libc::SCHED_OTHER, 0);
 }
 
-/// The calling thread's policy and priority.
-pub fn current() -> (i32, i32) {
-    let mut param = libc::sched_param { sched_priority: 0 };
-    // Safety: pid 0 is the calling thread; `param` is a valid out-pointer.
-    let policy = unsafe { libc::sched_getscheduler(0) };
-    unsafe { libc::sched_getparam(0, &mut param) };
-    (policy, param.sched_priority)
-}
-
 fn set(policy: i32, priority: i32) -> io::Result<()> {
     let param = libc::sched_param { sched_priority: priority };
     // Safety: on Linux pid 0 is the calling thread (not the whole process); `param` outlives the call.
@@ -41,6 +32,15 @@ fn set(policy: i32, priority: i32) -> io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The calling thread's policy and priority.
+    fn current() -> (i32, i32) {
+        let mut param = libc::sched_param { sched_priority: 0 };
+        // Safety: pid 0 is the calling thread; `param` is a valid out-pointer.
+        let policy = unsafe { libc::sched_getscheduler(0) };
+        unsafe { libc::sched_getparam(0, &mut param) };
+        (policy, param.sched_priority)
+    }
 
     #[test]
     fn a_thread_enters_fifo_where_permitted_and_leaves_it() {
