@@ -13,16 +13,14 @@ model with that build of sf-rssm (e.g. the commit before a change), side by side
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT / "scripts"))
-import make_fixture_bags  # noqa: E402
 from contention import hog  # noqa: E402
+from fixture_models import briefly_trained  # noqa: E402
 from report import write_section  # noqa: E402
 from sim_bridge.launch import NODE_BIN, local_env, run_lockstep  # noqa: E402
 
@@ -43,17 +41,14 @@ def main():
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        make_fixture_bags.make(tmp / "data", steps=300, episode_steps=150, seed=0)
-        for preset in ("full", "single_scale"):
-            subprocess.run([NODE_BIN, "train", "--bags", tmp / "data" / "bags", "--configs", f"cpu,{preset}", "--set",
-                            "train.steps=2", "--out", tmp / preset], check=True, capture_output=True)
+        models = briefly_trained(tmp, {preset: f"cpu,{preset}" for preset in ("full", "single_scale")})
         for r in range(args.rounds):
             for i, (preset, busy, node_bin, realtime) in enumerate(runs):
                 bridge_args = ["--max-steps", str(args.steps), "--episode-steps", "150", "--seed", str(r)]
                 hogging = hog() if busy else None
                 try:
                     run = run_lockstep(local_env(170 + len(runs) * r + i), tmp, "scripted", bridge_args,
-                                       node_args=["--checkpoint", str(tmp / preset), "--greedy",
+                                       node_args=["--checkpoint", str(models[preset]), "--greedy",
                                                   *(["--realtime-priority", "10"] if realtime else [])],
                                        name=f"{preset}{r}{'busy' if busy else ''}{i}", node_bin=node_bin)
                 finally:

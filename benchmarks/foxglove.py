@@ -16,7 +16,6 @@ import argparse
 import json
 import statistics
 import struct
-import subprocess
 import sys
 import tempfile
 import threading
@@ -27,11 +26,12 @@ import websocket
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT / "scripts"))
-import make_fixture_bags  # noqa: E402
+sys.path.insert(0, str(ROOT / "tests"))
+from fixture_models import briefly_trained  # noqa: E402
 from report import write_section  # noqa: E402
-from sim_bridge.launch import NODE_BIN, local_env, start_bridge, start_node  # noqa: E402
+from sim_bridge.launch import local_env, start_bridge, start_node  # noqa: E402
 from soak import sample  # noqa: E402
+from test_foxglove import MESSAGE_DATA, connect, next_op, served_port  # noqa: E402
 
 CAMERA = "/ego/camera/image_raw"
 VIEWERS = ("none", "reading", "stuck")
@@ -41,11 +41,8 @@ class Viewer:
     """A WebSocket client subscribed to every advertised channel; `reading` ones count what arrives."""
 
     def __init__(self, port, reading):
-        self.ws = websocket.create_connection(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], timeout=10)
-        channels = []
-        while not channels:
-            frame = json.loads(self.ws.recv())
-            channels = frame.get("channels", []) if frame["op"] == "advertise" else []
+        self.ws = connect(port)
+        channels = next_op(self.ws, "advertise")["channels"]
         self.camera = next(c["id"] for c in channels if c["topic"] == CAMERA)
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": c["id"], "channelId": c["id"]}
                                                                       for c in channels]}))
@@ -59,7 +56,7 @@ class Viewer:
                 frame = self.ws.recv()
             except websocket.WebSocketException:
                 return
-            if isinstance(frame, bytes) and frame[0] == 0x01:
+            if isinstance(frame, bytes) and frame[0] == MESSAGE_DATA:
                 self.frames += 1
                 self.camera_frames += struct.unpack_from("<I", frame, 1)[0] == self.camera
 
@@ -69,10 +66,7 @@ def run(tmp, model, steps, domain, viewer_kind, name):
     node = start_node(env, tmp, "--checkpoint", model, "--greedy", "--foxglove", "127.0.0.1:0", name=name)
     viewer = None
     try:
-        deadline = time.monotonic() + 30
-        while "serving Foxglove on ws://127.0.0.1:" not in node.output() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        port = int(node.output().split("serving Foxglove on ws://127.0.0.1:")[1].split()[0])
+        port = served_port(node)
         if viewer_kind != "none":
             viewer = Viewer(port, reading=viewer_kind == "reading")
         bridge = start_bridge(env, tmp, "--max-steps", str(steps), "--episode-steps", "150", "--seed", "1",
@@ -130,14 +124,12 @@ def main():
     results = {kind: [] for kind in VIEWERS}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        make_fixture_bags.make(tmp / "data", steps=300, episode_steps=150, seed=0)
-        subprocess.run([NODE_BIN, "train", "--bags", tmp / "data" / "bags", "--configs", "cpu", "--set",
-                        "train.steps=2", "--out", tmp / "model"], check=True, capture_output=True)
+        model = briefly_trained(tmp, {"model": "cpu"})["model"]
         if args.memory_steps:
-            return memory_section(tmp, tmp / "model", args.memory_steps)
+            return memory_section(tmp, model, args.memory_steps)
         for r in range(args.rounds):
             for i, kind in enumerate(VIEWERS):
-                results[kind].append(run(tmp, tmp / "model", args.steps, 200 + 3 * r + i, kind, f"{kind}{r}"))
+                results[kind].append(run(tmp, model, args.steps, 200 + 3 * r + i, kind, f"{kind}{r}"))
                 print(kind, results[kind][-1], flush=True)
     median = {kind: {key: statistics.median(r[key] for r in rs) for key in rs[0] if key != "memory"}
               for kind, rs in results.items()}

@@ -19,8 +19,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT / "scripts"))
-import make_fixture_bags  # noqa: E402
+from fixture_models import briefly_trained  # noqa: E402
 from report import write_section  # noqa: E402
 from sim_bridge.launch import NODE_BIN, local_env, start_bridge, start_node  # noqa: E402
 
@@ -53,11 +52,9 @@ def main():
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        make_fixture_bags.make(tmp / "data", steps=300, episode_steps=150, seed=0)
-        subprocess.run([NODE_BIN, "train", "--bags", tmp / "data" / "bags", "--configs", "cpu", "--set",
-                        "train.steps=2", "--out", tmp / "model"], check=True, capture_output=True)
+        model = briefly_trained(tmp, {"model": "cpu"})["model"]
         env = local_env(DOMAIN)
-        node = start_node(env, tmp, "--checkpoint", tmp / "model", "--record", tmp / "soak", "--split-size-mb", "100")
+        node = start_node(env, tmp, "--checkpoint", model, "--record", tmp / "soak", "--split-size-mb", "100")
         bridge = start_bridge(env, tmp, "--scenario", "highway-fast-v0", "--episode-steps", "150", "--seed", "0")
         samples = []
         start = time.monotonic()

@@ -39,17 +39,22 @@ def learned_run(fixture_run, tmp_path_factory):
     return out
 
 
+def served_port(proc, timeout=60):
+    """The port a node or bridge started with `--foxglove 127.0.0.1:0` says it serves on."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = re.search(r"serving Foxglove on ws://127\.0\.0\.1:(\d+)", proc.output())
+        if found:
+            return int(found.group(1))
+        assert proc.popen.poll() is None, proc.output()
+        time.sleep(0.1)
+    raise AssertionError(f"it never said where it serves:\n{proc.output()}")
+
+
 def serving_node(env, tmp_path, run):
     """The learned node serving Foxglove on a free port; returns it and the port."""
     node = start_node(env, tmp_path, "--checkpoint", run, "--greedy", "--foxglove", "127.0.0.1:0")
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        found = re.search(r"serving Foxglove on ws://127\.0\.0\.1:(\d+)", node.output())
-        if found:
-            return node, int(found.group(1))
-        assert node.popen.poll() is None, node.output()
-        time.sleep(0.1)
-    raise AssertionError(f"the node never said where it serves:\n{node.output()}")
+    return node, served_port(node, timeout=30)
 
 
 def connect(port):

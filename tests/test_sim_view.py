@@ -3,16 +3,14 @@ sees `/sim/scene` (foxglove.SceneUpdate) and `/sim/camera` (foxglove.RawImage) a
 schemas; the scene holds the ego at its pose and the traffic around it, the camera the very frames the bridge
 published on ROS; a bad address or a taken port is a clear error before anything runs."""
 import json
-import re
 import socket
 import struct
 import subprocess
-import time
 
 import numpy as np
 import pytest
 from sim_bridge.launch import BRIDGE_BIN, start_bridge, start_node
-from test_foxglove import MESSAGE_DATA, connect, next_op
+from test_foxglove import MESSAGE_DATA, connect, next_op, served_port
 
 ARGS = ["--scenario", "highway-fast-v0", "--seed", "3", "--episode-steps", "100", "--vehicles", "20"]
 SUMO_ARGS = ["--backend", "sumo", "--scenario", "highway-ramp", "--seed", "3", "--episode-steps", "100"]
@@ -50,17 +48,6 @@ def fields(buf):
 def stamp_key(timestamp):
     time_fields = fields(timestamp)
     return time_fields.get(1, [0])[0] * 1_000_000_000 + time_fields.get(2, [0])[0]
-
-
-def served_port(bridge):
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        found = re.search(r"serving Foxglove on ws://127\.0\.0\.1:(\d+)", bridge.output())
-        if found:
-            return int(found.group(1))
-        assert bridge.popen.poll() is None, bridge.output()
-        time.sleep(0.1)
-    raise AssertionError(f"the bridge never said where it serves:\n{bridge.output()}")
 
 
 # highway-env's whole road (its 20 vehicles, every tick); SUMO's vehicles near the ego, which the ramp's flows
