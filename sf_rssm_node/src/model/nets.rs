@@ -2,6 +2,8 @@
 use tch::Tensor;
 use tch::nn::{self, Module};
 
+use super::fused::norm_silu;
+
 /// DreamerV3's LayerNorm epsilon.
 pub const LN_EPS: f64 = 1e-3;
 
@@ -36,7 +38,7 @@ impl NormLinear {
 
 impl Module for NormLinear {
     fn forward(&self, x: &Tensor) -> Tensor {
-        self.normed(x).silu()
+        norm_silu(&x.apply(&self.linear), &self.norm, LN_EPS)
     }
 }
 
@@ -99,7 +101,7 @@ impl Mlp {
     /// The MLP given `W x`, its first block's Linear output, computed by the caller (see [`Self::first_weight`]).
     pub fn forward_after_first_linear(&self, first: &Tensor) -> Tensor {
         let (head, rest) = self.blocks.split_first().expect("an MLP with a hidden layer");
-        let x = first.apply(&head.norm).silu();
+        let x = norm_silu(first, &head.norm, LN_EPS);
         rest.iter().fold(x, |h, b| h.apply(b)).apply(&self.out)
     }
 }
@@ -110,13 +112,15 @@ impl Module for Mlp {
     }
 }
 
-/// LayerNorm over the channel axis of `[n, c, h, w]`.
+/// LayerNorm over the channel axis of `[n, c, h, w]`, then SiLU. The maps are mostly channels-last in memory
+/// (the encoder's input is a permuted `[n, h, w, 3]`, the output of this norm is one, and convolutions keep the
+/// layout), so the channels are the contiguous axis the fused op normalises; the decoder's first map is copied.
 #[derive(Debug)]
 struct ChannelNorm(nn::LayerNorm);
 
-impl Module for ChannelNorm {
-    fn forward(&self, x: &Tensor) -> Tensor {
-        x.permute([0, 2, 3, 1]).apply(&self.0).permute([0, 3, 1, 2])
+impl ChannelNorm {
+    fn norm_silu(&self, x: &Tensor) -> Tensor {
+        norm_silu(&x.permute([0, 2, 3, 1]), &self.0, LN_EPS).permute([0, 3, 1, 2])
     }
 }
 
@@ -151,7 +155,7 @@ impl ConvEncoder {
     /// `images` `[n, h, w, 3]` uint8 -> `[n, output_size]`.
     pub fn encode(&self, images: &Tensor) -> Tensor {
         let x = images.to_kind(tch::Kind::Float).permute([0, 3, 1, 2]) / 255.0 - 0.5; // [n, 3, h, w]
-        let x = self.convs.iter().fold(x, |x, (conv, norm)| x.apply(conv).apply(norm).silu());
+        let x = self.convs.iter().fold(x, |x, (conv, norm)| norm.norm_silu(&x.apply(conv)));
         x.flatten(1, -1)
     }
 }
@@ -194,7 +198,7 @@ impl ConvDecoder {
         let n = feat.size()[0];
         let x = feat.apply(&self.input).view([n, 8 * self.depth, self.side, self.side]);
         let x = self.deconvs.iter().fold(x, |x, (deconv, norm)| match norm {
-            Some(norm) => x.apply(deconv).apply(norm).silu(),
+            Some(norm) => norm.norm_silu(&x.apply(deconv)),
             None => x.apply(deconv),
         });
         x.permute([0, 2, 3, 1])

@@ -1,0 +1,112 @@
+//! `silu(LayerNorm(x))` as one libtorch op (`csrc/norm_silu.cpp`): one pass over the activation forward and one
+//! backward instead of two each, which is most of the time the conv stacks spend outside their convolutions
+//! (the channel LayerNorm over 16-128 values per pixel is slow in libtorch). The same numbers as
+//! `x.apply(norm).silu()` to float rounding (tested below); tensors other than float on the CPU take that path.
+//! `SF_RSSM_FUSED=0` sends every call through libtorch's own ops, to compare or to rule the kernel out.
+use std::ffi::{CStr, c_char, c_void};
+use std::sync::OnceLock;
+
+use tch::Tensor;
+use tch::nn::LayerNorm;
+
+unsafe extern "C" {
+    fn sf_rssm_norm_silu(
+        x: *const c_void,
+        weight: *const c_void,
+        bias: *const c_void,
+        eps: f64,
+        error: *mut *const c_char,
+    ) -> *mut c_void;
+}
+
+/// Whether the fused kernel is used (`SF_RSSM_FUSED` unset or anything but `0`).
+pub fn enabled() -> bool {
+    static ENABLED: OnceLock<bool> = OnceLock::new();
+    *ENABLED.get_or_init(|| std::env::var("SF_RSSM_FUSED").map_or(true, |v| v != "0"))
+}
+
+/// `silu(norm(x))` over `x`'s last axis, which must be the norm's width; `eps` is the one `norm` was made with
+/// (tch keeps it private). `norm` has its affine weight and bias, as every LayerNorm of the model does.
+pub fn norm_silu(x: &Tensor, norm: &LayerNorm, eps: f64) -> Tensor {
+    let (Some(weight), Some(bias), true) = (&norm.ws, &norm.bs, enabled()) else {
+        return x.apply(norm).silu();
+    };
+    let mut error: *const c_char = std::ptr::null();
+    // Safety: the three pointers are live tensors borrowed for the call; the result is a new tensor that the
+    // returned Tensor owns, or null with a message that stays valid until this thread's next call.
+    unsafe {
+        let out = sf_rssm_norm_silu(x.as_ptr().cast(), weight.as_ptr().cast(), bias.as_ptr().cast(), eps, &mut error);
+        if out.is_null() {
+            panic!("norm_silu on {:?}: {}", x.size(), CStr::from_ptr(error).to_string_lossy());
+        }
+        Tensor::from_ptr(out.cast())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::nn::{self, VarStore};
+    use tch::{Device, Kind};
+
+    /// The fused op's output and gradients (input, weight, bias) against LayerNorm then SiLU.
+    fn compare(shape: &[i64], permuted: bool) {
+        tch::manual_seed(7);
+        let width = *shape.last().unwrap();
+        let vs = VarStore::new(Device::Cpu);
+        let mut norm =
+            nn::layer_norm(vs.root() / "norm", vec![width], nn::LayerNormConfig { eps: 1e-3, ..Default::default() });
+        tch::no_grad(|| {
+            norm.ws.as_mut().unwrap().copy_(&(Tensor::randn([width], (Kind::Float, Device::Cpu)) * 0.5 + 1.0));
+            norm.bs.as_mut().unwrap().copy_(&(Tensor::randn([width], (Kind::Float, Device::Cpu)) * 0.3));
+        });
+        let base = Tensor::randn(shape, (Kind::Float, Device::Cpu)) * 3.0 + 0.7;
+        // A channels-last conv map seen as [n, h, w, c]: the layout the conv stacks pass in.
+        let x = if permuted { base.permute([0, 3, 1, 2]).contiguous().permute([0, 2, 3, 1]) } else { base };
+        let upstream = Tensor::randn(shape, (Kind::Float, Device::Cpu));
+        let run = |fused: bool| {
+            let x = x.detach().set_requires_grad(true);
+            for mut p in vs.trainable_variables() {
+                p.zero_grad();
+            }
+            let y = if fused { norm_silu(&x, &norm, 1e-3) } else { x.apply(&norm).silu() };
+            (&y * &upstream).sum(Kind::Float).backward();
+            let grads = [x.grad(), norm.ws.as_ref().unwrap().grad(), norm.bs.as_ref().unwrap().grad()];
+            (y.detach(), grads.map(|g| g.copy()))
+        };
+        let (y_fused, g_fused) = run(true);
+        let (y_plain, g_plain) = run(false);
+        let close = |a: &Tensor, b: &Tensor, what: &str| {
+            let scale = b.abs().max().double_value(&[]).max(1.0);
+            let diff = (a - b).abs().max().double_value(&[]);
+            assert!(diff <= 2e-5 * scale, "{what} of {shape:?}: max difference {diff} at scale {scale}");
+        };
+        close(&y_fused, &y_plain, "output");
+        for (what, (a, b)) in
+            ["input gradient", "weight gradient", "bias gradient"].iter().zip(g_fused.iter().zip(&g_plain))
+        {
+            close(a, b, what);
+        }
+    }
+
+    #[test]
+    fn the_fused_norm_and_silu_equal_layer_norm_then_silu_with_their_gradients() {
+        compare(&[4, 256], false); // an MLP block in a time loop: one thread, the AVX2 rows
+        compare(&[64, 8, 8, 16], true); // a channels-last conv map, split over the threads
+        compare(&[1027, 32], false); // two blocks of rows, each ending in a part-filled group of eight
+        compare(&[3000, 13], false); // a width that is no multiple of 8: the portable rows
+        compare(&[2, 5, 7, 1], false);
+    }
+
+    #[test]
+    fn the_fused_op_runs_without_a_graph_and_keeps_non_finite_values() {
+        let vs = VarStore::new(Device::Cpu);
+        let norm = nn::layer_norm(vs.root() / "norm", vec![8], Default::default());
+        let x = Tensor::randn([3, 8], (Kind::Float, Device::Cpu));
+        let _ = x.get(1).get(2).fill_(f64::NAN);
+        let y = tch::no_grad(|| norm_silu(&x, &norm, 1e-5));
+        assert!(!y.requires_grad());
+        let finite: Vec<bool> = y.isfinite().all_dim(-1, false).try_into().unwrap();
+        assert_eq!(finite, [true, false, true], "a NaN spoils its own row only");
+    }
+}
