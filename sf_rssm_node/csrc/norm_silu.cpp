@@ -167,9 +167,18 @@ at::Tensor* sf_rssm_norm_silu(const at::Tensor* x, const at::Tensor* w, const at
     return new at::Tensor(at::silu(at::layer_norm(*x, {x->size(-1)}, *w, *b, eps)));
   } catch (const std::exception& e) {
     message = e.what();
-    *error = message.c_str();
-    return nullptr;
+  } catch (...) {
+    message = "an exception that is no std::exception";
   }
+  *error = message.c_str();
+  return nullptr;
+}
+
+// Which code a call with these tensors runs (for the tests): 0 libtorch's layer_norm and silu, 1 the portable
+// rows, 2 the AVX2 rows.
+int sf_rssm_norm_silu_path(const at::Tensor* x, const at::Tensor* w, const at::Tensor* b) {
+  if (!fusable(*x, *w, *b)) return 0;
+  return forward_kernel(x->size(-1)) == forward_rows ? 1 : 2;
 }
 
 }  // extern "C"

@@ -20,7 +20,7 @@ unsafe extern "C" {
 }
 
 /// Whether the fused kernel is used (`SF_RSSM_FUSED` unset or anything but `0`).
-pub fn enabled() -> bool {
+fn enabled() -> bool {
     static ENABLED: OnceLock<bool> = OnceLock::new();
     *ENABLED.get_or_init(|| std::env::var("SF_RSSM_FUSED").map_or(true, |v| v != "0"))
 }
@@ -28,9 +28,14 @@ pub fn enabled() -> bool {
 /// `silu(norm(x))` over `x`'s last axis, which must be the norm's width; `eps` is the one `norm` was made with
 /// (tch keeps it private). `norm` has its affine weight and bias, as every LayerNorm of the model does.
 pub fn norm_silu(x: &Tensor, norm: &LayerNorm, eps: f64) -> Tensor {
-    let (Some(weight), Some(bias), true) = (&norm.ws, &norm.bs, enabled()) else {
-        return x.apply(norm).silu();
-    };
+    match (&norm.ws, &norm.bs, enabled()) {
+        (Some(weight), Some(bias), true) => fused(x, weight, bias, eps),
+        _ => x.apply(norm).silu(),
+    }
+}
+
+/// The C++ op (which itself hands tensors it has no kernel for to libtorch's ops).
+fn fused(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Tensor {
     let mut error: *const c_char = std::ptr::null();
     // Safety: the three pointers are live tensors borrowed for the call; the result is a new tensor that the
     // returned Tensor owns, or null with a message that stays valid until this thread's next call.
@@ -49,6 +54,36 @@ mod tests {
     use tch::nn::{self, VarStore};
     use tch::{Device, Kind};
 
+    unsafe extern "C" {
+        fn sf_rssm_norm_silu_path(x: *const c_void, weight: *const c_void, bias: *const c_void) -> std::ffi::c_int;
+    }
+
+    #[derive(Debug, PartialEq)]
+    enum Path {
+        Libtorch,
+        Portable,
+        Avx2,
+    }
+
+    fn path(x: &Tensor, norm: &LayerNorm) -> Path {
+        let (w, b) = (norm.ws.as_ref().unwrap(), norm.bs.as_ref().unwrap());
+        // Safety: live tensors borrowed for the call, which only reads their metadata.
+        match unsafe { sf_rssm_norm_silu_path(x.as_ptr().cast(), w.as_ptr().cast(), b.as_ptr().cast()) } {
+            0 => Path::Libtorch,
+            1 => Path::Portable,
+            _ => Path::Avx2,
+        }
+    }
+
+    /// The rows a float CPU tensor of this width should take on this machine.
+    fn expected_path(width: i64) -> Path {
+        #[cfg(target_arch = "x86_64")]
+        if width % 8 == 0 && is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            return Path::Avx2;
+        }
+        Path::Portable
+    }
+
     /// The fused op's output and gradients (input, weight, bias) against LayerNorm then SiLU.
     fn compare(shape: &[i64], permuted: bool) {
         tch::manual_seed(7);
@@ -61,15 +96,19 @@ mod tests {
             norm.bs.as_mut().unwrap().copy_(&(Tensor::randn([width], (Kind::Float, Device::Cpu)) * 0.3));
         });
         let base = Tensor::randn(shape, (Kind::Float, Device::Cpu)) * 3.0 + 0.7;
-        // A channels-last conv map seen as [n, h, w, c]: the layout the conv stacks pass in.
+        // `permuted`: a map in NCHW memory seen as [n, h, w, c], not contiguous (the decoder's first map), which the
+        // op copies first; the other maps arrive channels-last, contiguous as `base` is.
         let x = if permuted { base.permute([0, 3, 1, 2]).contiguous().permute([0, 2, 3, 1]) } else { base };
+        assert_eq!(path(&x, &norm), expected_path(width), "the kernel taken for {shape:?}");
         let upstream = Tensor::randn(shape, (Kind::Float, Device::Cpu));
         let run = |fused: bool| {
             let x = x.detach().set_requires_grad(true);
             for mut p in vs.trainable_variables() {
                 p.zero_grad();
             }
-            let y = if fused { norm_silu(&x, &norm, 1e-3) } else { x.apply(&norm).silu() };
+            let (w, b) = (norm.ws.as_ref().unwrap(), norm.bs.as_ref().unwrap());
+            // The C++ op itself, whatever SF_RSSM_FUSED says.
+            let y = if fused { super::fused(&x, w, b, 1e-3) } else { x.apply(&norm).silu() };
             (&y * &upstream).sum(Kind::Float).backward();
             let grads = [x.grad(), norm.ws.as_ref().unwrap().grad(), norm.bs.as_ref().unwrap().grad()];
             (y.detach(), grads.map(|g| g.copy()))
@@ -91,20 +130,26 @@ mod tests {
 
     #[test]
     fn the_fused_norm_and_silu_equal_layer_norm_then_silu_with_their_gradients() {
-        compare(&[4, 256], false); // an MLP block in a time loop: one thread, the AVX2 rows
-        compare(&[64, 8, 8, 16], true); // a channels-last conv map, split over the threads
-        compare(&[1027, 32], false); // two blocks of rows, each ending in a part-filled group of eight
+        // Blocks of rows go to separate threads where libtorch has several (this machine's cores).
+        compare(&[4, 256], false); // an MLP block in a time loop: one block, part of a group of eight rows
+        compare(&[64, 8, 8, 16], true); // a 16-channel map, copied first
+        compare(&[1027, 32], false); // blocks that end in part-filled groups of eight
         compare(&[3000, 13], false); // a width that is no multiple of 8: the portable rows
         compare(&[2, 5, 7, 1], false);
     }
 
     #[test]
     fn the_fused_op_runs_without_a_graph_and_keeps_non_finite_values() {
+        // Float64 takes libtorch's ops, whatever the width.
+        let mut vs64 = VarStore::new(Device::Cpu);
+        let norm64 = nn::layer_norm(vs64.root() / "norm", vec![8], Default::default());
+        vs64.double();
+        assert_eq!(path(&Tensor::zeros([2, 8], (Kind::Double, Device::Cpu)), &norm64), Path::Libtorch);
         let vs = VarStore::new(Device::Cpu);
         let norm = nn::layer_norm(vs.root() / "norm", vec![8], Default::default());
         let x = Tensor::randn([3, 8], (Kind::Float, Device::Cpu));
         let _ = x.get(1).get(2).fill_(f64::NAN);
-        let y = tch::no_grad(|| norm_silu(&x, &norm, 1e-5));
+        let y = tch::no_grad(|| fused(&x, norm.ws.as_ref().unwrap(), norm.bs.as_ref().unwrap(), 1e-5));
         assert!(!y.requires_grad());
         let finite: Vec<bool> = y.isfinite().all_dim(-1, false).try_into().unwrap();
         assert_eq!(finite, [true, false, true], "a NaN spoils its own row only");
