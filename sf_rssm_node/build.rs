@@ -45,7 +45,7 @@ fn main() {
         // at::parallel_for is an OpenMP pragma in libtorch's headers: without -fopenmp it runs on one thread.
         .flag("-fopenmp")
         .warnings(false)
-        .file("csrc/norm_silu.cpp")
+        .files(["csrc/norm_silu.cpp", "csrc/onehot_sample.cpp"])
         .compile("sf_rssm_fused");
     // The AVX2 kernels only: they include no libtorch header, so nothing compiled for AVX2 is shared with code
     // that runs on CPUs without it.

@@ -27,6 +27,7 @@ CONTRACT = {"/clock", "/ego/camera/image_raw", "/ego/odom", "/sim/status", "/ego
             "/sf_rssm/curiosity", "/sf_rssm/prediction", "/sf_rssm/diagnostics"}
 COMPARISON = "/sf_rssm/comparison"  # the viewer's own: camera | prediction | difference
 SCENE = "/sf_rssm/scene"  # the viewer's own: the ego and its radar's lead as foxglove.SceneUpdate boxes
+STEPS = 360  # of the viewer test: long enough for a loaded machine to match its ROS peer with the bridge
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +122,7 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
         reader.start()
         assert peer.spin_until(peer.matched, 20)
         # The peer discovers the new bridge's publishers while it runs: the first ticks may reach only the node.
-        bridge = start_bridge(env, tmp_path, "--max-steps", "120", "--episode-steps", "60")
+        bridge = start_bridge(env, tmp_path, "--max-steps", str(STEPS), "--episode-steps", str(STEPS // 3))
         assert peer.spin_until(lambda: bridge.popen.poll() is not None, 120), bridge.output()
         peer.spin_for(1.0)
         assert bridge.stop() == 0
@@ -132,14 +133,15 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
         peer.close()
     frames = received["/ego/camera/image_raw"]
     pairs = [(frame, ros_camera[stamp_of(frame)]) for frame in frames if stamp_of(frame) in ros_camera]
-    # A loaded machine may take a second or more to match the peer with the bridge (a CI run: 28 of 120).
-    assert len(frames) == 120 and len(pairs) >= 10, (len(frames), len(ros_camera))
+    # A loaded machine may take seconds to match the peer with the bridge: CI runs beside a build saw 28 of 120, and
+    # once none of 120; hence the longer run.
+    assert len(frames) == STEPS and len(pairs) >= 10, (len(frames), len(ros_camera))
     assert all(ours == ros for ours, ros in pairs), "a viewer's camera frame differs from the ROS topic's"
     curiosity = [struct.unpack_from("<f", c, 4)[0] for c in received["/sf_rssm/curiosity"]]
-    assert len(curiosity) == 120 and curiosity == ros_curiosity, (curiosity[:5], ros_curiosity[:5])
-    assert len(received[SCENE]) == 120 and all(received[SCENE]), "one scene per step"
+    assert len(curiosity) == STEPS and curiosity == ros_curiosity, (curiosity[:5], ros_curiosity[:5])
+    assert len(received[SCENE]) == STEPS and all(received[SCENE]), "one scene per step"
     comparisons = [deserialize_message(c, Image) for c in received[COMPARISON]]
-    assert len(comparisons) == 120
+    assert len(comparisons) == STEPS
     for comparison in (c for c in comparisons if (c.header.stamp.sec, c.header.stamp.nanosec) in ros_camera):
         camera = deserialize_message(ros_camera[(comparison.header.stamp.sec, comparison.header.stamp.nanosec)], Image)
         assert (comparison.width, comparison.height) == (3 * camera.width, camera.height)

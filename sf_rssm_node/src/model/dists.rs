@@ -2,6 +2,8 @@
 //! samples and the KL with free bits.
 use tch::{Kind, Tensor};
 
+use super::fused::onehot_sample;
+
 /// `sign(x) ln(1 + |x|)`.
 pub fn symlog(x: &Tensor) -> Tensor {
     x.sign() * x.abs().log1p()
@@ -68,16 +70,16 @@ pub fn unimix_logits(logits: &Tensor, mix: f64) -> Tensor {
 /// `sg(onehot) + probs - sg(probs)`. Forward it is exactly one-hot.
 ///
 /// Drawn by inverting the CDF with one uniform per categorical (the class is the number of cumulative
-/// probabilities below it): the same distribution as `multinomial`, about ten times faster on a CPU for the
-/// 16k categoricals of every imagined step.
+/// probabilities below it, [`onehot_sample`]): the same distribution as `multinomial`, about ten times faster on a
+/// CPU for the 16k categoricals of every imagined step.
 pub fn straight_through_sample(logits: &Tensor) -> Tensor {
     let probs = logits.softmax(-1, Kind::Float);
     let classes = *logits.size().last().expect("class axis");
-    let flat = probs.detach().reshape([-1, classes]);
-    let uniform = Tensor::rand([flat.size()[0], 1], (Kind::Float, flat.device()));
-    let below = flat.cumsum(-1, Kind::Float).lt_tensor(&uniform);
-    let index = below.sum_dim_intlist(-1, false, Kind::Int64).clamp_max(classes - 1);
-    let onehot = index.one_hot(classes).to_kind(Kind::Float).view_as(&probs);
+    let uniform = Tensor::rand([probs.numel() as i64 / classes], (Kind::Float, probs.device()));
+    let onehot = onehot_sample(&probs.detach(), &uniform);
+    if !probs.requires_grad() {
+        return onehot; // under no-grad (imagination with REINFORCE) the straight-through term adds exactly zero
+    }
     // `probs - sg(probs)` is exactly zero forward, so the sample is exactly one-hot (`onehot + probs - probs` is not:
     // 1 + p - p can round to 0.99999994).
     onehot + (&probs - probs.detach())

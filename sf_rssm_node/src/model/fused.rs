@@ -1,8 +1,14 @@
-//! `silu(LayerNorm(x))` as one libtorch op (`csrc/norm_silu.cpp`): one pass over the activation forward and one
-//! backward instead of two each, which is most of the time the conv stacks spend outside their convolutions
-//! (the channel LayerNorm over 16-128 values per pixel is slow in libtorch). The same numbers as
-//! `x.apply(norm).silu()` to float rounding (tested below); tensors other than float on the CPU take that path.
-//! `SF_RSSM_FUSED=0` sends every call through libtorch's own ops, to compare or to rule the kernel out.
+//! Two libtorch ops of our own (`csrc/`), each one pass where libtorch's ops take several.
+//!
+//! - `silu(LayerNorm(x))` (`norm_silu.cpp`): one pass over the activation forward and one backward instead of two
+//!   each, which is most of the time the conv stacks spend outside their convolutions (the channel LayerNorm over
+//!   16-128 values per pixel is slow in libtorch). The same numbers as `x.apply(norm).silu()` to float rounding
+//!   (tested below). `SF_RSSM_FUSED=0` sends every call through libtorch's own ops, to compare or to rule the
+//!   kernel out.
+//! - one-hot categorical draws from probabilities and uniforms (`onehot_sample.cpp`): the same draws as the six
+//!   ops it replaces, exactly (tested below), for the 16k categoricals of each imagined step.
+//!
+//! Tensors other than float on the CPU go through libtorch's ops inside the C++ functions.
 use std::ffi::{CStr, c_char, c_void};
 use std::sync::OnceLock;
 
@@ -17,6 +23,7 @@ unsafe extern "C" {
         eps: f64,
         error: *mut *const c_char,
     ) -> *mut c_void;
+    fn sf_rssm_onehot_sample(probs: *const c_void, uniform: *const c_void, error: *mut *const c_char) -> *mut c_void;
 }
 
 /// Whether the fused kernel is used (`SF_RSSM_FUSED` unset or anything but `0`).
@@ -37,15 +44,31 @@ pub fn norm_silu(x: &Tensor, norm: &LayerNorm, eps: f64) -> Tensor {
 /// The C++ op (which itself hands tensors it has no kernel for to libtorch's ops).
 fn fused(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Tensor {
     let mut error: *const c_char = std::ptr::null();
-    // Safety: the three pointers are live tensors borrowed for the call; the result is a new tensor that the
-    // returned Tensor owns, or null with a message that stays valid until this thread's next call.
-    unsafe {
-        let out = sf_rssm_norm_silu(x.as_ptr().cast(), weight.as_ptr().cast(), bias.as_ptr().cast(), eps, &mut error);
-        if out.is_null() {
-            panic!("norm_silu on {:?}: {}", x.size(), CStr::from_ptr(error).to_string_lossy());
-        }
-        Tensor::from_ptr(out.cast())
+    // Safety: the three pointers are live tensors borrowed for the call.
+    let out =
+        unsafe { sf_rssm_norm_silu(x.as_ptr().cast(), weight.as_ptr().cast(), bias.as_ptr().cast(), eps, &mut error) };
+    owned(out, error, || format!("norm_silu on {:?}", x.size()))
+}
+
+/// One-hot draws `[..., C]` from categoricals with probabilities `probs` `[..., C]` and one uniform in [0, 1) each
+/// (`uniform`, as many as there are categoricals): the class is the number of cumulative probabilities below the
+/// uniform, at most C - 1. No gradient.
+pub fn onehot_sample(probs: &Tensor, uniform: &Tensor) -> Tensor {
+    let mut error: *const c_char = std::ptr::null();
+    // Safety: both pointers are live tensors borrowed for the call.
+    let out = unsafe { sf_rssm_onehot_sample(probs.as_ptr().cast(), uniform.as_ptr().cast(), &mut error) };
+    owned(out, error, || format!("onehot_sample on {:?} and {:?}", probs.size(), uniform.size()))
+}
+
+/// The Tensor that owns a C++ op's result, or a panic with its error (the ops fail only on shapes that the
+/// model's own code gets wrong).
+fn owned(out: *mut c_void, error: *const c_char, call: impl Fn() -> String) -> Tensor {
+    if out.is_null() {
+        // Safety: a null result comes with a message that stays valid until this thread's next call.
+        panic!("{}: {}", call(), unsafe { CStr::from_ptr(error) }.to_string_lossy());
     }
+    // Safety: a new at::Tensor that nothing else owns.
+    unsafe { Tensor::from_ptr(out.cast()) }
 }
 
 #[cfg(test)]
@@ -153,5 +176,31 @@ mod tests {
         assert!(!y.requires_grad());
         let finite: Vec<bool> = y.isfinite().all_dim(-1, false).try_into().unwrap();
         assert_eq!(finite, [true, false, true], "a NaN spoils its own row only");
+    }
+
+    #[test]
+    fn the_one_pass_draws_are_those_of_cumsum_compare_and_one_hot() {
+        tch::manual_seed(3);
+        let (rows, classes) = (5000, 16);
+        let probs = Tensor::rand([rows, classes], (Kind::Float, Device::Cpu)).softmax(-1, Kind::Float);
+        let _ = probs.get(7).fill_(f64::NAN); // no draw below a NaN: the first class
+        let _ = probs.get(8).zero_(); // nothing below any uniform: clamped to the last class
+        let uniform = Tensor::rand([rows], (Kind::Float, Device::Cpu));
+        // A uniform exactly on a cumulative sum: `<` decides.
+        uniform.get(9).copy_(&probs.get(9).cumsum(0, Kind::Float).get(3));
+        let below = probs.cumsum(-1, Kind::Float).lt_tensor(&uniform.unsqueeze(-1));
+        let index = below.sum_dim_intlist(-1, false, Kind::Int64).clamp_max(classes - 1);
+        let expected = index.one_hot(classes).to_kind(Kind::Float);
+        let drawn = onehot_sample(&probs, &uniform);
+        assert_eq!(drawn.size(), [rows, classes]);
+        assert!(
+            drawn.equal(&expected),
+            "{} draws differ",
+            (drawn - &expected).abs().sum(Kind::Float).double_value(&[]) / 2.0
+        );
+        let three_d = onehot_sample(&probs.view([50, 100, classes]), &uniform.view([50, 100]));
+        assert!(three_d.view([rows, classes]).equal(&expected));
+        let double = onehot_sample(&probs.to_kind(Kind::Double), &uniform.to_kind(Kind::Double));
+        assert!(double.equal(&expected), "libtorch's ops for other types");
     }
 }
