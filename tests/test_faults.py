@@ -26,23 +26,34 @@ BRIDGE_ARGS = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps"
 
 
 def kill_the_bridge(env, out_dir, ticks_before_kill, stale_after_s):
-    """Starts the node (the lane keeper) and a bridge, SIGKILLs the bridge after `ticks_before_kill` ticks and
+    """Starts a bridge and the node (the lane keeper), SIGKILLs the bridge after `ticks_before_kill` ticks and
     waits past the watchdog; returns the node, still running, and the seconds from the last tick to its first stop
-    command after the kill (None without one)."""
+    command after the kill (None without one).
+
+    The bridge starts first and waits for the node, so that this test's peer can discover the bridge before its
+    first tick: on a loaded machine DDS discovery took longer than the 100 ticks of an episode, and the kill then
+    came in the next episode."""
     peer = RclpyPeer(env["ROS_DOMAIN_ID"])
     clock_at, commands = [], []
     peer.node.create_subscription(Clock, "/clock", lambda m: clock_at.append(time.monotonic()), 10)
     peer.node.create_subscription(TwistStamped, "/ego/cmd_vel", lambda m: commands.append((time.monotonic(), m)), 10)
-    node = start_node(env, out_dir, "--policy", "scripted", "--stale-after", str(stale_after_s))
     bridge = start_bridge(env, out_dir, *BRIDGE_ARGS, "--max-steps", "1000", name="killed_bridge")
+    node = None
     try:
-        assert peer.spin_until(lambda: len(clock_at) >= ticks_before_kill, 120), bridge.output()[-3000:]
+        assert peer.spin_until(lambda: peer.node.count_publishers("/clock") > 0, 60), bridge.output()[-3000:]
+        node = start_node(env, out_dir, "--policy", "scripted", "--stale-after", str(stale_after_s))
+
+        def ticked_and_node_seen():
+            return len(clock_at) >= ticks_before_kill and peer.node.count_publishers("/ego/cmd_vel") > 0
+
+        assert peer.spin_until(ticked_and_node_seen, 120), bridge.output()[-3000:]
         bridge.popen.send_signal(signal.SIGKILL)
         bridge.wait(10)
         killed_at = time.monotonic()
         peer.spin_for(stale_after_s + 1.0)
     except BaseException:
-        node.stop()
+        if node:
+            node.stop()
         raise
     finally:
         bridge.stop()
