@@ -8,8 +8,8 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
-#include <exception>
-#include <string>
+
+#include "ffi.h"
 
 #if defined(__x86_64__)
 namespace sf_rssm_avx2 {
@@ -148,7 +148,7 @@ class NormSilu : public torch::autograd::Function<NormSilu> {
 };
 
 bool fusable(const at::Tensor& x, const at::Tensor& w, const at::Tensor& b) {
-  const auto cpu_float = [](const at::Tensor& t) { return t.device().is_cpu() && t.scalar_type() == at::kFloat; };
+  using sf_rssm::cpu_float;
   return cpu_float(x) && cpu_float(w) && cpu_float(b) && x.dim() >= 1 && x.size(-1) > 0 && w.dim() == 1 &&
          b.dim() == 1 && w.size(0) == x.size(-1) && b.size(0) == x.size(-1);
 }
@@ -157,21 +157,13 @@ bool fusable(const at::Tensor& x, const at::Tensor& w, const at::Tensor& b) {
 
 extern "C" {
 
-// silu(layer_norm(x, [width], w, b, eps)) as a new tensor, or null with the error's text in *error (valid until
-// this thread's next call).
+// silu(layer_norm(x, [width], w, b, eps)) as a new tensor, or null with the error's text in *error.
 at::Tensor* sf_rssm_norm_silu(const at::Tensor* x, const at::Tensor* w, const at::Tensor* b, double eps,
                               const char** error) {
-  thread_local std::string message;
-  try {
-    if (fusable(*x, *w, *b)) return new at::Tensor(NormSilu::apply(*x, *w, *b, eps));
-    return new at::Tensor(at::silu(at::layer_norm(*x, {x->size(-1)}, *w, *b, eps)));
-  } catch (const std::exception& e) {
-    message = e.what();
-  } catch (...) {
-    message = "an exception that is no std::exception";
-  }
-  *error = message.c_str();
-  return nullptr;
+  return sf_rssm::new_tensor_or_error(error, [&] {
+    return fusable(*x, *w, *b) ? NormSilu::apply(*x, *w, *b, eps)
+                               : at::silu(at::layer_norm(*x, {x->size(-1)}, *w, *b, eps));
+  });
 }
 
 // Which code a call with these tensors runs (for the tests): 0 libtorch's layer_norm and silu, 1 the portable

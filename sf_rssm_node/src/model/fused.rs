@@ -64,7 +64,7 @@ pub fn onehot_sample(probs: &Tensor, uniform: &Tensor) -> Tensor {
 /// model's own code gets wrong).
 fn owned(out: *mut c_void, error: *const c_char, call: impl Fn() -> String) -> Tensor {
     if out.is_null() {
-        // Safety: a null result comes with a message that stays valid until this thread's next call.
+        // Safety: a null result comes with a message that stays valid until this thread calls the op again.
         panic!("{}: {}", call(), unsafe { CStr::from_ptr(error) }.to_string_lossy());
     }
     // Safety: a new at::Tensor that nothing else owns.
@@ -202,5 +202,12 @@ mod tests {
         assert!(three_d.view([rows, classes]).equal(&expected));
         let double = onehot_sample(&probs.to_kind(Kind::Double), &uniform.to_kind(Kind::Double));
         assert!(double.equal(&expected), "libtorch's ops for other types");
+    }
+
+    #[test]
+    #[should_panic(expected = "onehot_sample: 6 categoricals but 5 uniforms")]
+    fn a_cpp_error_reaches_rust_as_a_panic_with_its_message() {
+        let probs = Tensor::full([2, 3, 4], 0.25, (Kind::Float, Device::Cpu));
+        let _ = onehot_sample(&probs, &Tensor::zeros([5], (Kind::Float, Device::Cpu)));
     }
 }
