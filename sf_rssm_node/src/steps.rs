@@ -110,6 +110,49 @@ impl<P: Parts> StampAssembler<P> {
     }
 }
 
+/// How far past the sim time known (the latest `/clock`, or the newest step answered where a best-effort `/clock`
+/// message was lost) a part's stamp may be: a part can overtake its tick's `/clock` message (another topic) by a
+/// tick or so, never by a second.
+pub const AHEAD_OF_CLOCK_NS: i64 = 1_000_000_000;
+
+/// The node's rules for the sim clock, shared with the dataset so that training reads a recording as the node
+/// read it live: a `/clock` that goes back is a restarted simulator (its steps are new ones, not late parts of the
+/// old), and once a `/clock` has come, a part stamped more than [`AHEAD_OF_CLOCK_NS`] past the time known is
+/// rejected (a flood of future stamps would crowd the real steps out of the assembler's window).
+#[derive(Debug, Default, Clone, Copy)]
+pub struct SimClock {
+    /// The latest `/clock` [ns]; `None` before the first.
+    clock: Option<i64>,
+    newest_step: i64,
+}
+
+impl SimClock {
+    /// Takes a `/clock`; returns whether it went back (the simulator restarted: the caller clears what it holds).
+    pub fn tick(&mut self, clock_ns: i64) -> bool {
+        let restarted = self.clock.is_some_and(|c| clock_ns < c);
+        if restarted {
+            self.newest_step = 0;
+        }
+        self.clock = Some(clock_ns);
+        restarted
+    }
+
+    /// The step stamped `stamp_ns` was answered (the node) or emitted (a recording).
+    pub fn answered(&mut self, stamp_ns: i64) {
+        self.newest_step = stamp_ns;
+    }
+
+    /// Whether a part stamped `stamp_ns` may join a step.
+    pub fn admits(&self, stamp_ns: i64) -> bool {
+        self.clock.is_none_or(|clock| stamp_ns <= clock.max(self.newest_step) + AHEAD_OF_CLOCK_NS)
+    }
+
+    /// The latest `/clock` [ns], 0 before the first.
+    pub fn now_ns(&self) -> i64 {
+        self.clock.unwrap_or(0)
+    }
+}
+
 /// Where an episode starts: at the first step seen, after a step that ended one (terminated or truncated), where
 /// the episode number changes, or where the step counter does not advance (a restarted bridge numbers its
 /// episodes afresh), and at the next step after [`EpisodeStarts::interrupt`] (a new bag file, the sim clock
@@ -210,6 +253,20 @@ mod tests {
         assert_eq!((out, a.dropped), (vec![(2, 20, 21)], 1));
         a.clear();
         assert_eq!(feed(&mut a, &[(1, 'a', 1), (1, 'b', 2)]), vec![(1, 1, 2)], "after a clock reset, stamps anew");
+    }
+
+    #[test]
+    fn parts_ahead_of_the_clock_are_refused_once_a_clock_came_and_a_clock_going_back_is_a_restart() {
+        let mut c = SimClock::default();
+        assert!(c.admits(1_000 * AHEAD_OF_CLOCK_NS), "before any /clock, nothing is known to be ahead");
+        assert!(!c.tick(5 * AHEAD_OF_CLOCK_NS));
+        assert!(c.admits(6 * AHEAD_OF_CLOCK_NS));
+        assert!(!c.admits(6 * AHEAD_OF_CLOCK_NS + 1));
+        c.answered(7 * AHEAD_OF_CLOCK_NS);
+        assert!(c.admits(8 * AHEAD_OF_CLOCK_NS), "the newest answered step counts where a /clock was lost");
+        assert!(c.tick(AHEAD_OF_CLOCK_NS), "the clock went back");
+        assert!(!c.admits(2 * AHEAD_OF_CLOCK_NS + 1), "a restart forgets the old simulator's steps");
+        assert_eq!(c.now_ns(), AHEAD_OF_CLOCK_NS);
     }
 
     fn status(episode: u64, step: u64, ended: bool) -> SimStatus {

@@ -2,10 +2,13 @@
 //!
 //! All steps of all episodes sit back to back in flat arrays, images as uint8 (`[n, h, w, 3]`), so memory stays
 //! near the raw pixel bytes. Episodes start where the node's rule says ([`EpisodeStarts`]: after an end, a new
-//! episode number, a step counter that does not advance) or a new bag file begins; `is_first` marks each start.
+//! episode number, a step counter that does not advance, the sim clock going back) or a new recording begins; a
+//! split recording's files are one stream, as rosbag2 reads a split bag ([`Stream`]). `is_first` marks each start,
+//! and also where steps of two recordings meet in the arrays (a following learner takes in collectors' files as
+//! they close, interleaved), since a sequence must not run from one recording into another.
 //! `is_last` is set on a step whose status says terminated or truncated; `is_terminal` only on terminated (a time
 //! limit is not terminal).
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use indicatif::{ProgressBar, ProgressStyle};
@@ -92,6 +95,22 @@ impl Steps {
     }
 }
 
+/// One recording read across its files, in order.
+struct Stream {
+    aligner: Aligner,
+    episode_starts: EpisodeStarts,
+    /// The `file_index` the next file of the recording must have to continue it.
+    next_file: u64,
+    /// Whether the recording was made by a demonstrator.
+    demo: bool,
+}
+
+impl std::fmt::Debug for Stream {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Stream").field("next_file", &self.next_file).field("demo", &self.demo).finish()
+    }
+}
+
 #[derive(Debug, Default)]
 pub struct Dataset {
     pub height: u32,
@@ -102,10 +121,11 @@ pub struct Dataset {
     /// Each file's steering range from its recording metadata (highway-env's pi/4 for a file recorded before
     /// the range was a setting; None for a cut-off file, whose metadata cannot be found).
     pub max_steer: Vec<(PathBuf, Option<f64>)>,
-    /// Where episodes start; a new file interrupts it.
-    episode_starts: EpisodeStarts,
-    /// Whether the file being loaded was recorded by a demonstrator.
-    loading_demo: bool,
+    /// The recordings whose next file may still come, by recording id: their steps still open and where their
+    /// episodes start carry over to that file.
+    streams: HashMap<String, Stream>,
+    /// The recording of the last step appended.
+    last_stream: Option<String>,
     /// The frame size every file must have: the one asked for, else the first file's.
     image_size: Option<(u32, u32)>,
 }
@@ -201,10 +221,13 @@ impl Dataset {
         }
         let mut dataset = Dataset::empty(image_size);
         dataset.add_files(&files, role)?;
+        dataset.finish_recordings();
         Ok(dataset)
     }
 
-    /// Appends the steps of `files`, in order, to those loaded so far (a new file starts a new episode).
+    /// Appends the steps of `files`, in order, to those loaded so far. A file that continues a recording already
+    /// read (its next `file_index`) continues its stream; the steps still open at the end of a file wait for the
+    /// recording's next one, or for [`Dataset::finish_recordings`].
     pub fn add_files(&mut self, files: &[PathBuf], role: &str) -> Result<(), DatasetError> {
         let total: u64 = files.iter().map(|f| std::fs::metadata(f).map(|m| m.len()).unwrap_or(0)).sum();
         let progress = ProgressBar::new(total).with_style(
@@ -234,6 +257,47 @@ impl Dataset {
         Ok(())
     }
 
+    /// Settles the steps the recordings still hold open (the end of the input): the last steps of every
+    /// recording's last file. Returns how many steps that added.
+    pub fn finish_recordings(&mut self) -> usize {
+        let before = self.len();
+        for id in self.streams.keys().cloned().collect::<Vec<_>>() {
+            self.end_stream(&id);
+        }
+        self.len() - before
+    }
+
+    fn end_stream(&mut self, id: &str) {
+        let Some(mut stream) = self.streams.remove(id) else { return };
+        let mut steps = Vec::new();
+        stream.aligner.finish(&mut steps);
+        self.append(&mut steps, id, &mut stream);
+        let a = stream.aligner.stats();
+        let s = &mut self.stats.align;
+        s.steps += a.steps;
+        s.dropped_steps += a.dropped_steps;
+        s.rejected_parts += a.rejected_parts;
+        s.late_parts += a.late_parts;
+    }
+
+    /// The stream `file` continues, or a new one (after settling what an earlier stream of its recording held,
+    /// where a file of it is missing). A file without a recording id (recorded before the key existed, or by
+    /// another tool) is a recording of its own.
+    fn stream_for(&mut self, file: &Path, recording: &BTreeMap<String, String>) -> (String, Stream) {
+        let id = recording.get(super::RECORDING_KEY).cloned().unwrap_or_else(|| file.display().to_string());
+        let index = recording.get(super::FILE_INDEX_KEY).and_then(|i| i.parse::<u64>().ok()).unwrap_or(0);
+        if self.streams.get(&id).is_some_and(|s| s.next_file != index) {
+            self.end_stream(&id);
+        }
+        let stream = self.streams.remove(&id).unwrap_or_else(|| Stream {
+            aligner: Aligner::new(self.image_size),
+            episode_starts: EpisodeStarts::default(),
+            next_file: 0,
+            demo: recording.get("policy").is_some_and(|p| DEMONSTRATORS.contains(&p.as_str())),
+        });
+        (id, Stream { next_file: index + 1, ..stream })
+    }
+
     fn add_file(&mut self, file: &Path, role: &str, progress: &ProgressBar) -> Result<(), DatasetError> {
         let bag = Bag::open(file)?;
         let recording = bag.recording_metadata();
@@ -242,9 +306,8 @@ impl Dataset {
             None => bag.is_complete().then_some(crate::vehicle::LEGACY_MAX_STEER),
         };
         self.max_steer.push((file.to_path_buf(), max_steer));
-        self.loading_demo = recording.get("policy").is_some_and(|p| DEMONSTRATORS.contains(&p.as_str()));
         let topics = recorded_topics(&recording, role);
-        let mut aligner = Aligner::new(self.image_size);
+        let (id, mut stream) = self.stream_for(file, &recording);
         let mut steps = Vec::new();
         let mut since_update = 0u64;
         for message in bag.messages()? {
@@ -254,15 +317,25 @@ impl Dataset {
             let wanted = topic == topics.camera
                 || topic == topics.odometry
                 || topic == topics.sim_status
-                || topic == topics.action;
+                || topic == topics.action
+                || topic == topics.clock;
             if !wanted {
                 continue;
             }
             match decode_any(message.type_name(), &message.data) {
-                Ok(Decoded::Image(image)) if topic == topics.camera => aligner.camera(image, &mut steps),
-                Ok(Decoded::Odometry(odom)) if topic == topics.odometry => aligner.odometry(&odom, &mut steps),
-                Ok(Decoded::Diagnostics(status)) if topic == topics.sim_status => aligner.status(&status, &mut steps),
-                Ok(Decoded::Joy(joy)) if topic == topics.action => aligner.action(&joy, &mut steps),
+                Ok(Decoded::Clock(clock)) if topic == topics.clock => {
+                    if stream.aligner.clock(&clock) {
+                        // The steps before the restart are the old simulator's; the next one starts an episode.
+                        self.append(&mut steps, &id, &mut stream);
+                        stream.episode_starts.interrupt();
+                    }
+                }
+                Ok(Decoded::Image(image)) if topic == topics.camera => stream.aligner.camera(image, &mut steps),
+                Ok(Decoded::Odometry(odom)) if topic == topics.odometry => stream.aligner.odometry(&odom, &mut steps),
+                Ok(Decoded::Diagnostics(status)) if topic == topics.sim_status => {
+                    stream.aligner.status(&status, &mut steps)
+                }
+                Ok(Decoded::Joy(joy)) if topic == topics.action => stream.aligner.action(&joy, &mut steps),
                 _ => self.stats.undecodable += 1,
             }
             since_update += message.data.len() as u64;
@@ -272,19 +345,15 @@ impl Dataset {
                 progress.set_message(format!("{} steps", self.len() + steps.len()));
             }
             if steps.len() >= 256 {
-                self.append(&mut steps);
+                self.append(&mut steps, &id, &mut stream);
             }
         }
-        aligner.finish(&mut steps);
-        self.append(&mut steps);
-        self.episode_starts.interrupt();
-        self.image_size = self.image_size.or(aligner.image_size());
-        let a = aligner.stats();
-        let s = &mut self.stats.align;
-        s.steps += a.steps;
-        s.dropped_steps += a.dropped_steps;
-        s.rejected_parts += a.rejected_parts;
-        s.late_parts += a.late_parts;
+        self.append(&mut steps, &id, &mut stream);
+        self.image_size = self.image_size.or(stream.aligner.image_size());
+        self.streams.insert(id.clone(), stream);
+        if recording.get(super::LAST_FILE_KEY).is_some_and(|v| v == "true") {
+            self.end_stream(&id);
+        }
         self.stats.files += 1;
         progress.inc(since_update);
         Ok(())
@@ -302,14 +371,18 @@ impl Dataset {
         Ok(())
     }
 
-    /// Appends aligned steps, starting a new episode where the status says so.
-    pub fn append(&mut self, steps: &mut Vec<AlignedStep>) {
+    /// Appends aligned steps of the recording `id`, starting a new episode where the status says so.
+    fn append(&mut self, steps: &mut Vec<AlignedStep>, id: &str, stream: &mut Stream) {
         for step in steps.drain(..) {
             if self.width == 0 {
                 (self.width, self.height) = (step.camera.width, step.camera.height);
             }
             let status = &step.status;
-            let new_episode = self.episode_starts.starts(status);
+            let new_episode = stream.episode_starts.starts(status);
+            let recordings_meet = self.last_stream.as_deref() != Some(id);
+            if recordings_meet {
+                self.last_stream = Some(id.to_string());
+            }
             if new_episode {
                 self.stats.episodes += 1;
                 if status.step != 0 {
@@ -320,10 +393,10 @@ impl Dataset {
             steps.images.extend_from_slice(&step.camera.rgb);
             steps.actions.push(step.action);
             steps.rewards.push(status.reward as f32);
-            steps.is_first.push(new_episode);
+            steps.is_first.push(new_episode || recordings_meet);
             steps.is_last.push(status.terminated || status.truncated);
             steps.is_terminal.push(status.terminated);
-            steps.is_demo.push(self.loading_demo);
+            steps.is_demo.push(stream.demo);
             steps.expert.push(status.expert.map_or([f32::NAN; 2], |(accel, steer)| [accel as f32, steer as f32]));
             steps.measurements.push(measurements_of(&step.odometry, status));
             self.info.push(StepInfo {

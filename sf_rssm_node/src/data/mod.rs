@@ -15,3 +15,10 @@ pub mod writer;
 pub const MAX_STEER_KEY: &str = "max_steer";
 /// The recording's ROS namespace in the `sf_rssm` metadata (absent or empty: none); its role is under `role`.
 pub const NAMESPACE_KEY: &str = "namespace";
+/// The recording a file belongs to (one recorder's run), and its place in it from 0: a split recording's files are
+/// read as one stream, so that a step straddling a split, and its episode, come out whole.
+pub const RECORDING_KEY: &str = "recording";
+pub const FILE_INDEX_KEY: &str = "file_index";
+/// Set (to "true") in a second `sf_rssm` record of the file a recording ended with, written at a clean stop: a
+/// following learner settles the recording's last steps there instead of waiting for a next file.
+pub const LAST_FILE_KEY: &str = "last_file";

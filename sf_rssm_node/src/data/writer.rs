@@ -77,6 +77,13 @@ impl BagWriter {
         &self.path
     }
 
+    /// Adds entries to the `sf_rssm` metadata (readers merge every record of that name).
+    pub fn add_metadata(&mut self, metadata: BTreeMap<String, String>) -> Result<()> {
+        self.writer
+            .write_metadata(&mcap::records::Metadata { name: "sf_rssm".into(), metadata })
+            .map_err(|e| anyhow!("{}: metadata: {e}", self.path.display()))
+    }
+
     /// Writes one CDR payload (header included) on `topic`.
     pub fn write(&mut self, topic: &str, log_time: u64, publish_time: u64, payload: &[u8]) -> Result<()> {
         let channel_id =

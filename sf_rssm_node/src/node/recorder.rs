@@ -19,6 +19,7 @@ use msgs::{CdrError, RosMessage};
 
 use super::offpath::OffPath;
 use crate::data::writer::BagWriter;
+use crate::data::{FILE_INDEX_KEY, LAST_FILE_KEY, RECORDING_KEY};
 
 /// Messages the queue holds before it drops (at 4 inputs + 2 outputs per step: about 170 steps).
 const QUEUE_CAPACITY: usize = 1024;
@@ -110,6 +111,12 @@ impl Recorder {
     }
 }
 
+/// Names one recorder's run: its first file's start, the process and a random tag, so that two recorders started
+/// in the same second differ.
+fn recording_id(started: chrono::DateTime<chrono::Utc>) -> String {
+    format!("{}-{}-{:08x}", started.format("%Y%m%dT%H%M%S%.6fZ"), std::process::id(), rand::random::<u32>())
+}
+
 /// The writer thread's side: the current file and when to flush or split it.
 struct FileSeries {
     options: RecorderOptions,
@@ -123,7 +130,8 @@ struct FileSeries {
 }
 
 impl FileSeries {
-    fn new(options: RecorderOptions, stats: Arc<RecorderStats>) -> Self {
+    fn new(mut options: RecorderOptions, stats: Arc<RecorderStats>) -> Self {
+        options.metadata.entry(RECORDING_KEY.into()).or_insert_with(|| recording_id(chrono::Utc::now()));
         FileSeries {
             options,
             stats,
@@ -142,7 +150,7 @@ impl FileSeries {
         let name = format!("sf_rssm_{}_{:03}.mcap", started.format("%Y%m%dT%H%M%SZ"), self.index);
         let path = self.options.dir.join(name);
         let mut metadata = self.options.metadata.clone();
-        metadata.insert("file_index".into(), self.index.to_string());
+        metadata.insert(FILE_INDEX_KEY.into(), self.index.to_string());
         metadata.insert("file_started".into(), started.to_rfc3339());
         self.current = Some(BagWriter::create(&path, &self.options.topics, &metadata)?);
         self.stats.files.fetch_add(1, Ordering::Relaxed);
@@ -170,6 +178,11 @@ impl FileSeries {
             if self.dirty && self.last_flush.elapsed() >= self.options.flush_interval {
                 self.flush();
             }
+        }
+        // A clean stop: the file open now is the recording's last.
+        let last = BTreeMap::from([(LAST_FILE_KEY.to_string(), "true".to_string())]);
+        if let Some(Err(e)) = self.current.as_mut().map(|writer| writer.add_metadata(last)) {
+            self.error(e);
         }
         if let Err(e) = self.close_current() {
             self.error(e);
