@@ -12,12 +12,12 @@
 //! CAMPAIGN/logs/             bridge and node output of every phase
 //! ```
 //! A round's phases are skipped when their result is already there, so an interrupted campaign continues.
-use std::fmt::Write as _;
+//!
+//! `rounds` keeps the table of evaluated rounds; `collectors` runs a round's parallel collection with learning.
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
-use anyhow::{Context as _, Result, anyhow, bail};
+use anyhow::{Context as _, Result, bail};
 use tch::Device;
 
 use crate::cli::parse_device;
@@ -26,8 +26,14 @@ use crate::data::bag::bag_files;
 use crate::launch::{Launcher, default_bridge};
 use crate::policy::PolicyKind;
 use crate::run::{self, RunDir};
-use crate::train::metrics::{self, MetricsLog};
-use crate::train::trainer::{TrainOptions, train, train_while};
+use crate::train::trainer::{TrainOptions, train};
+
+mod collectors;
+mod rounds;
+
+use collectors::{MAX_COLLECTORS, collect_while_learning};
+pub use rounds::{RoundResult, format_rounds};
+use rounds::{evaluation, mean_std, plot_rounds, read_rounds, write_rounds};
 
 /// The options of `sf-rssm campaign`, as its command line takes them.
 #[derive(Debug, Clone, clap::Args)]
@@ -110,33 +116,6 @@ pub struct CampaignOptions {
     pub collector_file_s: f64,
 }
 
-/// Collectors of one round play disjoint blocks of 100 bridge seeds within the round's 1000.
-const MAX_COLLECTORS: u32 = 10;
-const SEEDS_PER_COLLECTOR: u64 = 100;
-
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-pub struct RoundResult {
-    pub round: u32,
-    /// What collected this round's data: `random`, `scripted+noise0.3`, `prefill:N files`, `learned`, ...
-    pub collector: String,
-    pub env_steps: u64,
-    pub train_steps: u64,
-    pub model: String,
-    pub episodes: usize,
-    /// The bridge's configured reward.
-    pub return_mean: f64,
-    pub return_std: f64,
-    pub length_mean: f64,
-    /// Episodes that ended in a collision or off the road.
-    pub crashes: usize,
-    /// The CARLA-style return, whatever reward the bridge trained with.
-    pub carla_return_mean: f64,
-    pub distance_mean_m: f64,
-    pub speed_mean: f64,
-    /// Wall-clock seconds of the campaign so far (collection, training and evaluation).
-    pub wall_s: f64,
-}
-
 /// The flags every bridge of a campaign gets: its config file and the scenario settings given.
 fn bridge_flags(o: &CampaignOptions) -> Vec<String> {
     let mut flags = Vec::new();
@@ -156,115 +135,6 @@ fn bridge_flags(o: &CampaignOptions) -> Vec<String> {
         }
     }
     flags
-}
-
-fn read_rounds(path: &Path) -> Result<Vec<RoundResult>> {
-    if !path.exists() {
-        return Ok(Vec::new());
-    }
-    let text = std::fs::read_to_string(path)?;
-    let mut lines = text.lines();
-    if lines.next() != Some(CSV_HEADER) {
-        bail!(
-            "{}: written by another version of sf-rssm (its header differs); move it away to start over",
-            path.display()
-        );
-    }
-    lines.filter(|l| !l.trim().is_empty()).map(parse_row).collect()
-}
-
-const CSV_HEADER: &str = "round,collector,env_steps,train_steps,model,episodes,return_mean,return_std,length_mean,crashes,\
-carla_return_mean,distance_mean_m,speed_mean,wall_s";
-
-fn parse_row(line: &str) -> Result<RoundResult> {
-    let f: Vec<&str> = line.split(',').collect();
-    let bad = || anyhow!("rounds.csv: bad row {line:?}");
-    if f.len() != 14 {
-        return Err(bad());
-    }
-    let number = |i: usize| f[i].parse::<f64>().map_err(|_| bad());
-    Ok(RoundResult {
-        round: f[0].parse().map_err(|_| bad())?,
-        collector: f[1].to_string(),
-        env_steps: f[2].parse().map_err(|_| bad())?,
-        train_steps: f[3].parse().map_err(|_| bad())?,
-        model: f[4].to_string(),
-        episodes: f[5].parse().map_err(|_| bad())?,
-        return_mean: number(6)?,
-        return_std: number(7)?,
-        length_mean: number(8)?,
-        crashes: f[9].parse().map_err(|_| bad())?,
-        carla_return_mean: number(10)?,
-        distance_mean_m: number(11)?,
-        speed_mean: number(12)?,
-        wall_s: number(13)?,
-    })
-}
-
-impl RoundResult {
-    /// The row's fields in `CSV_HEADER`'s order, as the CSV and the summary table show them.
-    fn fields(&self) -> [String; 14] {
-        [
-            self.round.to_string(),
-            self.collector.clone(),
-            self.env_steps.to_string(),
-            self.train_steps.to_string(),
-            self.model.clone(),
-            self.episodes.to_string(),
-            format!("{:.4}", self.return_mean),
-            format!("{:.4}", self.return_std),
-            format!("{:.2}", self.length_mean),
-            self.crashes.to_string(),
-            format!("{:.4}", self.carla_return_mean),
-            format!("{:.2}", self.distance_mean_m),
-            format!("{:.3}", self.speed_mean),
-            format!("{:.1}", self.wall_s),
-        ]
-    }
-}
-
-fn write_rounds(path: &Path, rounds: &[RoundResult]) -> Result<()> {
-    let mut text = format!("{CSV_HEADER}\n");
-    for r in rounds {
-        let _ = writeln!(text, "{}", r.fields().join(","));
-    }
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
-}
-
-/// One evaluation's episodes, from a bridge summary.
-struct Evaluation {
-    returns: Vec<f64>,
-    lengths: Vec<f64>,
-    crashes: usize,
-    carla_returns: Vec<f64>,
-    distances: Vec<f64>,
-    speeds: Vec<f64>,
-}
-
-fn evaluation(summary: &serde_json::Value) -> Evaluation {
-    let episodes = summary["episodes"].as_array().cloned().unwrap_or_default();
-    let field = |key: &str| episodes.iter().filter_map(|e| e[key].as_f64()).collect::<Vec<f64>>();
-    Evaluation {
-        returns: field("episode_return"),
-        lengths: field("length"),
-        // Ended early, but not at the scenario's goal (an intersection's exit, the end of a SUMO route).
-        crashes: episodes
-            .iter()
-            .filter(|e| e["terminated"].as_bool() == Some(true) && e["goal_reached"].as_bool() != Some(true))
-            .count(),
-        carla_returns: field("carla_return"),
-        distances: field("distance_m"),
-        speeds: field("mean_speed"),
-    }
-}
-
-fn mean_std(x: &[f64]) -> (f64, f64) {
-    if x.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let mean = x.iter().sum::<f64>() / x.len() as f64;
-    let var = x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / x.len() as f64;
-    (mean, var.sqrt())
 }
 
 /// The run's config: the saved one once training has started, else the one the options resolve to.
@@ -474,111 +344,6 @@ fn train_with_all_rounds(train_options: &TrainOptions, stop: &AtomicBool) -> Res
         bail!("interrupted during training; run the same command again to continue");
     }
     Ok(())
-}
-
-/// One round's collection by `collectors` bridge + node pairs at once (namespaces /c0, /c1, ..., each recording
-/// into its own subfolder of `bags` and playing its own block of seeds), while the learner trains on the
-/// finished rounds and on each bag file the collectors close. The nodes reload the run whenever the learner saves it.
-fn collect_while_learning(
-    options: &CampaignOptions,
-    phase: &Launcher,
-    train_options: &TrainOptions,
-    round: u32,
-    collectors: u32,
-    first_seed: u64,
-    bags: &Path,
-) -> Result<()> {
-    let steps_each = options.collect_steps.div_ceil(collectors as u64);
-    eprintln!(
-        "[campaign] round {round}: {collectors} collectors of {steps_each} steps each (learned), learning meanwhile"
-    );
-    let mut learner_options = train_options.clone();
-    learner_options.bags = finished_rounds(options)?;
-    learner_options.bags.push(bags.to_path_buf());
-    learner_options.follow = true;
-    let following = AtomicBool::new(true);
-    // Collectors stop on the campaign's stop and when the learner fails.
-    let halt = AtomicBool::new(false);
-    let collecting = Launcher { stop: &halt, ..phase.clone() };
-    std::thread::scope(|scope| {
-        let learner = scope.spawn(|| {
-            let result = train_while(&learner_options, phase.stop, &following);
-            if result.is_err() {
-                halt.store(true, Ordering::Relaxed);
-            }
-            result
-        });
-        let pairs: Vec<_> = (0..collectors)
-            .map(|i| {
-                let (name, collecting) = (format!("c{i}"), &collecting);
-                let namespace = format!("/{name}");
-                let seed = (first_seed + SEEDS_PER_COLLECTOR * i as u64).to_string();
-                let node_args = [
-                    "--record".to_string(),
-                    bags.join(&name).display().to_string(),
-                    "--split-minutes".into(),
-                    (options.collector_file_s / 60.0).to_string(),
-                    "--seed".into(),
-                    seed.clone(),
-                    "--checkpoint".into(),
-                    train_options.out.display().to_string(),
-                    "--namespace".into(),
-                    namespace.clone(),
-                ];
-                let bridge_args = [
-                    "--seed".to_string(),
-                    seed,
-                    "--max-steps".into(),
-                    steps_each.to_string(),
-                    "--namespace".into(),
-                    namespace,
-                ];
-                scope
-                    .spawn(move || collecting.drive(&format!("round{round:03}_collect_c{i}"), &node_args, &bridge_args))
-            })
-            .collect();
-        while !pairs.iter().all(|p| p.is_finished()) {
-            if phase.stop.load(Ordering::Relaxed) {
-                halt.store(true, Ordering::Relaxed);
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        following.store(false, Ordering::Relaxed);
-        let collected: Result<Vec<_>> =
-            pairs.into_iter().map(|p| p.join().expect("a collector thread panicked")).collect();
-        let learned = learner.join().expect("the learner thread panicked");
-        collected?;
-        learned?;
-        if phase.stop.load(Ordering::Relaxed) {
-            bail!("interrupted during round {round}'s collection; run the same command again to continue");
-        }
-        Ok(())
-    })
-}
-
-fn plot_rounds(out: &Path, rounds: &[RoundResult]) -> Result<()> {
-    let series = out.join("logs").join("rounds.jsonl");
-    let _ = std::fs::remove_file(&series);
-    let mut log = MetricsLog::open(&series)?;
-    for r in rounds {
-        let values = [
-            ("eval_return".to_string(), r.return_mean),
-            ("eval_length".to_string(), r.length_mean),
-            ("env_steps".to_string(), r.env_steps as f64),
-        ];
-        log.write(r.round as u64, &values.into_iter().collect())?;
-    }
-    metrics::plot(&series, &out.join("rounds.png"), &["eval_return", "eval_length", "env_steps"])
-}
-
-/// The summary table of a campaign, in markdown: the CSV's columns.
-pub fn format_rounds(rounds: &[RoundResult]) -> String {
-    let columns: Vec<&str> = CSV_HEADER.split(',').collect();
-    let mut out = format!("| {} |\n|{}\n", columns.join(" | "), "---|".repeat(columns.len()));
-    for r in rounds {
-        let _ = writeln!(out, "| {} |", r.fields().join(" | "));
-    }
-    out
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! The ROS 2 runtime of the node: contract topics, step assembly, watchdog, diagnostics, the outgoing messages,
-//! the DDS wiring, `drive` and `echo`, and the Foxglove viewer with its SDK's log.
+//! the DDS wiring, `drive` (its control loop in `control_loop`) and `echo`, and the Foxglove viewer with its SDK's log.
 pub mod assembler;
+mod control_loop;
 pub mod diagnostics;
 pub mod drive;
 pub mod echo;

@@ -1,5 +1,5 @@
 //! `sf-rssm train`: the world-model training loop over sequences sampled from bags.
-use std::collections::{BTreeMap, HashSet};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -11,9 +11,9 @@ use rand::rngs::StdRng;
 use tch::{Device, Tensor, nn::VarStore};
 
 use super::adam::Adam;
+use super::bag_watch::BagWatch;
 use super::metrics::{self, MetricsLog};
 use crate::config::Config;
-use crate::data::bag::{Bag, bag_files};
 use crate::data::dataset::Dataset;
 use crate::model::behavior::{Behavior, BehaviorState};
 use crate::model::returns::ReturnNorm;
@@ -196,9 +196,8 @@ impl Learner {
     }
 }
 
-/// How often a following learner looks for new bag files, how long it waits when it is ahead of the data, and how
-/// often it saves while it trains (the collectors' nodes drive the latest save).
-const FOLLOW_SCAN: Duration = Duration::from_secs(2);
+/// How long a following learner waits when it is ahead of the data, and how often it saves while it trains (the
+/// collectors' nodes drive the latest save).
 const FOLLOW_WAIT: Duration = Duration::from_millis(200);
 const FOLLOW_SAVE: Duration = Duration::from_secs(10);
 
@@ -237,48 +236,11 @@ fn save_checkpoint(
     metrics::plot(&run.metrics(), &run.plot(), PLOTTED)
 }
 
-/// The complete bag files under a following learner's folders that it has not loaded yet. A file the recorder
-/// is still writing has no footer; it is taken once it is closed (the node splits files by duration).
-struct BagWatch {
-    paths: Vec<PathBuf>,
-    loaded: HashSet<PathBuf>,
-    last_scan: Option<Instant>,
-}
-
-impl BagWatch {
-    fn new(paths: &[PathBuf]) -> Self {
-        BagWatch { paths: paths.to_vec(), loaded: HashSet::new(), last_scan: None }
-    }
-
-    fn due(&self) -> bool {
-        self.last_scan.is_none_or(|t| t.elapsed() >= FOLLOW_SCAN)
-    }
-
-    fn new_files(&mut self) -> Result<Vec<PathBuf>> {
-        self.last_scan = Some(Instant::now());
-        // A folder a collector has not created yet holds nothing so far.
-        let existing: Vec<PathBuf> = self.paths.iter().filter(|p| p.exists()).cloned().collect();
-        let mut files = bag_files(&existing)?;
-        files.retain(|f| !self.loaded.contains(f) && Bag::open(f).is_ok_and(|bag| bag.is_complete()));
-        self.loaded.extend(files.iter().cloned());
-        Ok(files)
-    }
-}
-
-pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
-    train_while(options, stop, &AtomicBool::new(options.follow))
-}
-
-/// Updates the run to the train ratio of the data (or `train.steps`). While `following` is set (with
-/// `options.follow`), it also picks up the bag files that appear complete in the bag folders and waits for
-/// more data when it is ahead of the ratio; once `following` is cleared it catches up with all the data
-/// there and returns. This is DreamerV3's loop with the collectors in other processes.
-pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &AtomicBool) -> Result<TrainSummary> {
-    super::allocator::keep_buffers();
-    let mut threads = ThreadGovernor::new(options.threads);
-    let run = RunDir(options.out.clone());
-    let (config, start_step) = if options.resume {
-        let (finished, dropped) = run::recover(&run).with_context(|| format!("resuming {}", run.0.display()))?;
+/// The config a run trains with and the update it starts at: the saved config (with `--set` overrides) and the
+/// saved progress of a resumed run, after finishing an interrupted save; the presets' config at 0 for a new one.
+fn open_run(options: &TrainOptions, run: &RunDir) -> Result<(Config, u64)> {
+    if options.resume {
+        let (finished, dropped) = run::recover(run).with_context(|| format!("resuming {}", run.0.display()))?;
         if finished + dropped > 0 {
             eprintln!(
                 "[sf-rssm train] {}: the last save was interrupted: {finished} files of its committed checkpoint \
@@ -292,16 +254,21 @@ pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &Atomic
             bail!("--resume continues with the run's saved config; give only --set overrides (e.g. train.steps=2000)");
         }
         config = config.with_overrides(&options.overrides)?;
-        (config, run::load_progress(&run)?.step)
+        Ok((config, run::load_progress(run)?.step))
     } else {
         if run.progress().exists() {
             bail!("{} already holds a run: use --resume to continue it, or another --out", run.0.display());
         }
-        (Config::resolve(&options.configs, &options.overrides)?, 0)
-    };
+        Ok((Config::resolve(&options.configs, &options.overrides)?, 0))
+    }
+}
+
+/// The replay: every step in `options.bags`, or with `options.follow` the complete files there so far and the
+/// watch that picks up the next ones.
+fn open_replay(options: &TrainOptions, config: &Config) -> Result<(Dataset, Option<BagWatch>)> {
     let image_size = Some((config.model.image_size as u32, config.model.image_size as u32));
     let mut watch = options.follow.then(|| BagWatch::new(&options.bags));
-    let mut dataset = match &mut watch {
+    let dataset = match &mut watch {
         Some(watch) => {
             let mut dataset = Dataset::empty(image_size);
             dataset.add_files(&watch.new_files()?, &options.role)?;
@@ -313,9 +280,13 @@ pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &Atomic
     if watch.is_none() && dataset.len() < config.train.length {
         bail!("the bags hold {} aligned steps, fewer than one sequence of {}", dataset.len(), config.train.length);
     }
-    let mut learner = Learner::new(&config, options.device);
-    if options.resume {
-        let Learner { vs, behavior, adam, actor_adam, critic_adam, behavior_state, .. } = &mut learner;
+    Ok((dataset, watch))
+}
+
+impl Learner {
+    /// Loads the weights, optimiser states and return statistics of the run saved at update `start_step`.
+    fn resume(&mut self, run: &RunDir, start_step: u64) -> Result<()> {
+        let Learner { vs, behavior, adam, actor_adam, critic_adam, behavior_state, .. } = self;
         // A world-model-only run resumed with behaviour switched on has no actor or critic yet: they start fresh.
         let fresh = run::load_weights_except(vs, &run.model(), is_behavior)?;
         adam.load(&run.optimizer("world_model"))?;
@@ -328,143 +299,285 @@ pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &Atomic
                 run.0.display()
             );
         }
-        let progress = run::load_progress(&run)?;
+        let progress = run::load_progress(run)?;
         if let Some(state) = progress.behavior {
             *behavior_state = state;
         }
         if adam.step as u64 != start_step {
             bail!("{}: optimizer is at step {}, progress at {start_step}", run.0.display(), adam.step);
         }
+        Ok(())
     }
-    std::fs::create_dir_all(&run.0).with_context(|| format!("creating {}", run.0.display()))?;
-    let mut log = MetricsLog::open(&run.metrics())?;
-    let mut total = updates_for(&config, options.train_ratio, dataset.len());
-    let bar = if options.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
+}
+
+fn progress_bar(quiet: bool, total: u64, start_step: u64) -> ProgressBar {
+    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
     bar.set_style(
         ProgressStyle::with_template("train {bar:30} {pos}/{len} {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_position(start_step);
-    eprintln!(
-        "[sf-rssm train] {} steps in {} episodes from {} bags; {} parameters; {}; {} -> {}",
-        dataset.len(),
-        dataset.stats.episodes,
-        dataset.stats.files,
-        learner.vs.variables().values().map(|t| t.numel()).sum::<usize>(),
-        crate::threads::describe(threads.as_ref()),
-        run.0.display(),
-        if options.resume { format!("resuming at step {start_step}") } else { "new run".into() }
-    );
-    let (mut first_loss, mut last_loss) = (f64::NAN, f64::NAN);
-    let started = Instant::now();
-    let mut window_start = Instant::now();
-    let mut window_steps = 0u64;
-    let mut step = start_step;
-    // What the run on disk holds: its update and the data it has counted.
-    let mut saved = (start_step, dataset.len());
-    let mut last_save = Instant::now();
+    bar
+}
+
+pub fn train(options: &TrainOptions, stop: &AtomicBool) -> Result<TrainSummary> {
+    train_while(options, stop, &AtomicBool::new(options.follow))
+}
+
+/// Updates the run to the train ratio of the data (or `train.steps`). While `following` is set (with
+/// `options.follow`), it also picks up the bag files that appear complete in the bag folders and waits for
+/// more data when it is ahead of the ratio; once `following` is cleared it catches up with all the data
+/// there and returns. This is DreamerV3's loop with the collectors in other processes.
+pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &AtomicBool) -> Result<TrainSummary> {
+    super::allocator::keep_buffers();
+    let mut training = Training::open(options)?;
     let mut stopping = stop.load(Ordering::Relaxed);
     while !stopping {
-        if let Some(watch) = &mut watch {
-            let caught_up = step >= total || dataset.len() < config.train.length;
-            let still_following = following.load(Ordering::Relaxed);
-            if watch.due() || (caught_up && !still_following) {
-                let files = watch.new_files()?;
-                if !files.is_empty() {
-                    dataset.add_files(&files, &options.role)?;
-                    dataset.check_max_steer(config.action.max_steer)?;
-                    total = updates_for(&config, options.train_ratio, dataset.len());
-                    bar.set_length(total);
-                    bar.suspend(|| {
-                        eprintln!(
-                            "[sf-rssm train] {} new bag files: {} steps in {} episodes, training to update {total}",
-                            files.len(),
-                            dataset.len(),
-                            dataset.stats.episodes
-                        )
-                    });
-                    continue;
-                }
-            }
-            if caught_up {
-                if !still_following {
-                    break;
-                }
-                if saved != (step, dataset.len()) {
-                    // Ahead of the data: the collectors' nodes reload what is written here.
-                    save_checkpoint(&run, &learner, &config, &options.bags, dataset.len(), step, false)?;
-                    saved = (step, dataset.len());
-                    last_save = Instant::now();
-                }
-                std::thread::sleep(FOLLOW_WAIT);
+        match training.next_move(following)? {
+            Next::Update => {}
+            Next::LookAgain => continue,
+            Next::Waited => {
                 stopping = stop.load(Ordering::Relaxed);
                 continue;
             }
-        } else if step >= total {
-            break;
+            Next::Finish => break,
         }
-        let intra_op_threads = threads.as_mut().map(ThreadGovernor::adjust);
+        training.update()?;
+        stopping = training.save_if_due(stop)?;
+    }
+    training.finish()
+}
+
+/// What the training loop does next, as `Training::next_move` decides from the data.
+enum Next {
+    /// Updates on the data there.
+    Update,
+    /// New bag files came in: looks again before updating.
+    LookAgain,
+    /// Ahead of the data while collectors still record: waited for more.
+    Waited,
+    /// The updates the data allows are done.
+    Finish,
+}
+
+/// A run while `train_while` updates it: the learner, its replay, and what the loop counts between updates.
+struct Training<'a> {
+    options: &'a TrainOptions,
+    run: RunDir,
+    config: Config,
+    threads: Option<ThreadGovernor>,
+    dataset: Dataset,
+    /// With `options.follow`: the bag files still to come.
+    watch: Option<BagWatch>,
+    learner: Learner,
+    log: MetricsLog,
+    bar: ProgressBar,
+    /// The updates the data allows so far.
+    total: u64,
+    start_step: u64,
+    step: u64,
+    first_loss: f64,
+    last_loss: f64,
+    started: Instant,
+    /// The updates since the last logged rate, and since when.
+    window_start: Instant,
+    window_steps: u64,
+    /// What the run on disk holds: its update and the data it has counted.
+    saved: (u64, usize),
+    last_save: Instant,
+}
+
+impl<'a> Training<'a> {
+    /// Opens (or resumes) the run in `options.out`, loads its replay and builds its learner.
+    fn open(options: &'a TrainOptions) -> Result<Training<'a>> {
+        let threads = ThreadGovernor::new(options.threads);
+        let run = RunDir(options.out.clone());
+        let (config, start_step) = open_run(options, &run)?;
+        let (dataset, watch) = open_replay(options, &config)?;
+        let mut learner = Learner::new(&config, options.device);
+        if options.resume {
+            learner.resume(&run, start_step)?;
+        }
+        std::fs::create_dir_all(&run.0).with_context(|| format!("creating {}", run.0.display()))?;
+        let log = MetricsLog::open(&run.metrics())?;
+        let total = updates_for(&config, options.train_ratio, dataset.len());
+        let bar = progress_bar(options.quiet, total, start_step);
+        eprintln!(
+            "[sf-rssm train] {} steps in {} episodes from {} bags; {} parameters; {}; {} -> {}",
+            dataset.len(),
+            dataset.stats.episodes,
+            dataset.stats.files,
+            learner.vs.variables().values().map(|t| t.numel()).sum::<usize>(),
+            crate::threads::describe(threads.as_ref()),
+            run.0.display(),
+            if options.resume { format!("resuming at step {start_step}") } else { "new run".into() }
+        );
+        let saved = (start_step, dataset.len());
+        Ok(Training {
+            options,
+            run,
+            config,
+            threads,
+            dataset,
+            watch,
+            learner,
+            log,
+            bar,
+            total,
+            start_step,
+            step: start_step,
+            first_loss: f64::NAN,
+            last_loss: f64::NAN,
+            started: Instant::now(),
+            window_start: Instant::now(),
+            window_steps: 0,
+            saved,
+            last_save: Instant::now(),
+        })
+    }
+
+    /// Whether to update now. A following learner first takes the bag files that have come (at the scan period,
+    /// or at once when it has caught up and `following` is cleared); ahead of the data it saves, so the
+    /// collectors drive the latest, and waits; caught up with `following` cleared, it is done.
+    fn next_move(&mut self, following: &AtomicBool) -> Result<Next> {
+        let Some(watch) = &mut self.watch else {
+            return Ok(if self.step >= self.total { Next::Finish } else { Next::Update });
+        };
+        let caught_up = self.step >= self.total || self.dataset.len() < self.config.train.length;
+        let still_following = following.load(Ordering::Relaxed);
+        if watch.due() || (caught_up && !still_following) {
+            let files = watch.new_files()?;
+            if !files.is_empty() {
+                self.add_files(&files)?;
+                return Ok(Next::LookAgain);
+            }
+        }
+        if !caught_up {
+            return Ok(Next::Update);
+        }
+        if !still_following {
+            return Ok(Next::Finish);
+        }
+        if self.saved != (self.step, self.dataset.len()) {
+            // Ahead of the data: the collectors' nodes reload what is written here.
+            self.save(false)?;
+        }
+        std::thread::sleep(FOLLOW_WAIT);
+        Ok(Next::Waited)
+    }
+
+    /// Adds a following learner's new bag files to the replay, and the updates they allow to the target.
+    fn add_files(&mut self, files: &[PathBuf]) -> Result<()> {
+        let dataset = &mut self.dataset;
+        dataset.add_files(files, &self.options.role)?;
+        dataset.check_max_steer(self.config.action.max_steer)?;
+        self.total = updates_for(&self.config, self.options.train_ratio, dataset.len());
+        self.bar.set_length(self.total);
+        self.bar.suspend(|| {
+            eprintln!(
+                "[sf-rssm train] {} new bag files: {} steps in {} episodes, training to update {}",
+                files.len(),
+                dataset.len(),
+                dataset.stats.episodes,
+                self.total
+            )
+        });
+        Ok(())
+    }
+
+    /// One update on a sampled batch, logged every `train.log_every` updates and at the target.
+    fn update(&mut self) -> Result<()> {
+        let (config, options) = (&self.config, self.options);
+        let intra_op_threads = self.threads.as_mut().map(ThreadGovernor::adjust);
         // Every update draws from generators seeded by (seed, step), so a resumed run continues exactly
         // as an uninterrupted one would.
-        let step_seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(step);
+        let step_seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(self.step);
         tch::manual_seed(step_seed as i64);
         let mut rng = StdRng::seed_from_u64(step_seed);
-        let batch = dataset.sample(config.train.batch, config.train.length, &mut rng)?;
-        let tensors = batch.to_tensors(dataset.height, dataset.width, options.device);
+        let batch = self.dataset.sample(config.train.batch, config.train.length, &mut rng)?;
+        let tensors = batch.to_tensors(self.dataset.height, self.dataset.width, options.device);
         let cloning = (config.behavior.bc_weight > 0.0).then(|| {
             let (targets, labelled) = batch.cloning_targets(config.action.max_steer, config.behavior.dagger);
             let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
             (targets, Tensor::from_slice(&labelled).to_device(options.device))
         });
-        let update = learner
-            .update(&tensors, cloning, dataset.len() as f64, step)
-            .with_context(|| format!("the last checkpoint in {} is intact", run.0.display()))?;
-        let loss = update.loss;
-        step += 1;
-        window_steps += 1;
-        if first_loss.is_nan() {
-            first_loss = loss;
+        let update = self
+            .learner
+            .update(&tensors, cloning, self.dataset.len() as f64, self.step)
+            .with_context(|| format!("the last checkpoint in {} is intact", self.run.0.display()))?;
+        self.step += 1;
+        self.window_steps += 1;
+        if self.first_loss.is_nan() {
+            self.first_loss = update.loss;
         }
-        last_loss = loss;
-        bar.set_position(step);
-        if step % config.train.log_every == 0 || step == total {
-            let rate = window_steps as f64 / window_start.elapsed().as_secs_f64();
-            let mut values: BTreeMap<String, f64> =
-                update.losses.terms.iter().map(|(n, v)| (n.to_string(), v.double_value(&[]))).collect();
-            values.insert("grad_norm".into(), update.grad_norm);
-            values.extend(update.behavior_terms.iter().map(|(n, v)| (n.to_string(), *v)));
-            values.insert("updates_per_s".into(), rate);
-            if let Some(n) = intra_op_threads {
-                values.insert("threads".into(), n as f64);
-            }
-            log.write(step, &values)?;
-            bar.set_message(format!(
-                "loss {loss:.2} image {:.2} dyn {:.3} | {rate:.2} upd/s",
-                values["image"], values["dyn_fast"]
-            ));
-            window_start = Instant::now();
-            window_steps = 0;
+        self.last_loss = update.loss;
+        self.bar.set_position(self.step);
+        #[expect(clippy::manual_is_multiple_of, reason = "a zero `train.log_every` panics, as it always has")]
+        let log_due = self.step % config.train.log_every == 0 || self.step == self.total;
+        if log_due {
+            self.log(&update, intra_op_threads)?;
         }
+        Ok(())
+    }
+
+    /// Writes an update's losses, gradient norm, behaviour terms and the update rate since the last log.
+    fn log(&mut self, update: &Update, intra_op_threads: Option<usize>) -> Result<()> {
+        let rate = self.window_steps as f64 / self.window_start.elapsed().as_secs_f64();
+        let mut values: BTreeMap<String, f64> =
+            update.losses.terms.iter().map(|(n, v)| (n.to_string(), v.double_value(&[]))).collect();
+        values.insert("grad_norm".into(), update.grad_norm);
+        values.extend(update.behavior_terms.iter().map(|(n, v)| (n.to_string(), *v)));
+        values.insert("updates_per_s".into(), rate);
+        if let Some(n) = intra_op_threads {
+            values.insert("threads".into(), n as f64);
+        }
+        self.log.write(self.step, &values)?;
+        self.bar.set_message(format!(
+            "loss {:.2} image {:.2} dyn {:.3} | {rate:.2} upd/s",
+            update.loss, values["image"], values["dyn_fast"]
+        ));
+        self.window_start = Instant::now();
+        self.window_steps = 0;
+        Ok(())
+    }
+
+    /// Saves at a checkpoint, at the refresh period of a following learner, and on a stop request; returns
+    /// whether the stop was requested.
+    fn save_if_due(&mut self, stop: &AtomicBool) -> Result<bool> {
         // A following learner reaches `total` many times; it snapshots on the period only.
-        let at_checkpoint = step % config.train.checkpoint_every == 0 || (watch.is_none() && step == total);
-        let refresh = watch.is_some() && last_save.elapsed() >= FOLLOW_SAVE;
+        #[expect(clippy::manual_is_multiple_of, reason = "a zero `train.checkpoint_every` panics, as it always has")]
+        let at_checkpoint =
+            self.step % self.config.train.checkpoint_every == 0 || (self.watch.is_none() && self.step == self.total);
+        let refresh = self.watch.is_some() && self.last_save.elapsed() >= FOLLOW_SAVE;
         // A stop request ends the loop: keep what was done, without a numbered snapshot.
-        stopping = stop.load(Ordering::Relaxed);
+        let stopping = stop.load(Ordering::Relaxed);
         if at_checkpoint || refresh || stopping {
-            save_checkpoint(&run, &learner, &config, &options.bags, dataset.len(), step, at_checkpoint)?;
-            saved = (step, dataset.len());
-            last_save = Instant::now();
+            self.save(at_checkpoint)?;
         }
+        Ok(stopping)
     }
-    if watch.is_some() && saved != (step, dataset.len()) {
-        save_checkpoint(&run, &learner, &config, &options.bags, dataset.len(), step, saved.0 != step)?;
+
+    fn save(&mut self, snapshot: bool) -> Result<()> {
+        let (options, dataset) = (self.options, &self.dataset);
+        save_checkpoint(&self.run, &self.learner, &self.config, &options.bags, dataset.len(), self.step, snapshot)?;
+        self.saved = (self.step, dataset.len());
+        self.last_save = Instant::now();
+        Ok(())
     }
-    bar.finish_and_clear();
-    let done = step - start_step;
-    Ok(TrainSummary {
-        steps: step,
-        first_loss,
-        last_loss,
-        updates_per_s: done as f64 / started.elapsed().as_secs_f64().max(1e-9),
-    })
+
+    /// Saves what a following learner did since its last save (a snapshot when it updated since), and sums up.
+    fn finish(mut self) -> Result<TrainSummary> {
+        if self.watch.is_some() && self.saved != (self.step, self.dataset.len()) {
+            let snapshot = self.saved.0 != self.step;
+            self.save(snapshot)?;
+        }
+        self.bar.finish_and_clear();
+        let done = self.step - self.start_step;
+        Ok(TrainSummary {
+            steps: self.step,
+            first_loss: self.first_loss,
+            last_loss: self.last_loss,
+            updates_per_s: done as f64 / self.started.elapsed().as_secs_f64().max(1e-9),
+        })
+    }
 }
