@@ -57,7 +57,7 @@ pub struct CameraFrame {
 }
 
 /// The ego's planar state from `/ego/odom` (REP-103: x forward, y left, yaw counter-clockwise).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EgoOdometry {
     pub x: f64,
     pub y: f64,
@@ -68,7 +68,7 @@ pub struct EgoOdometry {
 }
 
 /// The bridge's `/sim/status` key/values, parsed.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct SimStatus {
     pub episode: u64,
     pub step: u64,
@@ -98,6 +98,15 @@ pub struct Step {
     pub camera: CameraFrame,
     pub odometry: EgoOdometry,
     pub status: SimStatus,
+}
+
+impl Step {
+    /// A black frame of `width` x `height` at rest, stamped 0: what a policy warms up on.
+    pub fn blank(width: u32, height: u32) -> Step {
+        let rgb = vec![0; width as usize * height as usize * 3];
+        let camera = CameraFrame { width, height, rgb };
+        Step { stamp: Time::default(), camera, odometry: EgoOdometry::default(), status: SimStatus::default() }
+    }
 }
 
 pub fn validate_image(image: Image, expected_width: u32, expected_height: u32) -> Result<CameraFrame, Reject> {

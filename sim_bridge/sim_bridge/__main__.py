@@ -44,7 +44,8 @@ def parse_args(argv):
     p.add_argument("--max-steps", type=int, help="stop after this many ticks (default 0: never)")
     p.add_argument("--max-episodes", type=int, help="stop after this many episodes (default 0: never)")
     p.add_argument("--wait-for-node", type=float, dest="wait_for_node_s",
-                   help=f"lockstep: seconds to wait for the node to appear (default {d.wait_for_node_s:.0f})")
+                   help=f"seconds to wait for the node to appear before the first tick (default "
+                        f"{d.wait_for_node_s:.0f}; 0 runs free-running without one)")
     p.add_argument("--summary", help="write a JSON summary of the run here")
     p.add_argument("--controls-log", help="write the applied 'accel steer' of every tick here")
     p.add_argument("--foxglove", metavar="[ADDR:]PORT", help="serve the simulator's view (every vehicle as a box, "

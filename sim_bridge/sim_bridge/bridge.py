@@ -3,6 +3,11 @@
 Lockstep (the default, like CARLA's synchronous mode): publish /clock, then status, odometry and camera, all
 stamped with the tick's sim time; wait for the /ego/cmd_vel stamped with that time; apply it; next tick. A command
 that does not arrive within the timeout is replaced by a safe brake, counted and warned about.
+
+Free-running: ticks are due every 1 / (policy_hz x realtime_factor) s of wall time, from the first tick on; each
+tick applies its own command if it comes before the next tick is due, else the latest one still fresh (within the
+command timeout), else the brake. Both modes start the clock only once a node is there (`wait_for_node_s`; 0 lets
+a free-running bridge run without one), and count the ticks braked before the first command apart.
 """
 import json
 import signal
@@ -75,6 +80,10 @@ class EpisodeRecord:
 class RunStats:
     ticks: int = 0
     timeouts: int = 0
+    # Of those, the ticks before the first command ever arrived (start-up: discovery, the node's first step), and
+    # the wall seconds from the first tick to that command.
+    startup_timeouts: int = 0
+    first_command_s: float | None = None
     stale_commands: int = 0
     sim_s: float = 0.0
     # Episode resets (SUMO warms its traffic up in each), apart from the steps.
@@ -186,9 +195,15 @@ class Bridge(Node):
             self.executor_.spin_once(timeout_sec=remaining)
         return None
 
-    def _free_running_command(self, tick_start):
-        period = 1.0 / (self.config.policy_hz * self.config.realtime_factor)
-        self._spin_for(max(0.0, tick_start + period - time.monotonic()))
+    def _free_running_command(self, key, next_due):
+        """This tick's command if it comes before the next tick is due, else the latest one still fresh, else None."""
+        while not self.stop_requested:
+            if self.latest_command is not None and self.latest_command[0] == key:
+                return self.latest_command[1:]
+            remaining = next_due - time.monotonic()
+            if remaining <= 0:
+                break
+            self.executor_.spin_once(timeout_sec=remaining)
         fresh = time.monotonic() - self.latest_command_wall < self.config.command_timeout_s
         return self.latest_command[1:] if (self.latest_command is not None and fresh) else None
 
@@ -204,23 +219,35 @@ class Bridge(Node):
         record = EpisodeRecord(episode=0, seed=cfg.seed)
         frame = self._camera(record.seed, step)
         started = time.monotonic()
+        period = 1.0 / (cfg.policy_hz * cfg.realtime_factor)
         while not self.stop_requested:
             if cfg.max_steps and stats.ticks >= cfg.max_steps:
                 break
+            if not cfg.lockstep:
+                # On the tick grid; a tick that is late (a slow reset) is published at once, and the grid moves on.
+                self._spin_for(max(0.0, started + stats.ticks * period - time.monotonic()))
             tick_start = time.monotonic()
             key = self._publish_tick(stats.ticks, state, frame, episode, step)
             if self.dump:
                 self.dump.tick(key, frame, state, episode, step)
             t_published = time.monotonic()
             stats.publish_s += t_published - tick_start
-            command = self._await_command(key) if cfg.lockstep else self._free_running_command(tick_start)
+            if cfg.lockstep:
+                command = self._await_command(key)
+            else:
+                command = self._free_running_command(key, max(started + (stats.ticks + 1) * period, t_published))
             stats.wait_s += time.monotonic() - t_published
             stats.ticks += 1
+            if self.latest_command is not None and stats.first_command_s is None:
+                stats.first_command_s = self.latest_command_wall - started
             if command is None and not self.stop_requested:
                 stats.timeouts += 1
+                stats.startup_timeouts += self.latest_command is None
+                waited = f"within {cfg.command_timeout_s} s" if cfg.lockstep else "in time nor a fresh one"
                 self.get_logger().warning(
-                    f"no command for tick {stats.ticks - 1} within {cfg.command_timeout_s} s: braking "
-                    f"({stats.timeouts} timeouts so far)", throttle_duration_sec=5.0)
+                    f"no command for tick {stats.ticks - 1} {waited}: braking "
+                    f"({stats.timeouts} timeouts so far, {stats.startup_timeouts} before the first command)",
+                    throttle_duration_sec=5.0)
             if state.terminated or state.truncated:
                 record.end(state)
                 stats.episodes.append(record)
@@ -269,6 +296,9 @@ class Bridge(Node):
             "ticks": stats.ticks,
             "steps_per_s": stats.ticks / stats.wall_s if stats.wall_s else 0.0,
             "timeouts": stats.timeouts,
+            "startup_timeouts": stats.startup_timeouts,
+            "steady_timeouts": stats.timeouts - stats.startup_timeouts,
+            "first_command_s": stats.first_command_s,
             "commands_missing": sum(1 for k in expected if self.commands_by_stamp[k] == 0),
             "commands_duplicate": sum(1 for k in expected if self.commands_by_stamp[k] > 1),
             "commands_unknown_stamp": sum(n for k, n in self.commands_by_stamp.items() if k not in expected_set),
@@ -296,7 +326,7 @@ def run_bridge(config, backend):
     signal.signal(signal.SIGTERM, request_stop)
     try:
         log = bridge.get_logger()
-        if config.lockstep:
+        if config.lockstep or config.wait_for_node_s > 0:
             cmd_vel, camera = (topic(key, config.role, config.namespace) for key in ("cmd_vel", "camera"))
             log.info(f"waiting up to {config.wait_for_node_s:.0f} s for a node on {cmd_vel}")
             if not bridge.wait_for_node():

@@ -57,7 +57,7 @@ def private_domain(monkeypatch):
 
 
 def free_running(tmp_path, **settings):
-    return BridgeConfig(lockstep=False, realtime_factor=50.0, command_timeout_s=0.01,
+    return BridgeConfig(lockstep=False, wait_for_node_s=0.0, realtime_factor=50.0, command_timeout_s=0.01,
                         summary=str(tmp_path / "summary.json"), **settings).validate()
 
 

@@ -27,15 +27,11 @@ use super::watchdog::{Watchdog, WatchdogState};
 use super::wiring::{Inputs, Outputs, take_all};
 use crate::observation::{Reject, validate_image, validate_odometry, validate_status};
 use crate::policy::Policy;
-use crate::steps::EpisodeStarts;
+use crate::steps::{EpisodeStarts, SimClock};
 use crate::vehicle::{Action, DriveCommand, VehicleLimits};
 
 /// Used when the bridge's status carries no `dt`.
 const DEFAULT_DT: f64 = 0.2;
-/// How far ahead of the sim time the node knows (the latest `/clock`, or the newest step it answered where a
-/// best-effort `/clock` message was lost) a part's stamp may be: a part can overtake its tick's `/clock` message
-/// (another topic) by a tick or so, never by a second.
-const AHEAD_OF_CLOCK_NS: i64 = 1_000_000_000;
 
 /// Everything the loop mutates, apart from DDS handles.
 pub(super) struct Driver {
@@ -47,11 +43,8 @@ pub(super) struct Driver {
     episode_starts: EpisodeStarts,
     watchdog: Watchdog,
     stats: NodeStats,
-    /// The latest `/clock`, and whether one has come: a simulator without /clock is not held to it.
-    clock: Time,
-    clock_seen: bool,
-    /// The stamp of the newest step answered.
-    newest_step: Time,
+    /// The latest `/clock` and the newest step answered: the clock rules the dataset applies too.
+    clock: SimClock,
     frame_id: String,
     /// The latest (curiosity, branch distance) of a learned policy, for diagnostics.
     insight: Option<(f32, f32)>,
@@ -82,9 +75,7 @@ impl Driver {
             episode_starts: EpisodeStarts::default(),
             watchdog: Watchdog::new(options.stale_after),
             stats: NodeStats::default(),
-            clock: Time::default(),
-            clock_seen: false,
-            newest_step: Time::default(),
+            clock: SimClock::default(),
             frame_id: options.role.clone(),
             insight: None,
             realtime_priority,
@@ -126,7 +117,7 @@ impl Driver {
                 let msg = self.diagnostics_message(rejected > rejected_at_last_diagnostics);
                 rejected_at_last_diagnostics = rejected;
                 let topic = self.topics.diagnostics.clone();
-                self.emit(&outputs.diagnostics, &topic, self.clock, msg);
+                self.emit(&outputs.diagnostics, &topic, self.sim_time(), msg);
                 next_diagnostics = now + Duration::from_secs(1);
             }
             if now >= next_progress {
@@ -182,7 +173,7 @@ impl Driver {
         }
         let watchdog = self.watchdog.state().as_str();
         self.stats.to_message(
-            self.clock,
+            self.sim_time(),
             self.policy.name(),
             &self.policy.model_id(),
             watchdog,
@@ -195,20 +186,23 @@ impl Driver {
         self.options.max_steps > 0 && self.stats.steps >= self.options.max_steps
     }
 
+    /// The latest `/clock` (zero before the first).
+    fn sim_time(&self) -> Time {
+        Time::from_nanos(self.clock.now_ns())
+    }
+
     fn drain_inputs(&mut self, inputs: &Inputs, outputs: &Outputs) {
         for (clock, received) in take_all(&inputs.clock, &mut self.stats) {
             self.record(&self.topics.clock, received, clock.clock, &clock);
             // Sim time never runs back in one simulator's life: it went back, so the simulator restarted, and the
             // steps stamped from its new clock are new ones, not late parts of the old.
-            if clock.clock.nanos() < self.clock.nanos() {
-                eprintln!("[sf-rssm] /clock went back from {:?} to {:?}: simulator restarted", self.clock, clock.clock);
+            let before = self.sim_time();
+            if self.clock.tick(clock.clock.nanos()) {
+                eprintln!("[sf-rssm] /clock went back from {before:?} to {:?}: simulator restarted", clock.clock);
                 self.assembler.clear();
                 self.episode_starts.interrupt();
                 self.stats.sim_restarts += 1;
-                self.newest_step = Time::default();
             }
-            self.clock = clock.clock;
-            self.clock_seen = true;
         }
         let (w, h) = (self.options.image_width, self.options.image_height);
         let mut parts = Vec::new();
@@ -225,23 +219,23 @@ impl Driver {
             self.record(&self.topics.sim_status, received, status.header.stamp, &status);
             parts.push((status.header.stamp, validate_status(&status).map(Part::Status), received));
         }
+        // A live controller acts on the newest step: where several completed since the last drain (the node fell
+        // behind a free-running simulator), the older ones are skipped, not answered late. In lockstep one at most.
+        let mut newest = None;
         for (stamp, part, received) in parts {
-            let known = self.clock.nanos().max(self.newest_step.nanos());
-            let part = part.and_then(|p| {
-                if self.clock_seen && stamp.nanos() > known + AHEAD_OF_CLOCK_NS {
-                    Err(Reject::StampAheadOfClock)
-                } else {
-                    Ok(p)
-                }
-            });
+            let part = part
+                .and_then(|p| if self.clock.admits(stamp.nanos()) { Ok(p) } else { Err(Reject::StampAheadOfClock) });
             match part {
                 Err(reason) => self.reject(reason, stamp),
                 Ok(part) => {
                     if let Some(assembled) = self.assembler.add(stamp, part, received) {
-                        self.answer(assembled, outputs);
+                        self.stats.stale_steps_skipped += u64::from(newest.replace(assembled).is_some());
                     }
                 }
             }
+        }
+        if let Some(assembled) = newest {
+            self.answer(assembled, outputs);
         }
         self.stats.partial_steps_dropped = self.assembler.partial_steps_dropped();
         self.stats.late_parts = self.assembler.late_parts();
@@ -292,7 +286,7 @@ impl Driver {
             }
         }
         self.stats.count_step(status);
-        self.newest_step = step.stamp;
+        self.clock.answered(step.stamp.nanos());
         self.watchdog.step_arrived(Instant::now());
     }
 
@@ -308,7 +302,7 @@ impl Driver {
     }
 
     fn publish_stop(&mut self, outputs: &Outputs) {
-        self.publish_command(outputs, self.clock, DriveCommand::STOP, None);
+        self.publish_command(outputs, self.sim_time(), DriveCommand::STOP, None);
         self.stats.stop_commands += 1;
     }
 
@@ -371,7 +365,9 @@ impl Driver {
             late_parts: self.stats.late_parts,
             publish_errors: self.stats.publish_errors,
             sim_restarts: self.stats.sim_restarts,
+            stale_steps_skipped: self.stats.stale_steps_skipped,
             latency: self.stats.latency(),
+            first_step_latency_ms: self.stats.first_step_latency_ms,
             episodes: self.stats.episodes.clone(),
             wall_s: wall.as_secs_f64(),
             recorded_messages: 0,

@@ -31,6 +31,10 @@ pub struct NodeStats {
     pub late_parts: u64,
     /// Times the simulator restarted (its /clock went back).
     pub sim_restarts: u64,
+    /// Complete steps not answered because a newer one completed in the same drain (behind a free-running bridge).
+    pub stale_steps_skipped: u64,
+    /// The first step's latency, start-up's (the window holds the steady state's).
+    pub first_step_latency_ms: Option<f64>,
     pub episodes: Vec<EpisodeSummary>,
     latencies_ms: VecDeque<f64>,
 }
@@ -86,7 +90,12 @@ impl NodeStats {
         self.rejected.values().sum()
     }
 
+    /// Records a step's latency: the first step's apart (start-up), every later one in the window.
     pub fn record_latency(&mut self, ms: f64) {
+        if self.first_step_latency_ms.is_none() {
+            self.first_step_latency_ms = Some(ms);
+            return;
+        }
         if self.latencies_ms.len() == LATENCY_WINDOW {
             self.latencies_ms.pop_front();
         }

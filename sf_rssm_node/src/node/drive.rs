@@ -72,7 +72,11 @@ pub struct DriveSummary {
     pub late_parts: u64,
     pub publish_errors: u64,
     pub sim_restarts: u64,
+    /// Complete steps skipped for a newer one (the node fell behind a free-running bridge).
+    pub stale_steps_skipped: u64,
+    /// Over the steps after the first (steady state); the first step's is `first_step_latency_ms` (start-up).
     pub latency: LatencySummary,
+    pub first_step_latency_ms: Option<f64>,
     pub episodes: Vec<EpisodeSummary>,
     pub wall_s: f64,
     pub recorded_messages: u64,

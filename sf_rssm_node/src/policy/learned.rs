@@ -88,7 +88,7 @@ impl LearnedPolicy {
         if brain.behavior.is_none() {
             return Err(anyhow!("{}: this run trained no actor (behavior.enabled was false)", run.display()));
         }
-        Ok(LearnedPolicy {
+        let mut policy = LearnedPolicy {
             run: run.to_path_buf(),
             prepared: Prepared::of(&brain)?,
             brain,
@@ -101,7 +101,21 @@ impl LearnedPolicy {
             loaded_mtime: progress_mtime(run),
             last_check: Instant::now(),
             reloading: None,
-        })
+        };
+        policy.warm_up();
+        Ok(policy)
+    }
+
+    /// Runs one step on a blank frame and forgets it: libtorch's first calls allocate and pick kernels, a cost the
+    /// first real step would otherwise pay on the control path (behind a free-running bridge, ticks go by).
+    fn warm_up(&mut self) {
+        let started = Instant::now();
+        let size = self.image_size();
+        let blank = Step::blank(size, size);
+        self.act(&blank);
+        self.after_act();
+        (self.next, self.pending, self.episode_start, self.steps) = (None, None, true, 0);
+        eprintln!("[sf-rssm] model warmed up in {:.0} ms", started.elapsed().as_secs_f64() * 1e3);
     }
 
     pub fn image_size(&self) -> u32 {
