@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy_peer import RclpyPeer
@@ -22,44 +23,73 @@ from test_bags import counts_with_mcap_ros2, counts_with_rosbags
 from sim_bridge import messages
 
 STALE_AFTER_S = 0.5
+DT = 0.2  # the bridge's default tick
 BRIDGE_ARGS = ["--scenario", "highway-fast-v0", "--seed", "0", "--episode-steps", "100"]
 
 
 def kill_the_bridge(env, out_dir, ticks_before_kill, stale_after_s):
-    """Starts a bridge and the node (the lane keeper), SIGKILLs the bridge after `ticks_before_kill` ticks and
-    waits past the watchdog; returns the node, still running, and the seconds from the last tick to its first stop
-    command after the kill (None without one).
+    """Starts the node (the lane keeper) and a bridge, SIGKILLs the bridge after exactly `ticks_before_kill` ticks
+    and waits for the node's stop command; returns the node, still running, and the seconds from its command for
+    the last tick to its first stop command, both stamped by the node's own clock (DDS source timestamps), or None
+    without a stop.
 
-    The bridge starts first and waits for the node, so that this test's peer can discover the bridge before its
-    first tick: on a loaded machine DDS discovery took longer than the 100 ticks of an episode, and the kill then
-    came in the next episode."""
+    The kill lands there however slow the machine or this test's peer: the bridge runs `--max-steps` ticks and then
+    hangs, alive and mid-episode, opening its summary file, a FIFO nobody reads; the node's diagnostics (once a
+    second, so a late match still hears them) say when it has answered them all. Counting the ticks the peer heard
+    instead let a loaded machine run the bridge past its 100-tick episode before the kill (its end then showed as the
+    killed episode's `truncated`)."""
     peer = RclpyPeer(env["ROS_DOMAIN_ID"])
-    clock_at, commands = [], []
-    peer.node.create_subscription(Clock, "/clock", lambda m: clock_at.append(time.monotonic()), 10)
-    peer.node.create_subscription(TwistStamped, "/ego/cmd_vel", lambda m: commands.append((time.monotonic(), m)), 10)
-    bridge = start_bridge(env, out_dir, *BRIDGE_ARGS, "--max-steps", "1000", name="killed_bridge")
-    node = None
+    commands, diagnostics = [], []
+    # With the message info: its source_timestamp is when the node published it.
+    command_sub = peer.node.create_subscription(TwistStamped, "/ego/cmd_vel",
+                                                lambda m, info: commands.append((info, m)), 1000)
+    peer.node.create_subscription(DiagnosticArray, "/sf_rssm/diagnostics", diagnostics.append, 1000)
+    node = start_node(env, out_dir, "--policy", "scripted", "--stale-after", str(stale_after_s))
+    summary = Path(out_dir) / "killed_bridge.json"
+    os.mkfifo(summary)
+    bridge = None
     try:
-        assert peer.spin_until(lambda: peer.node.count_publishers("/clock") > 0, 60), bridge.output()[-3000:]
-        node = start_node(env, out_dir, "--policy", "scripted", "--stale-after", str(stale_after_s))
+        # The node's outputs reach the peer before the bridge starts: its diagnostics came, its commands match.
+        heard = peer.spin_until(lambda: diagnostics and command_sub.get_publisher_count() > 0, 120)
+        assert heard, node.output()[-3000:]
+        bridge = start_bridge(env, out_dir, *BRIDGE_ARGS, "--max-steps", str(ticks_before_kill),
+                              "--wait-for-node", "120", name="killed_bridge")
 
-        def ticked_and_node_seen():
-            return len(clock_at) >= ticks_before_kill and peer.node.count_publishers("/ego/cmd_vel") > 0
+        def answered_all():
+            return diagnostics and values(diagnostics[-1])["steps"] == str(ticks_before_kill)
 
-        assert peer.spin_until(ticked_and_node_seen, 120), bridge.output()[-3000:]
+        assert peer.spin_until(answered_all, 120), (bridge.output()[-3000:], node.output()[-3000:])
+        assert bridge.popen.poll() is None, bridge.output()[-3000:]
         bridge.popen.send_signal(signal.SIGKILL)
         bridge.wait(10)
-        killed_at = time.monotonic()
-        peer.spin_for(stale_after_s + 1.0)
+        assert peer.spin_until(lambda: first_stop(commands) is not None, 60), node.output()[-3000:]
     except BaseException:
-        if node:
-            node.stop()
+        node.stop()
         raise
     finally:
-        bridge.stop()
+        if bridge:
+            bridge.stop()
         peer.close()
-    stops = [at for at, c in commands if at > killed_at and c.twist.linear.x == 0.0 and c.twist.angular.z == 0.0]
-    return node, (stops[0] - clock_at[-1] if stops else None)
+    stop = first_stop(commands)
+    driving = [(info, c) for info, c in commands[:stop] if not is_stop(c)]
+    if stop is None or not driving:
+        return node, None
+    last_tick = messages.stamp_key(messages.stamp_of(ticks_before_kill - 1, DT))
+    assert messages.stamp_key(driving[-1][1].header.stamp) == last_tick, "the peer missed the last tick's command"
+    return node, (commands[stop][0]["source_timestamp"] - driving[-1][0]["source_timestamp"]) / 1e9
+
+
+def is_stop(command):
+    return command.twist.linear.x == 0.0 and command.twist.angular.z == 0.0
+
+
+def first_stop(commands):
+    """The index of the first stop command among (message info, command) pairs; None before one."""
+    return next((i for i, (_, c) in enumerate(commands) if is_stop(c)), None)
+
+
+def values(array):
+    return {kv.key: kv.value for kv in array.status[0].values}
 
 
 # Killed early, its clock had run less than a second: the new clock's first stamps are not newer than the old.
@@ -72,12 +102,14 @@ def test_a_restarted_simulator_gets_a_stop_then_a_fresh_episode(domain_env, tmp_
     node, stop_latency = kill_the_bridge(domain_env, tmp_path, ticks_before_kill, STALE_AFTER_S)
     try:
         assert stop_latency is not None, "no stop command after the bridge died"
-        second = start_bridge(domain_env, tmp_path, *BRIDGE_ARGS, "--max-steps", "30", name="restarted_bridge")
-        assert second.wait(120) == 0, second.output()[-3000:]
+        second = start_bridge(domain_env, tmp_path, *BRIDGE_ARGS, "--max-steps", "30", "--wait-for-node", "120",
+                              name="restarted_bridge")
+        assert second.wait(300) == 0, second.output()[-3000:]
     finally:
         rc = node.stop()
     assert rc == 0, node.output()[-3000:]
-    # The loop wakes at least every 50 ms to check the watchdog; the rest is this test's own spinning.
+    # The loop wakes at least every 50 ms to check the watchdog; measured by the node's own clock, so this test's
+    # spinning adds nothing.
     assert stop_latency <= STALE_AFTER_S + 0.3, (stop_latency, node.output()[-2000:])
 
     restarted = json.loads(second.summary_path.read_text())
@@ -85,7 +117,9 @@ def test_a_restarted_simulator_gets_a_stop_then_a_fresh_episode(domain_env, tmp_
     summary = json.loads(node.summary_path.read_text())
     assert summary["sim_restarts"] == 1, summary
     killed, after = summary["episodes"][0], summary["episodes"][1:]
-    assert killed["episode"] == 0 and killed["steps"] >= ticks_before_kill // 2, summary["episodes"]
+    # Cut by the kill after exactly that many ticks: its step counter at the last one, and no end of its own.
+    assert killed["episode"] == 0 and killed["steps"] == ticks_before_kill - 1, summary["episodes"]
+    assert not (killed["terminated"] or killed["truncated"]), summary["episodes"]
     # An episode's `steps` is the bridge's step counter at its last tick, 0 at the reset: 29 after 30 ticks.
     assert [e["episode"] for e in after] == [0] and after[0]["steps"] == 29, summary["episodes"]
     assert summary["stop_commands"] >= 1 and summary["watchdog_trips"] >= 1
