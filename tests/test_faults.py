@@ -18,7 +18,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from sim_bridge.launch import NODE_BIN, run_lockstep, start_bridge, start_node
 from test_bad_input import ego_state
-from test_bags import counts_with_mcap_ros2, counts_with_rosbags
+from test_bags import counts_with_mcap_ros2, counts_with_rosbags, steps_answered
 
 from sim_bridge import messages
 
@@ -201,12 +201,16 @@ def test_a_flood_of_stale_and_future_stamps_is_shed_and_every_tick_answered(doma
     stop, sent = threading.Event(), [0]
     flooder = threading.Thread(target=flood, args=(domain_env["ROS_DOMAIN_ID"], stop, sent))
     flooder.start()
-    node = start_node(domain_env, tmp_path, "--policy", "scripted")
+    node = start_node(domain_env, tmp_path, "--policy", "scripted", "--progress-every", "0.25")
     bridge = start_bridge(domain_env, tmp_path, *BRIDGE_ARGS, "--max-steps", "800")
-    rss = []
+    rss, settled = [], []
     try:
         while bridge.popen.poll() is None:
             rss.append(rss_mb(node.popen.pid))
+            # Settled: once the node has answered half the ticks (by its progress line), not after half the run's
+            # wall time, which holds the bridge's start-up too (seconds, however fast the ticks then come).
+            if steps_answered(node.output()) >= 400:
+                settled.append(rss[-1])
             time.sleep(0.25)
         assert bridge.wait(1) == 0, bridge.output()[-3000:]
     finally:
@@ -222,10 +226,10 @@ def test_a_flood_of_stale_and_future_stamps_is_shed_and_every_tick_answered(doma
     assert summary["steps"] == 800 and summary["commands"] == 800, summary
     assert sent[0] >= 20 * 800, f"the flood sent {sent[0]} messages for 800 ticks"
     assert summary["rejected"]["rejected_stamp_ahead_of_clock"] > 0 and summary["late_parts"] > 0, summary
-    # Bounded: the flood's buffers (DDS histories, the allocator's caches) fill within seconds, then the resident
-    # memory stays flat (measured: up about 27 MB over the unflooded run in the first 7 s, then within 3 MB).
-    settled = rss[len(rss) // 2:]
-    assert max(settled) - settled[0] < 8, rss
+    # Bounded: the flood's buffers (DDS histories, the allocator's caches) fill within the first ticks, then the
+    # resident memory stays flat (measured: 159 MB when the ticks begin, up 25 MB over the first 150 to 190 ticks,
+    # then within 3 MB; the run's first half in wall time, the bridge's start-up included, ended inside that rise).
+    assert len(settled) >= 4 and max(settled) - settled[0] < 8, (settled, rss)
 
 
 def thread_policies(pid):
@@ -243,16 +247,21 @@ def realtime_run(env, tmp_path, name, node_bin=NODE_BIN):
     node's thread policies while it drove, its summary and its log."""
     node = start_node(env, tmp_path, "--policy", "scripted", "--realtime-priority", "10", "--record",
                       tmp_path / f"{name}_bags", "--foxglove", "0", "--max-steps", "60", name=name, node_bin=node_bin)
-    bridge = start_bridge(env, tmp_path, *BRIDGE_ARGS, "--max-steps", "60", name=f"{name}_bridge")
+    bridge = None
     try:
-        deadline = time.monotonic() + 60
-        while "driving with policy" not in node.output() and time.monotonic() < deadline:
+        # Every thread is up and placed once the node says it drives; read before the bridge starts, so the node
+        # cannot have finished its 60 steps and exited however late this test gets to look.
+        deadline = time.monotonic() + 120
+        while "driving with policy" not in node.output():
+            assert time.monotonic() < deadline and node.popen.poll() is None, node.output()[-3000:]
             time.sleep(0.1)
         policies = thread_policies(node.popen.pid)
+        bridge = start_bridge(env, tmp_path, *BRIDGE_ARGS, "--max-steps", "60", name=f"{name}_bridge")
         assert bridge.wait(120) == 0, bridge.output()[-3000:]
         assert node.wait(30) == 0, node.output()[-3000:]
     finally:
-        bridge.stop()
+        if bridge:
+            bridge.stop()
         node.stop()
     summary = json.loads(node.summary_path.read_text())
     assert summary["steps"] == 60 and summary["commands"] == 60, summary
