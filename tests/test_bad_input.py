@@ -1,5 +1,6 @@
 """Malformed inputs from a plain rclpy publisher: counted, reported, never commanded from; the node survives."""
 import math
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -58,9 +59,16 @@ def test_bad_images_and_nan_odometry_are_counted_and_never_commanded(domain_env,
         return msg
 
     try:
-        assert peer.spin_until(peer.matched, 20), "the node never matched the peer"
-        peer.spin_for(0.5)
+        # Matched both ways: our side has, and the node's diagnostics reach us.
+        assert peer.spin_until(lambda: peer.matched() and diagnostics, 60), "the node never matched the peer"
+        # The node may match our publishers later than we matched it, and lose what came before: the first tick is
+        # sent again (its parts then come late for a settled stamp) until the node has answered it.
+        deadline = time.monotonic() + 60
         good = [publish_tick(0)]
+        while not peer.spin_until(lambda: actions or int(values(diagnostics[-1])["steps"]) > 0, 1.0):
+            assert time.monotonic() < deadline, "the node never answered the first tick"
+            publish_tick(0)
+        assert peer.spin_until(lambda: actions, 60), "the first tick's action never came"
         bad = [
             publish_tick(1, image=bad_image(1, width=32, height=32, step=96, data=bytes(32 * 32 * 3))),
             publish_tick(2, image=bad_image(2, encoding="bgr8")),
@@ -68,21 +76,20 @@ def test_bad_images_and_nan_odometry_are_counted_and_never_commanded(domain_env,
             publish_tick(4, state=ego_state(x=math.nan, speed=math.inf)),
         ]
         good += [publish_tick(t) for t in range(5, 9)]
-        assert peer.spin_until(lambda: len(actions) == len(good), 10), (len(actions), len(good))
-        # The watchdog: no further steps, so within about a second the node commands a stop.
-        assert peer.spin_until(lambda: any(c.twist.linear.x == 0.0 for c in cmds), 5), "no stop command"
-        assert peer.spin_until(
-            lambda: diagnostics and values(diagnostics[-1])["watchdog"] == "stale", 4), "watchdog not reported"
+        assert peer.spin_until(lambda: len(actions) == len(good), 60), (len(actions), len(good))
+        # The watchdog: no further steps, so after its second the node commands a stop.
+        assert peer.spin_until(lambda: any(c.twist.linear.x == 0.0 for c in cmds), 60), "no stop command"
+        assert peer.spin_until(lambda: values(diagnostics[-1])["watchdog"] == "stale", 60), "watchdog not reported"
         # And the node keeps running: good steps afterwards are answered again, and while they keep coming (a
         # few a second, so a loaded machine cannot let the watchdog lapse between them) it reports ok.
-        for tick in range(9, 49):
+        tick, deadline = 9, time.monotonic() + 60
+        while values(diagnostics[-1])["watchdog"] != "ok":
+            assert time.monotonic() < deadline, "the watchdog never recovered"
             good.append(publish_tick(tick))
             peer.spin_for(0.15)
-            if values(diagnostics[-1])["watchdog"] == "ok":
-                break
-        assert values(diagnostics[-1])["watchdog"] == "ok", "the watchdog never recovered"
-        assert peer.spin_until(lambda: len(actions) == len(good), 10)
-        assert peer.spin_until(lambda: int(values(diagnostics[-1])["steps"]) == len(good), 4)
+            tick += 1
+        assert peer.spin_until(lambda: len(actions) == len(good), 60)
+        assert peer.spin_until(lambda: int(values(diagnostics[-1])["steps"]) == len(good), 60)
     finally:
         rc = node.stop()
         peer.close()

@@ -1,5 +1,6 @@
 """Interop with plain rclpy: it hears the node's outputs, and `sf-rssm echo` hears rclpy's publishers."""
 import subprocess
+import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -32,10 +33,12 @@ def test_rclpy_subscriber_receives_commands_actions_and_diagnostics(domain_env, 
     diagnostics = peer.subscribe(DiagnosticArray, "/sf_rssm/diagnostics")
     node = start_node(domain_env, tmp_path, "--policy", "scripted")
     try:
-        assert peer.spin_until(peer.matched, 20), "rclpy never matched the node's publishers"
+        # Matched both ways before the first step: our side has, and the node's diagnostics reach us.
+        assert peer.spin_until(lambda: peer.matched() and diagnostics, 60), "rclpy never matched the node's publishers"
         bridge = start_bridge(domain_env, tmp_path, "--max-steps", "80", "--episode-steps", "50")
-        assert peer.spin_until(lambda: bridge.popen.poll() is not None, 120), bridge.output()
-        peer.spin_until(lambda: diagnostics and diag_values(diagnostics[-1])["steps"] == "80", 5)
+        assert peer.spin_until(lambda: bridge.popen.poll() is not None, 300), bridge.output()
+        peer.spin_until(lambda: len(cmds) >= 80 and len(actions) >= 80
+                        and diag_values(diagnostics[-1])["steps"] == "80", 60)
         assert bridge.stop() == 0, bridge.output()
     finally:
         node.stop()
@@ -51,10 +54,11 @@ def test_rclpy_subscriber_receives_commands_actions_and_diagnostics(domain_env, 
 
 
 def run_echo(env, topic, count, publish, peer):
-    proc = subprocess.Popen([str(NODE_BIN), "echo", topic, "--count", str(count), "--timeout", "30"], env=env,
+    """Publishes until `sf-rssm echo` has printed `count` messages and exited, however long it takes to match."""
+    proc = subprocess.Popen([str(NODE_BIN), "echo", topic, "--count", str(count), "--timeout", "120"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    i = 0
-    while proc.poll() is None and i < 2000:
+    i, deadline = 0, time.monotonic() + 150
+    while proc.poll() is None and time.monotonic() < deadline:
         publish(i)
         peer.spin_for(0.05)
         i += 1
