@@ -376,6 +376,7 @@ mod tests {
 
     #[test]
     fn the_parameter_estimate_is_within_a_fifth_of_the_built_model_and_refuses_huge_sizes() {
+        let _rng = crate::test_support::hold_rng();
         for preset in ["debug", "cpu", "full", "single_scale", "small"] {
             let config = Config::resolve(&[preset.to_string()], &[]).unwrap();
             let vs = tch::nn::VarStore::new(tch::Device::Cpu);

@@ -24,6 +24,8 @@ pub mod policy;
 pub mod realtime;
 pub mod run;
 pub mod steps;
+#[cfg(test)]
+mod test_support;
 pub mod threads;
 pub mod train;
 pub mod vehicle;

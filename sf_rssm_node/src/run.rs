@@ -313,6 +313,7 @@ mod tests {
     /// step 3 begun: readers take step 2's pending weights, `recover` moves them into place and drops step 3's.
     #[test]
     fn a_save_killed_between_commit_and_renames_is_read_and_finished_as_committed() {
+        let _rng = crate::test_support::hold_rng();
         let dir = tempfile::tempdir().expect("a temp dir");
         let run = RunDir(dir.path().to_path_buf());
         let config = Config::resolve(&["debug".to_string()], &[]).expect("the debug preset");

@@ -155,6 +155,7 @@ mod tests {
 
     #[test]
     fn straight_through_is_one_hot_forward_with_the_probs_gradient() {
+        let _rng = crate::test_support::hold_rng();
         tch::manual_seed(0);
         let logits = Tensor::from_slice(&[0.3f32, -0.2, 1.0, 0.0, 0.5, 0.1]).view([2, 3]).set_requires_grad(true);
         let sample = straight_through_sample(&logits);
@@ -173,6 +174,7 @@ mod tests {
 
     #[test]
     fn samples_follow_the_categorical() {
+        let _rng = crate::test_support::hold_rng();
         tch::manual_seed(0);
         let probs = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.4, 0.0]).view([1, 5]).expand([40_000, 5], true);
         let samples = straight_through_sample(&probs.clamp_min(1e-12).log());

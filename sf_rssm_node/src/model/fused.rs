@@ -153,6 +153,7 @@ mod tests {
 
     #[test]
     fn the_fused_norm_and_silu_equal_layer_norm_then_silu_with_their_gradients() {
+        let _rng = crate::test_support::hold_rng();
         // Blocks of rows go to separate threads where libtorch has several (this machine's cores).
         compare(&[4, 256], false); // an MLP block in a time loop: one block, part of a group of eight rows
         compare(&[64, 8, 8, 16], true); // a 16-channel map, copied first
@@ -163,6 +164,7 @@ mod tests {
 
     #[test]
     fn the_fused_op_runs_without_a_graph_and_keeps_non_finite_values() {
+        let _rng = crate::test_support::hold_rng();
         // Float64 takes libtorch's ops, whatever the width.
         let mut vs64 = VarStore::new(Device::Cpu);
         let norm64 = nn::layer_norm(vs64.root() / "norm", vec![8], Default::default());
@@ -180,6 +182,7 @@ mod tests {
 
     #[test]
     fn the_one_pass_draws_are_those_of_cumsum_compare_and_one_hot() {
+        let _rng = crate::test_support::hold_rng();
         tch::manual_seed(3);
         let (rows, classes) = (5000, 16);
         let probs = Tensor::rand([rows, classes], (Kind::Float, Device::Cpu)).softmax(-1, Kind::Float);

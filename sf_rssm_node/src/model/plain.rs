@@ -381,6 +381,7 @@ mod tests {
 
     #[test]
     fn the_plain_encoder_equals_the_torch_encoder() {
+        let _rng = crate::test_support::hold_rng();
         tch::manual_seed(3);
         let vs = VarStore::new(Device::Cpu);
         let encoder = ConvEncoder::new(vs.root() / "encoder", 8, 64);
@@ -396,6 +397,7 @@ mod tests {
 
     #[test]
     fn the_plain_control_path_equals_the_torch_model() {
+        let _rng = crate::test_support::hold_rng();
         let config = crate::config::Config::resolve(&["cpu".to_string()], &[]).expect("the cpu preset");
         assert!(config.model.measurements, "the preset reads measurements: both heads are compared");
         tch::manual_seed(4);

@@ -509,6 +509,7 @@ mod tests {
 
     #[test]
     fn the_split_posterior_input_equals_the_concatenated_one_for_a_step_and_for_a_sequence() {
+        let _rng = crate::test_support::hold_rng();
         tch::manual_seed(0);
         let vs = VarStore::new(Device::Cpu);
         let branch = Branch::new(vs.root() / "b", SIZES, Transition::Gru, 0.01);
@@ -526,6 +527,7 @@ mod tests {
 
     #[test]
     fn the_slow_branch_computed_on_its_ticking_rows_equals_the_masked_whole_batch() {
+        let _rng = crate::test_support::hold_rng();
         tch::manual_seed(0);
         let vs = VarStore::new(Device::Cpu);
         let fast =

@@ -403,6 +403,7 @@ mod tests {
 
     #[test]
     fn the_slow_reconstruction_decoded_at_the_ticks_equals_the_masked_mean_over_all_steps() {
+        let _rng = crate::test_support::hold_rng();
         let config = crate::config::Config::resolve(&["debug".to_string()], &[]).unwrap();
         tch::manual_seed(0);
         let vs = nn::VarStore::new(tch::Device::Cpu);

@@ -303,6 +303,7 @@ mod tests {
 
     #[test]
     fn the_state_advances_whether_or_not_the_caller_runs_after_act() {
+        let _rng = crate::test_support::hold_rng();
         let dir = tempfile::tempdir().expect("a temp dir");
         untrained_run(dir.path());
         let mut split = LearnedPolicy::load(dir.path(), true).expect("loads");
