@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import websocket
 from conftest import next_domain_env
-from rclpy.qos import QoSProfile
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 from rclpy_peer import RclpyPeer
 from sensor_msgs.msg import Image
@@ -27,7 +27,7 @@ CONTRACT = {"/clock", "/ego/camera/image_raw", "/ego/odom", "/sim/status", "/ego
             "/sf_rssm/curiosity", "/sf_rssm/prediction", "/sf_rssm/diagnostics"}
 COMPARISON = "/sf_rssm/comparison"  # the viewer's own: camera | prediction | difference
 SCENE = "/sf_rssm/scene"  # the viewer's own: the ego and its radar's lead as foxglove.SceneUpdate boxes
-STEPS = 360  # of the viewer test: long enough for a loaded machine to match its ROS peer with the bridge
+STEPS = 120  # of the viewer test
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +40,7 @@ def learned_run(fixture_run, tmp_path_factory):
     return out
 
 
-def served_port(proc, timeout=60):
+def served_port(proc, timeout=120):
     """The port a node or bridge started with `--foxglove 127.0.0.1:0` says it serves on."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -55,11 +55,11 @@ def served_port(proc, timeout=60):
 def serving_node(env, tmp_path, run):
     """The learned node serving Foxglove on a free port; returns it and the port."""
     node = start_node(env, tmp_path, "--checkpoint", run, "--greedy", "--foxglove", "127.0.0.1:0")
-    return node, served_port(node, timeout=30)
+    return node, served_port(node)
 
 
 def connect(port):
-    ws = websocket.create_connection(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], timeout=10)
+    ws = websocket.create_connection(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], timeout=60)
     assert ws.getsubprotocol() == SUBPROTOCOL
     return ws
 
@@ -77,14 +77,46 @@ def stamp_of(cdr):
     return struct.unpack_from("<iI", cdr, 4)
 
 
+def image_cdr(frame, key, frame_id="ego/camera"):
+    """A sensor_msgs/Image as the bytes a ROS subscriber of the bridge receives: CDR little endian, zero padding."""
+    out = bytearray(b"\x00\x01\x00\x00")
+
+    def u32(value):
+        out.extend(bytes(-(len(out) - 4) % 4))
+        out.extend(struct.pack("<I", value))
+
+    def string(text):
+        u32(len(text) + 1)
+        out.extend(text.encode() + b"\x00")
+
+    height, width, channels = frame.shape
+    out.extend(struct.pack("<iI", key // 1_000_000_000, key % 1_000_000_000))
+    string(frame_id)
+    u32(height)
+    u32(width)
+    string("rgb8")
+    out.append(0)  # is_bigendian
+    u32(width * channels)
+    u32(frame.size)
+    out.extend(frame.tobytes())
+    return bytes(out)
+
+
+def ros_cameras(dump):
+    """{stamp: the camera message's bytes} of every tick the bridge published, from its --dump-steps record."""
+    steps = np.load(dump)
+    return {(key // 1_000_000_000, key % 1_000_000_000): image_cdr(frame, key)
+            for key, frame in zip(steps["stamp"].tolist(), steps["image"])}
+
+
 def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run, tmp_path):
+    """Every camera frame the viewer gets is compared with the bytes of the bridge's ROS message for that tick (from
+    its own record of what it published: an rclpy peer of the bridge hears only the ticks after it matched, none of
+    120 once on a loaded machine), and the viewer's curiosity with what an rclpy subscriber of the node heard."""
     env = next_domain_env()
     peer = RclpyPeer(env["ROS_DOMAIN_ID"])
-    ros_camera, ros_curiosity = {}, []
-    peer.node.create_subscription(Image, "/ego/camera/image_raw", lambda b: ros_camera.__setitem__(stamp_of(b), b),
-                                  QoSProfile(depth=100), raw=True)
-    peer.node.create_subscription(Float32, "/sf_rssm/curiosity", lambda m: ros_curiosity.append(m.data),
-                                  QoSProfile(depth=100))
+    ros_curiosity = peer.subscribe(Float32, "/sf_rssm/curiosity")
+    diagnostics = peer.subscribe(DiagnosticArray, "/sf_rssm/diagnostics")
     node, port = serving_node(env, tmp_path, learned_run)
     ws = None
     try:
@@ -120,29 +152,30 @@ def test_a_viewer_sees_every_channel_and_the_bytes_of_the_ros_topics(learned_run
 
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
-        assert peer.spin_until(peer.matched, 20)
-        # The peer discovers the new bridge's publishers while it runs: the first ticks may reach only the node.
-        bridge = start_bridge(env, tmp_path, "--max-steps", str(STEPS), "--episode-steps", str(STEPS // 3))
-        assert peer.spin_until(lambda: bridge.popen.poll() is not None, 120), bridge.output()
-        peer.spin_for(1.0)
+        # The node's publishers match the peer before the first step: its diagnostics reach us.
+        assert peer.spin_until(lambda: peer.matched() and diagnostics, 60)
+        bridge = start_bridge(env, tmp_path, "--max-steps", str(STEPS), "--episode-steps", str(STEPS // 3),
+                              "--dump-steps", tmp_path / "published.npz")
+        assert peer.spin_until(lambda: bridge.popen.poll() is not None, 300), bridge.output()
+        # The last steps' messages, still on their way to the viewer and the peer.
+        peer.spin_until(lambda: len(ros_curiosity) >= STEPS and all(len(r) >= STEPS for r in received.values()), 60)
         assert bridge.stop() == 0
     finally:
         if ws:
             ws.close()
         node.stop()
         peer.close()
+    ros_camera = ros_cameras(tmp_path / "published.npz")
     frames = received["/ego/camera/image_raw"]
-    pairs = [(frame, ros_camera[stamp_of(frame)]) for frame in frames if stamp_of(frame) in ros_camera]
-    # A loaded machine may take seconds to match the peer with the bridge: CI runs beside a build saw 28 of 120, and
-    # once none of 120; hence the longer run.
-    assert len(frames) == STEPS and len(pairs) >= 10, (len(frames), len(ros_camera))
-    assert all(ours == ros for ours, ros in pairs), "a viewer's camera frame differs from the ROS topic's"
+    assert len(frames) == STEPS == len(ros_camera), (len(frames), len(ros_camera))
+    assert all(frame == ros_camera[stamp_of(frame)] for frame in frames), "a camera frame differs from the ROS one"
     curiosity = [struct.unpack_from("<f", c, 4)[0] for c in received["/sf_rssm/curiosity"]]
+    ros_curiosity = [m.data for m in ros_curiosity]
     assert len(curiosity) == STEPS and curiosity == ros_curiosity, (curiosity[:5], ros_curiosity[:5])
     assert len(received[SCENE]) == STEPS and all(received[SCENE]), "one scene per step"
     comparisons = [deserialize_message(c, Image) for c in received[COMPARISON]]
     assert len(comparisons) == STEPS
-    for comparison in (c for c in comparisons if (c.header.stamp.sec, c.header.stamp.nanosec) in ros_camera):
+    for comparison in comparisons:
         camera = deserialize_message(ros_camera[(comparison.header.stamp.sec, comparison.header.stamp.nanosec)], Image)
         assert (comparison.width, comparison.height) == (3 * camera.width, camera.height)
         rows = np.frombuffer(bytes(comparison.data), np.uint8).reshape(camera.height, 3, camera.width * 3)
@@ -169,7 +202,7 @@ def test_garbage_and_unknown_channels_are_refused_and_the_node_drives_on(learned
         assert all(e["level"] == 2 for e in errors), errors
         assert any("99999" in e["message"] for e in errors), errors
         bridge = start_bridge(env, tmp_path, "--max-steps", "30", "--episode-steps", "30", name="after_garbage")
-        assert bridge.wait(120) == 0, bridge.output()
+        assert bridge.wait(300) == 0, bridge.output()
     finally:
         if ws:
             ws.close()
