@@ -3,6 +3,7 @@ sees `/sim/scene` (foxglove.SceneUpdate) and `/sim/camera` (foxglove.RawImage) a
 schemas; the scene holds the ego at its pose and the traffic around it, the camera the very frames the bridge
 published on ROS; a bad address or a taken port is a clear error before anything runs."""
 import json
+import signal
 import socket
 import struct
 import subprocess
@@ -57,7 +58,9 @@ def stamp_key(timestamp):
 def test_the_bridge_serves_every_vehicle_and_its_camera(domain_env, tmp_path, args, traffic):
     dump = tmp_path / "steps.npz"
     node = start_node(domain_env, tmp_path, "--policy", "scripted")
-    bridge = start_bridge(domain_env, tmp_path, *args, "--max-steps", "300", "--foxglove", "0",
+    # Runs until the viewer has its frames, then is stopped: a viewer that subscribed late or was dropped frames
+    # by the SDK (a slow client) gets later ones instead of too few.
+    bridge = start_bridge(domain_env, tmp_path, *args, "--max-steps", "100000", "--foxglove", "0",
                           "--dump-steps", dump)
     scenes, cameras = [], []
     try:
@@ -74,6 +77,7 @@ def test_the_bridge_serves_every_vehicle_and_its_camera(domain_env, tmp_path, ar
                 channel = struct.unpack_from("<I", frame, 1)[0]
                 (scenes if ids[channel] == "/sim/scene" else cameras).append(fields(frame[13:]))
         ws.close()
+        bridge.popen.send_signal(signal.SIGINT)
         assert bridge.wait(120) == 0, bridge.output()[-3000:]
     finally:
         bridge.stop()
