@@ -1,7 +1,9 @@
-"""Bags recorded by the node: read by independent readers, recovered after SIGKILL, rejected when broken,
-and turned back into the exact steps the bridge published."""
+"""Bags recorded by the node: read by independent readers, as files and as rosbag2 bag folders, recovered after
+SIGKILL, rejected when broken, and turned back into the exact steps the bridge published."""
+import json
 import math
 import re
+import shutil
 import signal
 import subprocess
 import time
@@ -10,11 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from conftest import FIXTURE_STEPS as STEPS
 from conftest import next_domain_env
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
 from sim_bridge.launch import NODE_BIN, start_bridge, start_node
 
 
@@ -45,6 +50,25 @@ def counts_with_rosbags(paths):
     return counts
 
 
+def counts_with_rosbag2_reader(folder):
+    """Per-topic counts of a bag folder read as rosbag2 reads it: its metadata.yaml, then the files it lists. The
+    reader matches each file's channels to the metadata's topics by name, type and QoS, so a metadata QoS that
+    differs from the channel's would read no messages on that topic."""
+    typestore = get_typestore(Stores.ROS2_KILTED)
+    counts = Counter()
+    with Reader(folder) as reader:
+        for connection, _, raw in reader.messages():
+            typestore.deserialize_cdr(raw, connection.msgtype)
+            counts[connection.topic] += 1
+        assert reader.message_count == sum(counts.values())
+        assert {topic: info.msgcount for topic, info in reader.topics.items() if info.msgcount} == dict(counts)
+    return counts
+
+
+def metadata_of(folder):
+    return yaml.safe_load((folder / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+
+
 def test_both_independent_readers_decode_every_message_and_counts_match(fixture_run):
     out, run = fixture_run
     bags = bags_of(out)
@@ -57,6 +81,85 @@ def test_both_independent_readers_decode_every_message_and_counts_match(fixture_
         assert counts["/sf_rssm/diagnostics"] >= 1, counts
         assert sum(counts.values()) == run.node["recorded_messages"]
     assert run.node["record_dropped"] == 0
+
+
+def test_a_split_recording_is_a_rosbag2_bag_folder_that_opens_while_recording_and_after(tmp_path):
+    """`drive --record DIR` splitting every 0.3 s: DIR opens as a rosbag2 bag (rosbags' Reader on its metadata.yaml)
+    as soon as its first files are closed, and after a clean stop it reads every message the node recorded, as
+    many per topic as the MCAP reader finds in the files; `bag check` and `bag info` take the folder."""
+    env = next_domain_env()
+    bags = tmp_path / "bags"
+    node = start_node(env, tmp_path, "--policy", "scripted", "--record", bags, "--split-minutes", str(0.3 / 60),
+                      "--flush-interval", "0.1")
+    bridge = start_bridge(env, tmp_path, "--max-steps", "100000")
+    try:
+        deadline = time.monotonic() + 120
+        while not two_files_closed_with_frames(bags):
+            assert time.monotonic() < deadline, f"no two files closed with frames:\n{node.output()[-2000:]}"
+            assert node.popen.poll() is None, node.output()[-2000:]
+            time.sleep(0.1)
+        # Mid-recording: the files closed so far, whole, while the node writes the next one.
+        while_recording = counts_with_rosbag2_reader(bags)
+        assert while_recording["/ego/camera/image_raw"] > 0, while_recording
+    finally:
+        bridge.stop()
+        assert node.stop() == 0, node.output()[-2000:]
+    summary = json.loads(node.summary_path.read_text())
+    files = [Path(b) for b in summary["bags"]]
+    assert len(files) >= 3 and all(f.parent == bags for f in files), files
+    metadata = metadata_of(bags)
+    assert metadata["version"] == 9 and metadata["storage_identifier"] == "mcap"
+    assert metadata["relative_file_paths"] == [f.name for f in files] == [f["path"] for f in metadata["files"]]
+    assert metadata["compression_mode"] == "" and metadata["compression_format"] == ""
+    assert metadata["custom_data"]["policy"] == "scripted"
+    counts = counts_with_rosbag2_reader(bags)
+    assert counts == counts_with_mcap_ros2(files)
+    assert sum(counts.values()) == metadata["message_count"] == summary["recorded_messages"]
+    assert sum(counts.values()) > sum(while_recording.values())
+    assert summary["record_dropped"] == 0 and summary["record_errors"] == 0, summary
+    for topic in metadata["topics_with_message_count"]:
+        assert topic["message_count"] == counts[topic["topic_metadata"]["name"]], topic
+        assert topic["topic_metadata"]["serialization_format"] == "cdr"
+    reliability = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]["reliability"]
+                   for t in metadata["topics_with_message_count"]}
+    assert reliability["/clock"] == "best_effort" and reliability["/ego/camera/image_raw"] == "reliable"
+
+    check = subprocess.run([NODE_BIN, "bag", "check", bags], capture_output=True, text=True, timeout=120)
+    assert check.returncode == 0, check.stderr
+    assert check.stdout.splitlines() == [f"ok {f}" for f in files] + [f"ok {bags}"], check.stdout
+    info = subprocess.run([NODE_BIN, "bag", "info", bags], capture_output=True, text=True, timeout=120)
+    assert info.returncode == 0, info.stderr
+    assert [line.split()[1] for line in info.stdout.splitlines() if line.startswith("file:")] == [str(f) for f in files]
+
+
+def two_files_closed_with_frames(folder):
+    """Whether the folder's metadata.yaml lists two files or more, and camera frames among them (the simulator's
+    first ticks can come after the first splits)."""
+    if not (folder / "metadata.yaml").exists():
+        return False
+    metadata = metadata_of(folder)
+    frames = sum(t["message_count"] for t in metadata["topics_with_message_count"]
+                 if t["topic_metadata"]["name"] == "/ego/camera/image_raw")
+    return len(metadata["files"]) >= 2 and frames > 0
+
+
+def test_recording_into_a_folder_that_holds_a_bag_is_refused(fixture_run, tmp_path):
+    """A bag folder's metadata.yaml describes one recording: `drive --record` and `record --out` refuse a folder
+    that already holds one, with one line, and leave it as it was."""
+    out, _ = fixture_run
+    earlier = tmp_path / "earlier"
+    shutil.copytree(out / "bags", earlier)
+    before = sorted(p.name for p in earlier.iterdir())
+    assert "metadata.yaml" in before
+    env = next_domain_env()
+    for command in (["drive", "--policy", "scripted", "--record", earlier, "--max-steps", "1"],
+                    ["record", "--out", earlier, "--duration", "1"]):
+        proc = subprocess.run([NODE_BIN, *command], env=env, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 1, (command, proc.returncode, proc.stderr)
+        assert proc.stderr.strip().splitlines() == [
+            f"sf-rssm: error: {earlier}: already holds metadata.yaml and a .mcap file; a bag folder holds one "
+            "recording, so give a new folder"], proc.stderr
+    assert sorted(p.name for p in earlier.iterdir()) == before
 
 
 def test_bag_info_and_check_accept_the_recording(fixture_run):
@@ -150,6 +253,17 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     check = subprocess.run([NODE_BIN, "bag", "check", recovered], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0, check.stderr
 
+    # The folder: cut off, no file closed whole, so no metadata.yaml yet; recovered, a bag folder rosbags opens.
+    check = subprocess.run([NODE_BIN, "bag", "check", bags], capture_output=True, text=True, timeout=60)
+    assert check.returncode == 1 and "cut off while recording" in check.stderr, check.stderr
+    folder = tmp_path / "recovered_bags"
+    proc = subprocess.run([NODE_BIN, "bag", "recover", bags, folder], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in folder.iterdir()) == sorted([cut.name, "metadata.yaml"])
+    assert counts_with_rosbag2_reader(folder) == counts
+    check = subprocess.run([NODE_BIN, "bag", "check", folder], capture_output=True, text=True, timeout=60)
+    assert check.returncode == 0, check.stderr
+
 
 def steps_answered(node_log):
     """The step count of the node's last progress line (`[sf-rssm] N steps, ...`)."""
@@ -170,12 +284,15 @@ def write_wrong_profile(path):
     ("garbage", "not an MCAP file (bad magic bytes)"),
     ("truncated", "cut off while recording"),
     ("wrong_profile", 'MCAP profile is "", not "ros2"'),
-    ("missing", "cannot read"),
+    ("missing", "missing.mcap: no such file or folder"),
+    ("folder_without_bags", "a folder without .mcap files, not a bag"),
 ])
 def test_broken_files_give_one_clear_line_and_a_nonzero_exit(fixture_run, tmp_path, kind, expected):
     out, _ = fixture_run
     path = tmp_path / f"{kind}.mcap"
-    if kind == "empty":
+    if kind == "folder_without_bags":
+        path = folder_without_bags(tmp_path)
+    elif kind == "empty":
         path.write_bytes(b"")
     elif kind == "garbage":
         path.write_bytes(b"this is not a bag\n" * 100)
@@ -190,3 +307,21 @@ def test_broken_files_give_one_clear_line_and_a_nonzero_exit(fixture_run, tmp_pa
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0], (tool, proc.stderr)
         assert "panicked" not in proc.stderr
+
+
+def folder_without_bags(tmp_path):
+    path = tmp_path / "not_bags"
+    path.mkdir()
+    (path / "notes.txt").write_text("no bag here\n")
+    return path
+
+
+@pytest.mark.parametrize("kind", ["missing", "folder_without_bags"])
+def test_every_bag_tool_and_training_name_a_bad_path_in_one_line(tmp_path, kind):
+    path = folder_without_bags(tmp_path) if kind == "folder_without_bags" else tmp_path / "missing"
+    for command in (["bag", "recover", path, tmp_path / "out"], ["bag", "export", "--out", tmp_path / "npy", path],
+                    ["train", "--bags", path, "--configs", "debug", "--out", tmp_path / "run"]):
+        proc = subprocess.run([NODE_BIN, *command], capture_output=True, text=True, timeout=60)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 1 and len(lines) == 1 and str(path) in lines[0], (command, proc.stderr)
+        assert "os error" not in lines[0], lines

@@ -182,7 +182,7 @@ def test_bad_configs_runs_and_checkpoints_are_clear_errors(fixture_run, tmp_path
     assert proc.returncode == 1 and "not a safetensors checkpoint" in proc.stderr
     assert "panicked" not in proc.stderr
     proc = train("--bags", tmp_path / "nowhere", "--configs", "debug", "--out", tmp_path / "d")
-    assert proc.returncode == 1 and "cannot read" in proc.stderr
+    assert proc.returncode == 1 and "nowhere: no such file or folder" in proc.stderr
 
 
 def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_path):

@@ -8,6 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use sf_rssm_node::campaign::{CampaignOptions, campaign, format_rounds};
 use sf_rssm_node::cli::{DriveArgs, EchoArgs, EvalWmArgs, RecordArgs, TrainArgs};
+use sf_rssm_node::data::bag::bag_files_of;
 use sf_rssm_node::data::{dataset::Dataset, inspect, recover};
 use sf_rssm_node::evaluation::{self, EvaluateOptions};
 use sf_rssm_node::node::drive::drive;
@@ -41,8 +42,9 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BagCommand {
-    /// Topics, types, counts, duration, episodes and steps of each bag.
+    /// Topics, types, counts, duration, episodes and steps of each bag file (of a folder: each of its files).
     Info {
+        /// Bag files or bag folders.
         #[arg(required = true)]
         files: Vec<PathBuf>,
         #[arg(long, default_value = "ego")]
@@ -51,14 +53,17 @@ enum BagCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Validate each bag against MCAP and the contract; exit 1 on any problem, one line each.
+    /// Validate each bag against MCAP and the contract, and a bag folder's metadata.yaml against its files; exit 1
+    /// on any problem, one line each.
     Check {
+        /// Bag files or bag folders.
         #[arg(required = true)]
         files: Vec<PathBuf>,
         #[arg(long, default_value = "ego")]
         role: String,
     },
-    /// Rewrite a bag that was cut off mid-write into a whole one holding every complete chunk.
+    /// Rewrite a bag that was cut off mid-write into a whole one holding every complete chunk: a file into a new
+    /// file, a bag folder into a new folder with its metadata.yaml.
     Recover { input: PathBuf, output: PathBuf },
     /// Export the aligned steps of bags (files or folders) as NumPy .npy arrays.
     Export {
@@ -127,8 +132,12 @@ fn bag_command(command: BagCommand) -> Result<ExitCode> {
     match command {
         BagCommand::Info { files, role, json } => {
             let mut failed = 0;
-            for file in &files {
-                match inspect::info(file, &role) {
+            let found = files.iter().flat_map(|path| match bag_files_of(path) {
+                Ok(files) => files.into_iter().map(Ok).collect(),
+                Err(e) => vec![Err(e)],
+            });
+            for file in found {
+                match file.and_then(|file| inspect::info(&file, &role)) {
                     Ok(info) if json => println!("{}", serde_json::to_string_pretty(&info)?),
                     Ok(info) => print!("{}", inspect::format_info(&info)),
                     Err(e) => {
@@ -143,10 +152,9 @@ fn bag_command(command: BagCommand) -> Result<ExitCode> {
         }
         BagCommand::Check { files, role } => {
             let mut problems = 0;
-            for file in &files {
-                let found = inspect::check(file, &role);
+            for (checked, found) in files.iter().flat_map(|path| inspect::check_path(path, &role)) {
                 if found.is_empty() {
-                    println!("ok {}", file.display());
+                    println!("ok {}", checked.display());
                 }
                 for line in &found {
                     eprintln!("{line}");
@@ -157,19 +165,15 @@ fn bag_command(command: BagCommand) -> Result<ExitCode> {
                 return Ok(ExitCode::FAILURE);
             }
         }
+        BagCommand::Recover { input, output } if input.is_dir() => {
+            let recovered = recover::recover_folder(&input, &output)?;
+            for (file, report) in &recovered {
+                println!("{}", recovered_line(report, file));
+            }
+            println!("wrote a rosbag2 metadata.yaml for the {} files in {}", recovered.len(), output.display());
+        }
         BagCommand::Recover { input, output } => {
-            let report = recover::recover(&input, &output)?;
-            let how = match (&report.stopped, report.input_complete) {
-                (_, true) => "the input was complete".to_string(),
-                (Some(why), false) => format!("the input was cut off ({why}); its last partial chunk is lost"),
-                (None, false) => "the input was cut off at a record boundary; nothing was lost".to_string(),
-            };
-            println!(
-                "recovered {} messages on {} channels into {}: {how}",
-                report.messages,
-                report.channels,
-                output.display()
-            );
+            println!("{}", recovered_line(&recover::recover(&input, &output)?, &output));
         }
         BagCommand::Export { bags, out, role } => {
             let dataset = Dataset::load(&bags, &role, None)?;
@@ -184,6 +188,16 @@ fn bag_command(command: BagCommand) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What `bag recover` did to one file.
+fn recovered_line(report: &recover::RecoverReport, output: &std::path::Path) -> String {
+    let how = match (&report.stopped, report.input_complete) {
+        (_, true) => "the input was complete".to_string(),
+        (Some(why), false) => format!("the input was cut off ({why}); its last partial chunk is lost"),
+        (None, false) => "the input was cut off at a record boundary; nothing was lost".to_string(),
+    };
+    format!("recovered {} messages on {} channels into {}: {how}", report.messages, report.channels, output.display())
 }
 
 fn main() -> ExitCode {

@@ -191,7 +191,7 @@ fn a_cut_off_bag_is_a_clear_error() {
     let err = Dataset::load(std::slice::from_ref(&path), "ego", None).unwrap_err().to_string();
     assert!(err.contains("cut off while recording") && err.contains("bag recover"), "{err}");
     let err = Dataset::load(&[dir.path().join("nothing.mcap")], "ego", None).unwrap_err().to_string();
-    assert!(err.contains("cannot read"), "{err}");
+    assert!(err.ends_with("nothing.mcap: no such file or folder"), "{err}");
 }
 
 #[test]

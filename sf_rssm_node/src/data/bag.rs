@@ -17,8 +17,18 @@ use msgs::{CdrError, RosMessage};
 
 #[derive(Debug, thiserror::Error)]
 pub enum BagError {
-    #[error("{path}: cannot read: {source}")]
+    #[error("{path}: no such file or folder")]
+    Missing { path: PathBuf },
+    #[error("{path}: cannot read: {}", io_reason(source))]
     Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: a folder, not an MCAP file")]
+    Folder { path: PathBuf },
+    #[error("{path}: a folder without .mcap files, not a bag")]
+    NoBagFiles { path: PathBuf },
+    #[error("{path}: not rosbag2 bag metadata: {detail}")]
+    Metadata { path: PathBuf, detail: String },
+    #[error("{path}: already holds {what}; a bag folder holds one recording, so give a new folder")]
+    HoldsBag { path: PathBuf, what: String },
     #[error("{path}: empty file, not an MCAP bag")]
     Empty { path: PathBuf },
     #[error("{path}: not an MCAP file (bad magic bytes)")]
@@ -33,6 +43,25 @@ pub enum BagError {
     Corrupt { path: PathBuf, source: mcap::McapError },
     #[error("{path}: corrupt MCAP: {detail}")]
     Malformed { path: PathBuf, detail: String },
+}
+
+impl BagError {
+    /// An I/O error on `path`, a missing path told apart.
+    pub fn io(path: &Path, source: std::io::Error) -> BagError {
+        match source.kind() {
+            std::io::ErrorKind::NotFound => BagError::Missing { path: path.to_path_buf() },
+            _ => BagError::Io { path: path.to_path_buf(), source },
+        }
+    }
+}
+
+/// What went wrong, without the OS's error number (`Permission denied`, not `Permission denied (os error 13)`).
+fn io_reason(e: &std::io::Error) -> String {
+    let text = e.to_string();
+    match (e.raw_os_error(), text.rfind(" (os error ")) {
+        (Some(_), Some(at)) => text[..at].to_string(),
+        _ => text,
+    }
 }
 
 /// Runs a call into the `mcap` crate, turning a panic into an error: a bad file must not take down the trainer
@@ -249,7 +278,10 @@ impl<'a> Iterator for Messages<'a> {
 
 impl Bag {
     pub fn open(path: &Path) -> Result<Bag, BagError> {
-        let io = |source| BagError::Io { path: path.to_path_buf(), source };
+        let io = |source| BagError::io(path, source);
+        if path.is_dir() {
+            return Err(BagError::Folder { path: path.to_path_buf() });
+        }
         let file = File::open(path).map_err(io)?;
         if file.metadata().map_err(io)?.len() == 0 {
             return Err(BagError::Empty { path: path.to_path_buf() });
@@ -380,15 +412,12 @@ pub fn decode_any(type_name: &str, payload: &[u8]) -> Result<Decoded, DecodeErro
     })
 }
 
-/// The `.mcap` files among `paths`: files as given, directories searched with their subfolders, sorted.
+/// The `.mcap` files among `paths`: files as given, folders searched with their subfolders, sorted.
 pub fn bag_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>, BagError> {
     let mut files = Vec::new();
     for path in paths {
         if path.is_dir() {
-            let mut found = Vec::new();
-            mcap_files_under(path, &mut found)?;
-            found.sort();
-            files.extend(found);
+            files.extend(files_under(path)?.into_iter().filter(|f| f.extension().is_some_and(|x| x == "mcap")));
         } else {
             files.push(path.clone());
         }
@@ -396,15 +425,31 @@ pub fn bag_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>, BagError> {
     Ok(files)
 }
 
-/// The `.mcap` files in `dir` and its subfolders (a campaign round's collectors record into one each).
-fn mcap_files_under(dir: &Path, found: &mut Vec<PathBuf>) -> Result<(), BagError> {
-    let entries = std::fs::read_dir(dir).map_err(|source| BagError::Io { path: dir.to_path_buf(), source })?;
-    for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
-        if path.is_dir() {
-            mcap_files_under(&path, found)?;
-        } else if path.extension().is_some_and(|x| x == "mcap") {
-            found.push(path);
-        }
+/// The `.mcap` files of one path a bag tool was given (a file, or a bag folder with its subfolders); a folder
+/// without any is an error.
+pub fn bag_files_of(path: &Path) -> Result<Vec<PathBuf>, BagError> {
+    let files = bag_files(&[path.to_path_buf()])?;
+    if files.is_empty() {
+        return Err(BagError::NoBagFiles { path: path.to_path_buf() });
     }
-    Ok(())
+    Ok(files)
+}
+
+/// Every file in `dir` and its subfolders (a campaign round's collectors record into one each), sorted.
+pub fn files_under(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
+    fn walk(dir: &Path, found: &mut Vec<PathBuf>) -> Result<(), BagError> {
+        let entries = std::fs::read_dir(dir).map_err(|source| BagError::io(dir, source))?;
+        for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+            if path.is_dir() {
+                walk(&path, found)?;
+            } else {
+                found.push(path);
+            }
+        }
+        Ok(())
+    }
+    let mut found = Vec::new();
+    walk(dir, &mut found)?;
+    found.sort();
+    Ok(found)
 }

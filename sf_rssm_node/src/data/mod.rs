@@ -1,9 +1,10 @@
 //! Bags: rosbag2-compatible MCAP writing and reading, the bag tools, and bags -> aligned training steps.
 //!
-//! File reading lives in `bag` and `writer`; `align` and `dataset` turn decoded messages into episodes and
-//! sequences without touching files.
+//! File reading lives in `bag` and `writer`, a bag folder's rosbag2 `metadata.yaml` in `bag_folder`; `align`
+//! and `dataset` turn decoded messages into episodes and sequences without touching files.
 pub mod align;
 pub mod bag;
+pub mod bag_folder;
 pub mod batch;
 pub mod dataset;
 pub mod inspect;

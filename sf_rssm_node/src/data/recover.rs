@@ -1,13 +1,15 @@
 //! `sf-rssm bag recover IN OUT`: rewrites a bag that was cut off mid-write into a whole one holding every
-//! complete chunk (the recorder closes a chunk at least once a second, so at most about a second is lost).
-use std::collections::HashMap;
+//! complete chunk (the recorder closes a chunk at least once a second, so at most about a second is lost). A bag
+//! folder is rewritten file by file into a new folder, with a `metadata.yaml` for the recovered files.
+use std::collections::{BTreeMap, HashMap};
 use std::io::BufWriter;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, anyhow, bail};
 use mcap::records::Record;
 
-use super::bag::Bag;
+use super::bag::{Bag, bag_files_of};
+use super::bag_folder;
 use super::writer::write_options;
 
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -24,6 +26,33 @@ pub struct RecoverReport {
 
 pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport> {
     rewrite(input, output, write_options())
+}
+
+/// Recovers every `.mcap` file of the folder `input` (and its subfolders) into the same place under `output`, a
+/// folder outside it that holds no bag yet, and writes each output folder's `metadata.yaml`. Returns each
+/// output file with its report, in order.
+pub fn recover_folder(input: &Path, output: &Path) -> Result<Vec<(PathBuf, RecoverReport)>> {
+    let files = bag_files_of(input)?;
+    let (inside, outside) = (std::path::absolute(input)?, std::path::absolute(output)?);
+    if outside.starts_with(&inside) {
+        bail!("recover writes a new bag folder: OUT must lie outside IN");
+    }
+    let mut folders: BTreeMap<PathBuf, Vec<PathBuf>> = BTreeMap::new();
+    let mut reports = Vec::new();
+    for file in files {
+        let target = output.join(file.strip_prefix(input).expect("a file of the folder"));
+        let folder = target.parent().expect("a file in a folder").to_path_buf();
+        if !folders.contains_key(&folder) {
+            bag_folder::ensure_fresh(&folder)?;
+            std::fs::create_dir_all(&folder).with_context(|| format!("creating {}", folder.display()))?;
+        }
+        reports.push((target.clone(), recover(&file, &target)?));
+        folders.entry(folder).or_default().push(target);
+    }
+    for (folder, files) in &folders {
+        bag_folder::describe(folder, files)?;
+    }
+    Ok(reports)
 }
 
 /// Copies every complete record of `input` into a new bag written with `options` (what `recover` does with the

@@ -6,8 +6,12 @@
 //! A failed write (a full disk) leaves the MCAP writer unusable: recording stops there, the file is kept as written
 //! so far (`sf-rssm bag recover` makes it whole), and every message after it is counted as a record error, while
 //! the control loop drives on.
+//!
+//! The folder is a rosbag2 bag: its `metadata.yaml` describes the files closed whole so far, rewritten at every
+//! split and at a clean stop. A folder that already holds a bag is refused, so the metadata describes exactly the
+//! files of this recording.
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
@@ -18,6 +22,7 @@ use msgs::contract::TopicSpec;
 use msgs::{CdrError, RosMessage};
 
 use super::offpath::OffPath;
+use crate::data::bag_folder::{self, BagMetadata, RecordedFile};
 use crate::data::writer::BagWriter;
 use crate::data::{FILE_INDEX_KEY, LAST_FILE_KEY, RECORDING_KEY};
 
@@ -73,7 +78,9 @@ pub fn unix_nanos(t: SystemTime) -> u64 {
 }
 
 impl Recorder {
+    /// Starts recording into `options.dir`, created if needed; a folder that already holds a bag is refused.
     pub fn start(options: RecorderOptions) -> Result<Recorder> {
+        bag_folder::ensure_fresh(&options.dir)?;
         std::fs::create_dir_all(&options.dir).with_context(|| format!("creating {}", options.dir.display()))?;
         let stats = Arc::new(RecorderStats::default());
         let mut writer = FileSeries::new(options, stats.clone());
@@ -126,6 +133,8 @@ struct FileSeries {
     last_flush: Instant,
     dirty: bool,
     finished: Vec<PathBuf>,
+    /// The files closed whole, as the folder's metadata describes them.
+    whole: Vec<RecordedFile>,
     index: u32,
 }
 
@@ -140,6 +149,7 @@ impl FileSeries {
             last_flush: Instant::now(),
             dirty: false,
             finished: Vec::new(),
+            whole: Vec::new(),
             index: 0,
         }
     }
@@ -162,9 +172,22 @@ impl FileSeries {
     fn close_current(&mut self) -> Result<()> {
         if let Some(writer) = self.current.take() {
             self.finished.push(writer.path().to_path_buf());
-            writer.finish()?;
+            let path = writer.finish()?;
+            self.describe(&path);
         }
         Ok(())
+    }
+
+    /// Adds a file closed whole to the folder's `metadata.yaml`. A failure is counted and logged; the recording
+    /// goes on, and `sf-rssm bag recover DIR OUT` writes the metadata afresh.
+    fn describe(&mut self, path: &Path) {
+        match RecordedFile::read(path) {
+            Ok(file) => self.whole.push(file),
+            Err(e) => return self.error(e.into()),
+        }
+        if let Err(e) = BagMetadata::of(&self.whole).write(&self.options.dir) {
+            self.error(e.into());
+        }
     }
 
     fn run(mut self, receiver: mpsc::Receiver<Entry>) -> Vec<PathBuf> {
@@ -248,5 +271,60 @@ impl FileSeries {
         if n.is_power_of_two() {
             eprintln!("[sf-rssm recorder] {e:#} ({n} errors so far)");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use msgs::builtin_interfaces::Time;
+    use msgs::contract::Topics;
+    use msgs::rosgraph_msgs::Clock;
+
+    fn options(dir: &Path, split_duration: Duration) -> RecorderOptions {
+        RecorderOptions {
+            dir: dir.to_path_buf(),
+            topics: Topics::for_role("ego").all(),
+            split_bytes: 0,
+            split_duration,
+            flush_interval: Duration::from_millis(20),
+            metadata: BTreeMap::from([("policy".to_string(), "scripted".to_string())]),
+        }
+    }
+
+    #[test]
+    fn a_split_recording_is_described_by_its_folders_metadata_and_a_second_one_there_is_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let bags = dir.path().join("bags");
+        let recorder = Recorder::start(options(&bags, Duration::from_millis(30))).expect("starts");
+        // Record until the writer has split twice (it splits after a flush past 30 ms), however slow the machine.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let mut tick = 0;
+        while recorder.stats.files.load(Ordering::Relaxed) < 3 {
+            assert!(Instant::now() < deadline, "the recorder never split");
+            let clock = Clock { clock: Time::from_nanos(tick * 1_000_000) };
+            recorder.record("/clock", SystemTime::now(), tick * 1_000_000, clock);
+            recorder.hand_over(true);
+            tick += 1;
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let stats = recorder.stats.clone();
+        let files = recorder.finish().expect("finishes");
+        assert!(files.len() >= 3, "{files:?}");
+
+        let metadata = BagMetadata::read(&bags).expect("metadata.yaml");
+        let names: Vec<String> = files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
+        assert_eq!(metadata.relative_file_paths, names, "every file of the recording, in order");
+        let written = stats.written.load(Ordering::Relaxed);
+        assert_eq!(written + stats.dropped.load(Ordering::Relaxed), tick as u64);
+        assert_eq!(metadata.message_count, written);
+        let clock = metadata.topics_with_message_count.iter().find(|t| t.topic_metadata.name == "/clock").unwrap();
+        assert_eq!(clock.message_count, written);
+        assert_eq!(metadata.files.iter().map(|f| f.message_count).sum::<u64>(), written);
+        assert_eq!(metadata.custom_data.unwrap().get("policy").map(String::as_str), Some("scripted"));
+
+        let again = Recorder::start(options(&bags, Duration::ZERO)).err().expect("refused").to_string();
+        assert!(again.contains("already holds metadata.yaml and"), "{again}");
+        assert_eq!(std::fs::read_dir(&bags).unwrap().count(), files.len() + 1, "nothing was added");
     }
 }
