@@ -89,12 +89,47 @@ def progress_step(run):
         return None
 
 
+def unsettled(run):
+    """Whether a save is under way or was cut off: a pending or temporary file in the run or its checkpoints."""
+    return any(p.name.startswith(".") for folder in (run, run / "checkpoints") if folder.is_dir()
+               for p in folder.iterdir())
+
+
+def stopped(pid):
+    """Whether every thread of the process is stopped (SIGSTOP has landed)."""
+    try:
+        return all((task / "stat").read_text().rsplit(")", 1)[1].split()[0] in "tT"
+                   for task in Path(f"/proc/{pid}/task").iterdir())
+    except FileNotFoundError:  # a thread, or the process, has just ended
+        return False
+
+
+def kill_inside_a_save(proc, run, timeout=120):
+    """SIGKILLs the trainer while one of its saves has files pending. It is stopped (SIGSTOP) as soon as a pending
+    file shows, and killed only if the files are still there once it stands still, so the kill lands inside the
+    save however quickly the machine runs it; otherwise it goes on to its next save. False if it ended first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        if unsettled(run):
+            proc.send_signal(signal.SIGSTOP)
+            while not stopped(proc.pid):
+                if proc.poll() is not None:
+                    return False
+                time.sleep(0.001)
+            if unsettled(run):
+                proc.send_signal(signal.SIGKILL)
+                return True
+            proc.send_signal(signal.SIGCONT)
+        time.sleep(0.001)
+    return False
+
+
 def test_a_trainer_killed_at_any_moment_leaves_a_whole_checkpoint_that_resumes(fixture_run, tmp_path):
-    """SIGKILL at random moments of a run that saves after every update, until three kills have landed inside a
-    save: every weights file in place is whole at every moment (a reader polls them throughout); after each kill the
-    committed checkpoint (progress.json's step; a file of it not yet renamed into place is read where it waits, as
-    the node's reload does) is one step's: the weights equal that step's snapshot and the optimiser is at that
-    step; --resume continues from it, and the last one completes the run."""
+    """SIGKILL at random moments of a run that saves after every update, and, every other kill, inside a save,
+    until three kills have landed inside one: every weights file in place is whole at every moment (a reader polls
+    them throughout); after each kill the committed checkpoint (progress.json's step; a file of it not yet renamed
+    into place is read where it waits, as the node's reload does) is one step's: the weights equal that step's
+    snapshot and the optimiser is at that step; --resume continues from it, and the last one completes the run."""
     out, _ = fixture_run
     run = tmp_path / "run"
     base = ["--bags", out / "bags", "--set", "train.steps=150", "--set", "train.checkpoint_every=1", "--threads", "1"]
@@ -119,18 +154,23 @@ def test_a_trainer_killed_at_any_moment_leaves_a_whole_checkpoint_that_resumes(f
     reader.start()
     rng, steps, inside_a_save = random.Random(3), [], 0
     try:
-        # Under load fewer kills land inside a save (a CI run: 2 of 40), so up to 100 are tried.
-        for kill in range(100):
+        # Random moments land inside a save rarely, and more rarely under load (a CI run: 2 of 40): every other
+        # kill waits for one.
+        for kill in range(6):
             args = [*base, "--resume", run] if kill else [*base, "--configs", "debug", "--out", run]
             proc = subprocess.Popen([NODE_BIN, "train", *map(str, args)], stdout=subprocess.DEVNULL,
                                     stderr=subprocess.PIPE, text=True)
-            # Killed while it trains: after its first save here, at a random moment of the next few updates.
+            # Killed while it trains: after its first save here (so the last kill's files are settled), at a random
+            # moment of the next few updates or inside one of their saves.
             deadline = time.monotonic() + 120
             while progress_step(run) == (steps[-1] if steps else None) and time.monotonic() < deadline \
                     and proc.poll() is None:
                 time.sleep(0.005)
-            time.sleep(rng.uniform(0.0, 0.3))
-            proc.send_signal(signal.SIGKILL)
+            if kill % 2:
+                assert kill_inside_a_save(proc, run), "the run ended before a save could be caught"
+            else:
+                time.sleep(rng.uniform(0.0, 0.3))
+                proc.send_signal(signal.SIGKILL)
             stderr = proc.communicate()[1]
             assert proc.returncode == -signal.SIGKILL, f"the run ended before its kill: {stderr[-2000:]}"
             assert kill == 0 or "resuming at step" in stderr, stderr[-2000:]
