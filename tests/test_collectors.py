@@ -1,6 +1,7 @@
 """Collectors that scale out over ROS 2: K bridge + node pairs under their own namespaces feeding a learner that trains
-meanwhile (DreamerV3's overlapped loop), and a collector on "another machine" whose data reaches the learner over
-DDS alone, recorded by `sf-rssm record` and picked up by `sf-rssm train --follow`."""
+meanwhile (DreamerV3's overlapped loop), a node that switches to each model the learner saves from the data it
+records, and a collector on "another machine" whose data reaches the learner over DDS alone, recorded by
+`sf-rssm record` and picked up by `sf-rssm train --follow`."""
 import json
 import math
 import subprocess
@@ -9,6 +10,9 @@ import time
 from conftest import next_domain_env
 from mcap.reader import make_reader
 from sim_bridge.launch import BRIDGE_BIN, NODE_BIN, Proc, start_bridge, start_node
+
+# Generous for a loaded machine half as fast as this one: every wait below ends on its event long before.
+EVENT_DEADLINE_S = 300
 
 DEBUG_REPLAYED_PER_UPDATE = 4 * 16  # configs/model/debug.yaml: batch x length
 
@@ -46,14 +50,48 @@ def test_two_collectors_under_their_own_namespaces_feed_a_learner_that_trains_me
         assert namespace == f"/c{i}", namespace
         assert {f"/c{i}/ego/camera/image_raw", f"/c{i}/sim/status", f"/c{i}/sf_rssm/action"} <= topics, topics
         assert not any(t.startswith(f"/c{1 - i}/") or t.startswith("/sim/") for t in topics), topics
+        # Each collector drives the run's latest model; whether a save of this round reaches it before its 300
+        # steps are done depends on the machine's speed (the reload itself: the test after this one).
         log = (out / "logs" / f"round001_collect_c{i}_node.log").read_text()
-        assert "switched to model" in log, f"c{i} never hot-reloaded a checkpoint:\n{log[-2000:]}"
+        assert "driving with policy sf_rssm" in log, f"c{i} did not drive the learned model:\n{log[-2000:]}"
     # Each collector's bridge played its 300 steps; training saw both collectors' bags and round 0's.
     env_steps = [int(r["env_steps"]) for r in table]
     assert env_steps[1] >= env_steps[0] + 2 * 290, env_steps
     assert int(table[1]["train_steps"]) == math.ceil(ratio * env_steps[1] / DEBUG_REPLAYED_PER_UPDATE)
     picked_up = [line for line in proc.stderr.splitlines() if "new bag files" in line]
     assert len(picked_up) >= 2, "the learner took files in while the collectors drove:\n" + proc.stderr[-3000:]
+
+
+def wait_for(predicate, what, logs):
+    deadline = time.monotonic() + EVENT_DEADLINE_S
+    while not predicate():
+        assert time.monotonic() < deadline, f"no {what} within {EVENT_DEADLINE_S} s:\n" + "\n".join(
+            log()[-2000:] for log in logs)
+        time.sleep(0.5)
+
+
+def test_a_node_driving_a_followed_run_switches_to_the_model_trained_on_what_it_recorded(fixture_run, tmp_path):
+    """Drives until the reload is seen: the learner trains on each file the node closes and saves once caught up
+    with it, so a node that keeps driving must switch to a newer model."""
+    fixture, _ = fixture_run
+    env = next_domain_env()
+    run, bags = tmp_path / "run", tmp_path / "bags"
+    subprocess.run([str(NODE_BIN), "train", "--bags", str(fixture / "bags"), "--out", str(run), "--configs", "debug",
+                    "--set", "train.steps=2"], check=True, capture_output=True, timeout=EVENT_DEADLINE_S)
+    learner = Proc([NODE_BIN, "train", "--follow", "--resume", run, "--bags", bags, "--train-ratio", "16"],
+                   env, tmp_path / "train.log")
+    node = start_node(env, tmp_path, "--checkpoint", run, "--record", bags, "--split-minutes", "0.05")
+    bridge = start_bridge(env, tmp_path, "--max-steps", "1000000", "--episode-steps", "100")
+    try:
+        wait_for(lambda: "switched to model" in node.output(), "hot reload", [node.output, learner.output])
+    finally:
+        bridge.stop()
+        node.stop()
+    assert learner.stop(timeout=60) == 0, learner.output()[-3000:]
+    took_in = learner.output().count("new bag files")
+    assert took_in >= 1, learner.output()[-3000:]
+    progress = json.loads((run / "progress.json").read_text())
+    assert progress["step"] > 2 and progress["env_steps"] > 0, progress
 
 
 def test_a_collector_elsewhere_reaches_the_learner_over_dds_alone(tmp_path):
@@ -72,24 +110,24 @@ def test_a_collector_elsewhere_reaches_the_learner_over_dds_alone(tmp_path):
         bridge.stop()
         node.stop()
     assert recorder.stop() == 0, recorder.output()[-2000:]
-    # Caught up with all the data, a following learner saves and waits for more. A step whose parts straddle one of
-    # the recorder's file splits is whole in neither file (files are read apart): 299 steps were seen once.
-    def caught_up(progress):
-        steps = progress.get("env_steps")
-        return steps in (299, 300) and progress.get("step") == math.ceil(16 * steps / DEBUG_REPLAYED_PER_UPDATE)
-
-    progress = {}
-    deadline = time.time() + 120
-    while time.time() < deadline and not caught_up(progress):
-        time.sleep(0.5)
+    # Caught up with all the data, a following learner saves and waits for more. The recording's files are one
+    # stream: a step whose parts straddle a split is whole, so every step the bridge played is there. The last file
+    # closed at the recorder's clean stop and says it is the recording's last, so the learner settles its open steps.
+    def progress():
         try:
-            progress = json.loads((run / "progress.json").read_text())
+            return json.loads((run / "progress.json").read_text())
         except (OSError, ValueError):
-            pass
-    learner_rc = learner.stop(timeout=30)
+            return {}
+
+    def caught_up(steps):
+        p = progress()
+        return p.get("env_steps") == steps and p.get("step") == math.ceil(16 * steps / DEBUG_REPLAYED_PER_UPDATE)
+
+    wait_for(lambda: caught_up(300), "learner catching up with all 300 steps", [learner.output])
+    learner_rc = learner.stop(timeout=60)
     log = learner.output()
     assert learner_rc == 0, log[-3000:]
-    assert caught_up(progress), (progress, log[-3000:])
+    assert caught_up(300), (progress(), log[-3000:])
     assert log.count("new bag files") >= 2, "files were taken in as they closed, not only at the end:\n" + log
     topics, namespace = topics_and_namespace(sorted(recorded.glob("*.mcap"))[0])
     assert namespace == "/far" and {"/far/ego/camera/image_raw", "/far/sim/status", "/far/sf_rssm/action"} <= topics

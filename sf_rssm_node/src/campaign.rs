@@ -111,7 +111,7 @@ pub struct CampaignOptions {
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=MAX_COLLECTORS as i64))]
     pub collectors: Option<u32>,
     /// With --collectors: seconds after which a collector's node closes its bag file and starts the next, so that
-    /// the learner reads what it recorded (a new file also starts a new training episode).
+    /// the learner reads what it recorded (a recording's files are one stream: splitting loses nothing).
     #[arg(long, default_value_t = 20.0)]
     pub collector_file_s: f64,
 }

@@ -456,6 +456,12 @@ impl<'a> Training<'a> {
             return Ok(Next::Update);
         }
         if !still_following {
+            // The recordings whose last file never came (a collector killed, a recorder cut off) settle now.
+            if self.dataset.finish_recordings() > 0 {
+                self.total = updates_for(&self.config, self.options.train_ratio, self.dataset.len());
+                self.bar.set_length(self.total);
+                return Ok(Next::LookAgain);
+            }
             return Ok(Next::Finish);
         }
         if self.saved != (self.step, self.dataset.len()) {
