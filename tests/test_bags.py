@@ -220,6 +220,14 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
             assert time.monotonic() < deadline, f"the node answered too few steps:\n{node.output()[-2000:]}"
             time.sleep(0.25)
         time.sleep(1.5)
+        # The file grows when the recorder hands a chunk to the OS, at least once a flush interval (1 s; it checks
+        # at every write). Two flushes, no further apart than that plus its half-interval idle tick, and the kill
+        # just after the second: what the recorder had more than a second before the kill is then on disk whatever
+        # the load. At a random moment, up to a flush interval plus the way to the recorder (DDS, the hand-over
+        # after the command, the writer thread's turn) is lost, which a loaded machine stretches past the second.
+        (recording,) = bags.glob("*.mcap")
+        flushes = [wait_for_growth(recording, node) for _ in range(2)]
+        assert flushes[1] - flushes[0] <= 1.5, f"the recorder flushed {flushes[1] - flushes[0]:.2f} s apart"
         killed_at_ns = time.time_ns()
         node.popen.send_signal(signal.SIGKILL)
         node.popen.wait(timeout=10)
@@ -263,6 +271,15 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
     assert counts_with_rosbag2_reader(folder) == counts
     check = subprocess.run([NODE_BIN, "bag", "check", folder], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0, check.stderr
+
+
+def wait_for_growth(path, node, timeout=60):
+    """Waits for the file to grow; returns when it did (time.monotonic)."""
+    size, deadline = path.stat().st_size, time.monotonic() + timeout
+    while path.stat().st_size == size:
+        assert time.monotonic() < deadline, f"the recorder never flushed:\n{node.output()[-2000:]}"
+        time.sleep(0.002)
+    return time.monotonic()
 
 
 def steps_answered(node_log):
