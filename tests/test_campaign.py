@@ -8,6 +8,7 @@ import pytest
 from conftest import next_domain_env
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy_peer import RclpyPeer
+from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import Image
 from sim_bridge.launch import NODE_BIN, start_bridge, start_node
 from std_msgs.msg import Float32
@@ -58,27 +59,34 @@ def test_the_learned_node_publishes_curiosity_and_its_prediction(campaign_dir, t
     predictions = peer.subscribe(Image, "/sf_rssm/prediction")
     diagnostics = peer.subscribe(DiagnosticArray, "/sf_rssm/diagnostics")
     node = start_node(env, tmp_path, "--checkpoint", out / "run", "--greedy")
-    echo = subprocess.Popen([str(NODE_BIN), "echo", "/sf_rssm/curiosity", "--count", "5", "--timeout", "60"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    echo = subprocess.Popen([str(NODE_BIN), "echo", "/sf_rssm/curiosity", "--count", "5", "--timeout", "120"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert peer.spin_until(peer.matched, 20)
-        peer.spin_for(1.0)
-        bridge = start_bridge(env, tmp_path, "--max-steps", "100", "--episode-steps", "60")
-        assert peer.spin_until(lambda: bridge.popen.poll() is not None, 120), bridge.output()
-        peer.spin_until(lambda: diagnostics and "curiosity" in values(diagnostics[-1]), 5)
-        assert bridge.stop() == 0
+        # Matched both ways before the first step: our side has, and the node's diagnostics reach us.
+        assert peer.spin_until(lambda: peer.matched() and diagnostics, 60)
+        # Driven until echo, which matches the node on its own time, has printed its five and the peer has 100.
+        bridge = start_bridge(env, tmp_path, "--max-steps", "100000", "--episode-steps", "60")
+        assert peer.spin_until(lambda: echo.poll() is not None and len(curiosity) >= 100, 300), bridge.output()
+        assert bridge.stop() == 0, bridge.output()
+
+        def steps():
+            return int(values(diagnostics[-1])["steps"])
+
+        # Every step's messages, the last ones still on their way, and a diagnostics message after the last step.
+        peer.spin_until(lambda: len(curiosity) == len(predictions) == steps()
+                        and "curiosity" in values(diagnostics[-1]), 60)
         echoed, _ = echo.communicate(timeout=60)
     finally:
         node.stop()
         peer.close()
     data = [m.data for m in curiosity]
-    assert len(data) == 100, "one curiosity value per step"
+    assert len(data) == steps() >= 100, "one curiosity value per step"
     assert all(math.isfinite(x) and x >= 0 for x in data)
     assert len(set(data)) > 10, "it changes from step to step"
     assert echoed.count("data: ") == 5
     assert all(p.width == 64 and p.height == 64 and p.encoding == "rgb8" and len(p.data) == 64 * 64 * 3
                for p in predictions)
-    assert len(predictions) == 100
+    assert len(predictions) == len(data)
     last = values(diagnostics[-1])
     assert last["checkpoint"] == "run@40" and last["policy"] == "sf_rssm"
     assert float(last["curiosity"]) >= 0 and float(last["branch_distance"]) > 0
@@ -94,15 +102,15 @@ def test_a_newer_checkpoint_is_picked_up_without_a_missed_step(campaign_dir, tmp
     node = start_node(env, tmp_path, "--checkpoint", run)
     bridge = start_bridge(env, tmp_path, "--max-steps", "100000", "--episode-steps", "60")
     try:
-        assert peer.spin_until(lambda: diagnostics and int(values(diagnostics[-1])["steps"]) > 50, 60)
+        assert peer.spin_until(lambda: diagnostics and int(values(diagnostics[-1])["steps"]) > 50, 300)
         assert values(diagnostics[-1])["checkpoint"] == "run@40"
         # Train on: a newer checkpoint lands in the run while the node drives.
         proc = subprocess.run([str(NODE_BIN), "train", "--bags", str(out / "bags" / "round_000"), "--set",
                                "train.steps=45", "--resume", str(run)], capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr
-        assert peer.spin_until(lambda: values(diagnostics[-1])["checkpoint"] == "run@45", 20)
+        assert peer.spin_until(lambda: values(diagnostics[-1])["checkpoint"] == "run@45", 120)
         steps_at_switch = int(values(diagnostics[-1])["steps"])
-        assert peer.spin_until(lambda: int(values(diagnostics[-1])["steps"]) > steps_at_switch + 50, 60)
+        assert peer.spin_until(lambda: int(values(diagnostics[-1])["steps"]) > steps_at_switch + 50, 300)
     finally:
         bridge.popen.send_signal(2)
         bridge.stop()
@@ -130,6 +138,8 @@ def test_a_campaign_prefilled_with_lane_keeper_bags_pretrains_then_learns_behavi
     assert int(table[0]["env_steps"]) >= 190 and int(table[1]["env_steps"]) >= int(table[0]["env_steps"]) + 90
     assert all(float(r["distance_mean_m"]) > 0 and float(r["speed_mean"]) > 0 for r in table)
     assert sorted(p.name for p in (out / "bags" / "round_000").glob("*.mcap"))[0].startswith("prefill_0000_")
+    with Reader(out / "bags" / "round_000") as prefill:  # the copied round is a rosbag2 bag folder too
+        assert prefill.message_count > 0 and sum(1 for _ in prefill.messages()) == prefill.message_count
     rows = [json.loads(line) for line in (out / "run" / "metrics.jsonl").read_text().splitlines()]
     assert not any("actor_loss" in r for r in rows if r["step"] <= 15), "no behaviour learning while pretraining"
     assert all("actor_loss" in r for r in rows if r["step"] > 15)

@@ -23,6 +23,7 @@ use tch::Device;
 use crate::cli::parse_device;
 use crate::config::Config;
 use crate::data::bag::bag_files;
+use crate::data::bag_folder;
 use crate::launch::{Launcher, default_bridge};
 use crate::policy::PolicyKind;
 use crate::run::{self, RunDir};
@@ -156,6 +157,7 @@ fn copy_prefill(paths: &[PathBuf], dir: &Path) -> Result<usize> {
         );
     }
     std::fs::create_dir_all(dir)?;
+    let mut copies = Vec::with_capacity(files.len());
     for (i, file) in files.iter().enumerate() {
         let name = file.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let target = dir.join(format!("prefill_{i:04}_{name}"));
@@ -163,7 +165,10 @@ fn copy_prefill(paths: &[PathBuf], dir: &Path) -> Result<usize> {
             std::fs::copy(file, &target)
                 .with_context(|| format!("copying {} to {}", file.display(), target.display()))?;
         }
+        copies.push(target);
     }
+    // The round's folder is a rosbag2 bag like the collected rounds'.
+    bag_folder::describe(dir, &copies)?;
     Ok(files.len())
 }
 
