@@ -9,6 +9,7 @@ tick applies its own command if it comes before the next tick is due, else the l
 command timeout), else the brake. Both modes start the clock only once a node is there (`wait_for_node_s`; 0 lets
 a free-running bridge run without one), and count the ticks braked before the first command apart.
 """
+import gc
 import json
 import signal
 import time
@@ -215,6 +216,9 @@ class Bridge(Node):
         """Runs from `state`, the backend's first reset (done before the node is awaited, so that a seed that
         cannot start fails at once)."""
         cfg, backend, stats = self.config, self.backend, self.stats
+        # Everything loaded so far (highway-env or SUMO, rclpy, numpy) lives as long as the run: out of the
+        # collector's sight, its full collections no longer walk that heap in the middle of a tick.
+        gc.freeze()
         episode, step = 0, 0
         record = EpisodeRecord(episode=0, seed=cfg.seed)
         frame = self._camera(record.seed, step)

@@ -1,4 +1,11 @@
-"""Builds the contract's ROS messages from an EgoState and a camera frame (pure, no node needed)."""
+"""Builds the contract's ROS messages from an EgoState and a camera frame (pure, no node needed).
+
+Array fields get the types rosidl's setters take as they are (`array.array('B')` for uint8[], a float64 numpy array
+for float64[36]): from bytes or a list, each setter checks every element in Python, which cost the bridge about 0.15
+ms a tick of the simulator's time."""
+import array
+
+import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
@@ -9,6 +16,8 @@ from .frames import yaw_to_quaternion
 
 # Ground truth from a simulator: tiny, not zero, so consumers that invert covariances stay finite.
 GROUND_TRUTH_VARIANCE = 1e-6
+_COVARIANCE = np.array([GROUND_TRUTH_VARIANCE if i % 7 == 0 else 0.0 for i in range(36)])
+_COVARIANCE.flags.writeable = False
 STATUS_KEYS = ("episode", "step", "reward", "terminated", "truncated", "collision_impulse", "lane_offset",
                "heading_error", "progress", "speed_limit", "lead_gap", "lead_closing", "backend", "condition", "dt")
 # Appended after the required keys only when the backend has them (the privileged expert's next action).
@@ -33,7 +42,7 @@ def image_msg(frame, stamp, frame_id):
     height, width, channels = frame.shape
     msg = Image(height=height, width=width, encoding="rgb8", is_bigendian=0, step=width * channels)
     msg.header.stamp, msg.header.frame_id = stamp, frame_id
-    msg.data = frame.tobytes()
+    msg.data = array.array("B", frame.tobytes())
     return msg
 
 
@@ -45,9 +54,8 @@ def odometry_msg(state, stamp, child_frame_id):
     (pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w) = yaw_to_quaternion(state.yaw)
     twist = msg.twist.twist
     twist.linear.x, twist.linear.y, twist.angular.z = state.vx, state.vy, state.yaw_rate
-    diagonal = [GROUND_TRUTH_VARIANCE if i % 7 == 0 else 0.0 for i in range(36)]
-    msg.pose.covariance = diagonal
-    msg.twist.covariance = diagonal
+    msg.pose.covariance = _COVARIANCE
+    msg.twist.covariance = _COVARIANCE
     return msg
 
 
