@@ -65,7 +65,15 @@ fn write_bag_under(path: &Path, ticks: &[Tick], namespace: &str) {
     };
     let mut bag = BagWriter::create(path, &topics.all(), &metadata).unwrap();
     for t in ticks {
-        let ns = (t.tick * DT_NS) as u64;
+        write_tick(&mut bag, &topics, t, true);
+    }
+    bag.finish().unwrap();
+}
+
+/// Writes tick `t`'s observation and, with `observation_too` false, only its action (its parts split over files).
+fn write_tick(bag: &mut BagWriter, topics: &Topics, t: &Tick, observation_too: bool) {
+    let ns = (t.tick * DT_NS) as u64;
+    if observation_too {
         let image = Image {
             header: header(t.tick),
             width: W,
@@ -80,10 +88,32 @@ fn write_bag_under(path: &Path, ticks: &[Tick], namespace: &str) {
         bag.write(&topics.sim_status, ns, ns, &msgs::encode(&status(t)).unwrap()).unwrap();
         bag.write(&topics.odometry, ns, ns, &msgs::encode(&odom).unwrap()).unwrap();
         bag.write(&topics.camera, ns, ns, &msgs::encode(&image).unwrap()).unwrap();
-        if t.with_action {
-            let joy = Joy { header: header(t.tick), axes: vec![t.tick as f32 / 100.0, -0.5], buttons: vec![] };
-            bag.write(&topics.action, ns + 1, ns, &msgs::encode(&joy).unwrap()).unwrap();
-        }
+    }
+    if t.with_action {
+        let joy = Joy { header: header(t.tick), axes: vec![t.tick as f32 / 100.0, -0.5], buttons: vec![] };
+        bag.write(&topics.action, ns + 1, ns, &msgs::encode(&joy).unwrap()).unwrap();
+    }
+}
+
+/// File `index` of recording `recording`, as the node's recorder splits one: `ticks`, with the first tick's
+/// observation left to the file before (`straddles`) and, for the last file, the clean stop's mark.
+fn write_recording_file(path: &Path, recording: &str, index: u32, ticks: &[Tick], straddles: bool, last: bool) {
+    let topics = Topics::in_namespace("", "ego");
+    let metadata = BTreeMap::from([
+        ("recording".to_string(), recording.to_string()),
+        ("file_index".to_string(), index.to_string()),
+    ]);
+    let mut bag = BagWriter::create(path, &topics.all(), &metadata).unwrap();
+    for (i, t) in ticks.iter().enumerate() {
+        write_tick(&mut bag, &topics, t, !(straddles && i == 0));
+    }
+    if let Some(next) = ticks.last().filter(|_| !last) {
+        // The next tick's observation lands in this file, its action in the next one.
+        let next = Tick { tick: next.tick + 1, step: next.step + 1, with_action: false, ..*next };
+        write_tick(&mut bag, &topics, &next, true);
+    }
+    if last {
+        bag.add_metadata(BTreeMap::from([("last_file".to_string(), "true".to_string())])).unwrap();
     }
     bag.finish().unwrap();
 }
@@ -145,6 +175,48 @@ fn a_new_file_starts_a_new_episode_and_mid_episode_starts_are_counted() {
     assert_eq!(d.episode_starts(), vec![0, 3]);
     assert_eq!(d.stats.partial_episodes, 1, "b.mcap begins at step 3");
     assert_eq!(d.stats.files, 2);
+}
+
+#[test]
+fn a_split_recording_is_one_stream_whose_straddling_steps_and_episodes_stay_whole() {
+    let (whole, split) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let ticks = two_episodes();
+    write_recording_file(&whole.path().join("all.mcap"), "r", 0, &ticks, false, true);
+    // Tick 3 straddles the first split (observation in f0, action in f1), tick 6 the second.
+    write_recording_file(&split.path().join("f0.mcap"), "r", 0, &ticks[..3], false, false);
+    write_recording_file(&split.path().join("f1.mcap"), "r", 1, &ticks[3..6], true, false);
+    write_recording_file(&split.path().join("f2.mcap"), "r", 2, &ticks[6..], true, true);
+    let (a, b) = (load(whole.path()), load(split.path()));
+    assert_eq!(b.len(), 9, "every step but tick 7's, which has no action");
+    assert_eq!(b.episode_starts(), vec![0, 5]);
+    // Compared as printed: the expert's NaN (no label) equals itself there.
+    assert_eq!(
+        format!("{:?}", (a.info, a.steps, a.stats.episodes)),
+        format!("{:?}", (b.info, b.steps, b.stats.episodes))
+    );
+}
+
+#[test]
+fn a_following_learner_keeps_recordings_apart_where_their_files_interleave() {
+    let dir = tempfile::tempdir().unwrap();
+    let ticks = two_episodes();
+    let file = |name: &str| dir.path().join(name);
+    write_recording_file(&file("c0_0.mcap"), "c0", 0, &ticks[..2], false, false);
+    write_recording_file(&file("c1_0.mcap"), "c1", 0, &ticks[..2], false, false);
+    write_recording_file(&file("c0_1.mcap"), "c0", 1, &ticks[2..4], true, false);
+    let mut d = Dataset::empty(None);
+    for name in ["c0_0.mcap", "c1_0.mcap", "c0_1.mcap"] {
+        d.add_files(&[file(name)], "ego").unwrap();
+    }
+    assert_eq!(d.len(), 2 + 2 + 2, "tick 2 straddled c0's split and came out whole; each recording's next is open");
+    assert_eq!(d.stats.episodes, 2, "one episode each: c0's goes on across its split");
+    assert_eq!(
+        d.steps.is_first,
+        vec![true, false, true, false, true, false],
+        "a sequence never runs across recordings"
+    );
+    assert_eq!(d.finish_recordings(), 0, "the open ticks have only their observation: nothing to settle");
+    assert_eq!(d.stats.align.dropped_steps, 2, "c0's tick 4 and c1's tick 2, whose actions never came");
 }
 
 #[test]
