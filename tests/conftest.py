@@ -1,26 +1,37 @@
 """Helpers for the end-to-end tests: real bridge and node processes on a private ROS_DOMAIN_ID each."""
-import itertools
 import os
 import sys
 from pathlib import Path
 
 import pytest
-from sim_bridge.launch import local_env
+from sim_bridge.launch import claim_domain, local_env, release_domain
 
 # One machine: loopback only, as a single-host sim setup should run (and about four times cheaper per publish).
 # Set here so the in-process rclpy peers and every child process agree.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-# Each test gets its own DDS domain, so tests that run side by side never drive each other's car.
-_domains = itertools.count(int(os.environ.get("SF_RSSM_TEST_DOMAIN_BASE", "100")) + os.getpid() % 50)
+# Each test gets DDS domains of its own, claimed on the machine, so tests that run side by side (in this session or
+# another one: a base of 100 + pid % 50 counted up per test let two sessions meet on a domain) never drive each
+# other's car. A test's domains are given back when it ends, its processes stopped.
+FIRST_DOMAIN = int(os.environ.get("SF_RSSM_TEST_DOMAIN_BASE", "100"))
+_claimed = []
 
 
 @pytest.fixture
 def domain_env():
-    return local_env(next(_domains))
+    return next_domain_env()
 
 
 def next_domain_env():
-    return local_env(next(_domains))
+    domain = claim_domain(FIRST_DOMAIN)
+    _claimed.append(domain)
+    return local_env(domain)
+
+
+@pytest.fixture(autouse=True)
+def _release_domains():
+    yield
+    while _claimed:
+        release_domain(_claimed.pop())
 
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))

@@ -1,7 +1,6 @@
 """The driving metrics of the bridge's episode records, through its real run loop and --summary file: a
 free-running bridge on a private ROS domain with no node, so every tick applies the safe brake."""
 import json
-import os
 import signal
 
 import numpy as np
@@ -9,6 +8,7 @@ import pytest
 from sim_bridge.backends import EGO_MASS_KG, EgoState, make_backend
 from sim_bridge.bridge import EpisodeRecord, run_bridge
 from sim_bridge.config import BridgeConfig
+from sim_bridge.launch import claim_domain, release_domain
 from sim_bridge.rewards import CarlaReward
 from sim_bridge.vehicle import VehicleLimits
 
@@ -47,13 +47,16 @@ class ScriptedBackend:
 
 @pytest.fixture
 def private_domain(monkeypatch):
-    """A DDS domain of this test's own; the SIGINT and SIGTERM handlers the bridge installs are put back."""
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(160 + os.getpid() % 50))
+    """A DDS domain of this test's own, claimed on the machine (another session's node on it would answer this
+    bridge); the SIGINT and SIGTERM handlers the bridge installs are put back."""
+    domain = claim_domain()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     yield
     for s, handler in handlers.items():
         signal.signal(s, handler)
+    release_domain(domain)
 
 
 def free_running(tmp_path, **settings):

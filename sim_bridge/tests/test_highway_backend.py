@@ -1,4 +1,3 @@
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -7,6 +6,7 @@ import numpy as np
 import pytest
 from sim_bridge.backends import RADAR_RANGE_M, make_backend
 from sim_bridge.config import HIGHWAY_SCENARIOS, BridgeConfig, ConfigError
+from sim_bridge.launch import claim_domain, local_env, release_domain
 
 from sim_bridge import messages
 
@@ -97,9 +97,12 @@ def test_cli_reports_bad_configuration_in_one_line_and_exit_2():
 
 
 def test_lockstep_without_a_node_fails_clearly(tmp_path):
-    env = dict(os.environ, ROS_DOMAIN_ID="199")
-    proc = subprocess.run([str(BRIDGE_BIN), "--wait-for-node", "1"], capture_output=True, text=True, timeout=60,
-                          env=env)
+    domain = claim_domain()  # a domain no node of another test on this machine is on
+    try:
+        proc = subprocess.run([str(BRIDGE_BIN), "--wait-for-node", "1"], capture_output=True, text=True, timeout=60,
+                              env=local_env(domain))
+    finally:
+        release_domain(domain)
     assert proc.returncode == 3
     assert "is `sf-rssm drive` running with the same ROS_DOMAIN_ID?" in proc.stderr
 
