@@ -113,7 +113,7 @@ fn write_recording_file(path: &Path, recording: &str, index: u32, ticks: &[Tick]
         write_tick(&mut bag, &topics, &next, true);
     }
     if last {
-        bag.add_metadata(BTreeMap::from([("last_file".to_string(), "true".to_string())])).unwrap();
+        bag.end_metadata(BTreeMap::from([("last_file".to_string(), "true".to_string())])).unwrap();
     }
     bag.finish().unwrap();
 }

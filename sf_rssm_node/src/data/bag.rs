@@ -15,6 +15,8 @@ use msgs::sensor_msgs::{Image, Joy};
 use msgs::std_msgs::Float32;
 use msgs::{CdrError, RosMessage};
 
+use super::{END_RECORD, RECORDING_RECORD};
+
 #[derive(Debug, thiserror::Error)]
 pub enum BagError {
     #[error("{path}: no such file or folder")]
@@ -339,12 +341,15 @@ impl Bag {
         })
     }
 
-    /// The recorder's `sf_rssm` metadata record (version, policy, checkpoint, max_steer, ...); empty when the
-    /// file has no summary to find it by (cut off) or no such record (another recorder).
+    /// The recorder's `sf_rssm` metadata record (version, policy, checkpoint, max_steer, ...) merged with its
+    /// `sf_rssm_end` (`last_file`); empty when the file has no summary to find them by (cut off) or no such record
+    /// (another recorder).
     pub fn recording_metadata(&self) -> std::collections::BTreeMap<String, String> {
         let mut recording = std::collections::BTreeMap::new();
         let Ok(summary) = self.summary() else { return recording };
-        for index in summary.metadata_indexes.iter().filter(|i| i.name == "sf_rssm") {
+        for index in
+            summary.metadata_indexes.iter().filter(|i| [RECORDING_RECORD, END_RECORD].contains(&i.name.as_str()))
+        {
             if let Ok(m) =
                 guarded(&self.path, || mcap::read::metadata(self.bytes(), index).map_err(|e| self.corrupt(e)))
             {

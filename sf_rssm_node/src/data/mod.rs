@@ -20,6 +20,11 @@ pub const NAMESPACE_KEY: &str = "namespace";
 /// read as one stream, so that a step straddling a split, and its episode, come out whole.
 pub const RECORDING_KEY: &str = "recording";
 pub const FILE_INDEX_KEY: &str = "file_index";
-/// Set (to "true") in a second `sf_rssm` record of the file a recording ended with, written at a clean stop: a
-/// following learner settles the recording's last steps there instead of waiting for a next file.
+/// Set (to "true") in the [`END_RECORD`] of the file a recording ended with, written at a clean stop: a following
+/// learner settles the recording's last steps there instead of waiting for a next file.
 pub const LAST_FILE_KEY: &str = "last_file";
+/// The MCAP metadata records of a recording: `sf_rssm` (written as a file opens: version, policy, recording, ...)
+/// and `sf_rssm_end` (written as it closes cleanly); readers of this crate merge the two, and other readers that
+/// look a record up by name keep finding one `sf_rssm`.
+pub const RECORDING_RECORD: &str = "sf_rssm";
+pub const END_RECORD: &str = "sf_rssm_end";

@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context as _, Result, anyhow};
 use msgs::contract::TopicSpec;
 
+use super::{END_RECORD, RECORDING_RECORD};
+
 /// The QoS the contract's publishers offer, as rosbag2 (metadata version 9) writes it: a YAML list.
 pub fn offered_qos_yaml(reliable: bool) -> String {
     let infinite = "\n    sec: 9223372036\n    nsec: 854775807";
@@ -61,7 +63,7 @@ impl BagWriter {
             channels.insert(topic.name.clone(), id);
         }
         writer
-            .write_metadata(&mcap::records::Metadata { name: "sf_rssm".into(), metadata: metadata.clone() })
+            .write_metadata(&mcap::records::Metadata { name: RECORDING_RECORD.into(), metadata: metadata.clone() })
             .map_err(|e| anyhow!("metadata: {e}"))?;
         Ok(BagWriter {
             path: path.to_path_buf(),
@@ -77,10 +79,10 @@ impl BagWriter {
         &self.path
     }
 
-    /// Adds entries to the `sf_rssm` metadata (readers merge every record of that name).
-    pub fn add_metadata(&mut self, metadata: BTreeMap<String, String>) -> Result<()> {
+    /// Writes the file's [`END_RECORD`]: what is known only as it closes.
+    pub fn end_metadata(&mut self, metadata: BTreeMap<String, String>) -> Result<()> {
         self.writer
-            .write_metadata(&mcap::records::Metadata { name: "sf_rssm".into(), metadata })
+            .write_metadata(&mcap::records::Metadata { name: END_RECORD.into(), metadata })
             .map_err(|e| anyhow!("{}: metadata: {e}", self.path.display()))
     }
 

@@ -204,7 +204,7 @@ impl FileSeries {
         }
         // A clean stop: the file open now is the recording's last.
         let last = BTreeMap::from([(LAST_FILE_KEY.to_string(), "true".to_string())]);
-        if let Some(Err(e)) = self.current.as_mut().map(|writer| writer.add_metadata(last)) {
+        if let Some(Err(e)) = self.current.as_mut().map(|writer| writer.end_metadata(last)) {
             self.error(e);
         }
         if let Err(e) = self.close_current() {
