@@ -7,7 +7,10 @@ that does not arrive within the timeout is replaced by a safe brake, counted and
 Free-running: ticks are due every 1 / (policy_hz x realtime_factor) s of wall time, from the first tick on; each
 tick applies its own command if it comes before the next tick is due, else the latest one still fresh (within the
 command timeout), else the brake. Both modes start the clock only once a node is there (`wait_for_node_s`; 0 lets
-a free-running bridge run without one), and count the ticks braked before the first command apart.
+a free-running bridge run without one), and count the ticks braked before the first command apart. Tick 0 waits for
+its command as long as the node was waited for, and a free-running grid starts from that answer: discovery reports
+the bridge's side of the match first, and a node whose side matches later gets what was sent meanwhile only then,
+all at once (seen: 9 ticks at 0.63 s).
 """
 import gc
 import json
@@ -184,9 +187,9 @@ class Bridge(Node):
             self.view.tick(stamp, self.backend, frame, self.camera_frame)
         return messages.stamp_key(stamp)
 
-    def _await_command(self, key):
-        """The (speed, yaw rate) commanded for this stamp, or None after the timeout."""
-        deadline = time.monotonic() + self.config.command_timeout_s
+    def _await_command(self, key, timeout_s=None):
+        """The (speed, yaw rate) commanded for this stamp, or None after the timeout (the command timeout's)."""
+        deadline = time.monotonic() + (self.config.command_timeout_s if timeout_s is None else timeout_s)
         while not self.stop_requested:
             if self.latest_command is not None and self.latest_command[0] == key:
                 return self.latest_command[1:]
@@ -222,24 +225,29 @@ class Bridge(Node):
         episode, step = 0, 0
         record = EpisodeRecord(episode=0, seed=cfg.seed)
         frame = self._camera(record.seed, step)
-        started = time.monotonic()
+        started = grid = time.monotonic()
         period = 1.0 / (cfg.policy_hz * cfg.realtime_factor)
         while not self.stop_requested:
             if cfg.max_steps and stats.ticks >= cfg.max_steps:
                 break
             if not cfg.lockstep:
                 # On the tick grid; a tick that is late (a slow reset) is published at once, and the grid moves on.
-                self._spin_for(max(0.0, started + stats.ticks * period - time.monotonic()))
+                self._spin_for(max(0.0, grid + stats.ticks * period - time.monotonic()))
             tick_start = time.monotonic()
             key = self._publish_tick(stats.ticks, state, frame, episode, step)
             if self.dump:
                 self.dump.tick(key, frame, state, episode, step)
             t_published = time.monotonic()
             stats.publish_s += t_published - tick_start
-            if cfg.lockstep:
+            if stats.ticks == 0 and cfg.wait_for_node_s > 0:
+                # The handshake: tick 0 gets the node's whole start-up allowance, and a free-running grid starts
+                # from its answer (tick 1 is due a period after tick 0, or at once if the answer took longer).
+                command = self._await_command(key, max(cfg.wait_for_node_s, cfg.command_timeout_s))
+                grid = max(t_published, time.monotonic() - period)
+            elif cfg.lockstep:
                 command = self._await_command(key)
             else:
-                command = self._free_running_command(key, max(started + (stats.ticks + 1) * period, t_published))
+                command = self._free_running_command(key, max(grid + (stats.ticks + 1) * period, t_published))
             stats.wait_s += time.monotonic() - t_published
             stats.ticks += 1
             if self.latest_command is not None and stats.first_command_s is None:
