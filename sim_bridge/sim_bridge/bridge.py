@@ -201,13 +201,9 @@ class Bridge(Node):
 
     def _free_running_command(self, key, next_due):
         """This tick's command if it comes before the next tick is due, else the latest one still fresh, else None."""
-        while not self.stop_requested:
-            if self.latest_command is not None and self.latest_command[0] == key:
-                return self.latest_command[1:]
-            remaining = next_due - time.monotonic()
-            if remaining <= 0:
-                break
-            self.executor_.spin_once(timeout_sec=remaining)
+        command = self._await_command(key, max(0.0, next_due - time.monotonic()))
+        if command is not None:
+            return command
         fresh = time.monotonic() - self.latest_command_wall < self.config.command_timeout_s
         return self.latest_command[1:] if (self.latest_command is not None and fresh) else None
 
