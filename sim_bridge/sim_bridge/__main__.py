@@ -30,6 +30,8 @@ def parse_args(argv):
     p.add_argument("--policy-hz", type=float, help=f"ticks per sim second (default {d.policy_hz})")
     p.add_argument("--image-size", help=f"camera WIDTHxHEIGHT (default {d.image_width}x{d.image_height})")
     p.add_argument("--pixels-per-metre", type=float, help=f"camera zoom (default {d.pixels_per_metre})")
+    p.add_argument("--birdseye", action="store_true", help="highway: the heading-up bird's-eye camera (the SUMO "
+                   "backend's) instead of highway-env's north-up one")
     p.add_argument("--role", help=f"the ego's name in its topics, /ROLE/odom and so on (default {d.role})")
     p.add_argument("--namespace", help="ROS namespace of every topic, e.g. /c0, so several bridge + node pairs "
                                        "share a ROS domain (default: none)")
@@ -50,6 +52,9 @@ def parse_args(argv):
     p.add_argument("--controls-log", help="write the applied 'accel steer' of every tick here")
     p.add_argument("--foxglove", metavar="[ADDR:]PORT", help="serve the simulator's view (every vehicle as a box, "
                    "the camera) to Foxglove or Lichtblick; a port alone binds 127.0.0.1, 0 picks a free one")
+    p.add_argument("--pin-cpu", help="the CPU the simulator's thread runs on, the bridge's DDS threads kept off it: "
+                                     f"auto, off or a CPU number (default {d.pin_cpu}: a CPU no other bridge on "
+                                     "this machine holds, given two or more)")
     p.add_argument("--dump-steps", help="save every published tick (image, reward, flags, controls) to this .npz")
     return p.parse_args(argv)
 

@@ -24,13 +24,14 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 
 from . import messages
+from .affinity import simulator_cpu
 from .backends import SpawnError
 from .conditions import Condition
 from .contract import topic
@@ -136,7 +137,10 @@ class Bridge(Node):
         self.pub_camera = self.create_publisher(Image, topic("camera", role, ns), CONTRACT_QOS)
         self.sub_cmd = self.create_subscription(TwistStamped, topic("cmd_vel", role, ns), self._on_command,
                                                 CONTRACT_QOS)
-        self.executor_ = SingleThreadedExecutor()
+        # rclpy's C++ events executor: the command reaches _on_command sooner than through the Python
+        # SingleThreadedExecutor, which rebuilds its wait set at every spin (wait 0.36 against 0.63 ms a tick in
+        # benchmarks/lockstep.py).
+        self.executor_ = EventsExecutor()
         self.executor_.add_node(self)
         # Every command ever received, counted by stamp: the lockstep check of the e2e test reads this.
         self.commands_by_stamp = Counter()
@@ -341,9 +345,11 @@ def run_bridge(config, backend):
                 raise TimeoutError(
                     f"no node subscribed to {camera} and publishing {cmd_vel} "
                     f"within {config.wait_for_node_s:.0f} s: is `sf-rssm drive` running with the same ROS_DOMAIN_ID?")
-        log.info(f"running {config.scenario} ({'lockstep' if config.lockstep else 'free-running'}), seed {config.seed}")
-        bridge.run(state)
-        summary = bridge.summary()
+        with simulator_cpu(config.pin_cpu) as cpu:
+            log.info(f"running {config.scenario} ({'lockstep' if config.lockstep else 'free-running'}), seed "
+                     f"{config.seed}, the simulator on {'any CPU' if cpu is None else f'CPU {cpu}'}")
+            bridge.run(state)
+        summary = dict(bridge.summary(), sim_cpu=cpu)
         if config.summary:
             with open(config.summary, "w") as f:
                 json.dump(summary, f, indent=1)

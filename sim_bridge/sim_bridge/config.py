@@ -60,6 +60,10 @@ class BridgeConfig:
     image_height: int = 64
     # Metres per pixel inverse: highway-env's `scaling` (pixels per metre) for the top-down camera.
     pixels_per_metre: float = 2.0
+    # highway: draw the camera with the bridge's heading-up bird's-eye renderer (the SUMO backend's: the ego 65%
+    # down the frame, the road turning with the ego, so a heading error tilts every lane line) instead of
+    # highway-env's north-up one. SUMO has only that one.
+    birdseye: bool = False
     role: str = "ego"
     # ROS namespace of every topic (e.g. /c0), so several bridges and nodes share a ROS domain; empty: none.
     namespace: str = ""
@@ -79,6 +83,9 @@ class BridgeConfig:
     # Serve the simulator's view (every vehicle as a box, the camera) over the Foxglove WebSocket protocol on
     # [ADDR:]PORT (a port alone binds 127.0.0.1; 0 picks a free one); empty: no server.
     foxglove: str = ""
+    # The CPU the simulator's thread runs on, the bridge's other threads kept off it (sim_bridge.affinity): "auto"
+    # (one no other bridge here holds, given two or more CPUs), "off", or a CPU number.
+    pin_cpu: str = "auto"
     extra: dict = field(default_factory=dict)
 
     def _check_types(self):
@@ -140,6 +147,8 @@ class BridgeConfig:
             raise ConfigError(f"namespace {self.namespace!r} must be empty or like /c0 or /fleet/car_1")
         if self.foxglove:
             parse_address(self.foxglove)
+        if self.pin_cpu not in ("auto", "off") and not self.pin_cpu.isdigit():
+            raise ConfigError(f"pin_cpu {self.pin_cpu!r} must be auto, off or a CPU number")
         return self
 
     def _check_user_network(self):

@@ -3,15 +3,15 @@
 Each process logs to a file; the node is stopped with SIGINT (a user's Ctrl-C) once the bridge has finished,
 so both write their JSON summaries.
 """
-import fcntl
 import json
 import os
 import signal
 import subprocess
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+
+from .claims import Claims
 
 ROOT = Path(__file__).resolve().parents[2]
 NODE_BIN = ROOT / "target" / "release" / "sf-rssm"
@@ -92,32 +92,20 @@ def local_env(domain_id):
     return dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
 
 
-# One lock file per ROS domain, shared by every process on this machine that claims domains this way.
-DOMAIN_LOCKS = Path(tempfile.gettempdir()) / "sf-rssm-ros-domains"
-_held_domains = {}
+# Shared by every process on this machine that claims domains this way.
+DOMAIN_CLAIMS = Claims("sf-rssm-ros-domains")
 
 
 def claim_domain(first=100, last=232):
-    """A ROS_DOMAIN_ID from `first` to `last` that no other claim on this machine holds (an flock on a file per
-    domain), held until `release_domain` or this process's exit: tests running side by side, in one session or in
-    several, never drive each other's car. 232 is the highest id DDS maps to ports."""
-    DOMAIN_LOCKS.mkdir(exist_ok=True)
-    for domain in range(first, last + 1):
-        if domain in _held_domains:
-            continue
-        lock = open(DOMAIN_LOCKS / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.close()
-            continue
-        _held_domains[domain] = lock
-        return domain
-    raise RuntimeError(f"every ROS domain from {first} to {last} is claimed by a process on this machine")
+    """A ROS_DOMAIN_ID from `first` to `last` that no other claim on this machine holds, held until
+    `release_domain` or this process's exit: tests running side by side, in one session or in several, never drive
+    each other's car. 232 is the highest id DDS maps to ports."""
+    domain = DOMAIN_CLAIMS.claim(range(first, last + 1))
+    if domain is None:
+        raise RuntimeError(f"every ROS domain from {first} to {last} is claimed by a process on this machine")
+    return domain
 
 
 def release_domain(domain):
     """Gives a claimed domain back (once nothing runs on it any more)."""
-    lock = _held_domains.pop(domain, None)
-    if lock:
-        lock.close()
+    DOMAIN_CLAIMS.release(domain)
