@@ -28,6 +28,30 @@ def test_camera_is_rgb8_of_the_configured_size_and_not_black(backend):
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 3, "road, markings and cars give several colours"
 
 
+def road_columns(row):
+    """The columns of a frame row that show road or marking (not grass)."""
+    return np.flatnonzero(np.abs(row.astype(int) - (70, 96, 62)).sum(axis=1) > 30)
+
+
+def test_the_birdseye_camera_turns_with_the_ego_so_a_heading_error_tilts_the_lanes():
+    b = make_backend(BridgeConfig(birdseye=True).validate())
+    try:
+        b.reset(0)
+        b.env.vehicle.heading = 0.0  # along the road
+        straight = b.camera()
+        # Heading up: the road's edges run straight up the frame.
+        top, bottom = road_columns(straight[0]), road_columns(straight[-1])
+        assert abs(top.min() - bottom.min()) <= 1 and abs(top.max() - bottom.max()) <= 1
+        assert 20 <= len(top) <= 40, "a 3-lane road (12 m) at 2 px/m, plus its markings"
+        b.env.vehicle.heading = -0.1  # 0.1 rad to the left of the road (highway-env's angles grow clockwise)
+        tilted = b.camera()
+        # The road now runs off to the right ahead: about 0.1 rad x 32 m = 6 px from the top row to the bottom.
+        shift = road_columns(tilted[0]).min() - road_columns(tilted[-1]).min()
+        assert shift >= 4, f"the lanes tilted by {shift} px"
+    finally:
+        b.close()
+
+
 def test_same_seed_same_frames(backend):
     backend.reset(5)
     first = [backend.camera()] + [(backend.step(0.0, 0.0), backend.camera())[1] for _ in range(3)]

@@ -17,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from ..birdseye import Box
+from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap
 from ..frames import angle_to_ros, position_to_ros, wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
 from . import EGO_MASS_KG, NO_LEADER, EgoState, ScenarioError, radar
@@ -32,12 +32,17 @@ import gymnasium as gym  # noqa: E402
 import highway_env  # noqa: E402,F401  (registers the environments)
 from gymnasium.envs.registration import load_env_creator  # noqa: E402
 from highway_env.envs.common.action import DiscreteMetaAction  # noqa: E402
+from highway_env.road.lane import LineType, StraightLane  # noqa: E402
 from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle  # noqa: E402
 
 # A lane change the expert planned lives on only while the ego closes on the target lane by this much a tick [m]
 # (the expert's own change closes 0.2 m or more in its first tick at highway speeds).
 MIN_LANE_CHANGE_CLOSING_M = 0.02
+# highway-env's line types as the bird's-eye camera paints them.
+MARKINGS = {LineType.STRIPED: "dashed", LineType.CONTINUOUS: "solid", LineType.CONTINUOUS_LINE: "solid"}
+# The road raster's resolution: twice the camera's, at most this [px/m] (the SUMO backend's limit).
+MAX_MAP_PPM = 8.0
 # Observation and action types of environments the contract cannot drive, and why.
 UNDRIVABLE_TYPES = {
     "KinematicsGoal": "its observation is goal-conditioned (a parking spot the contract has no topic for)",
@@ -98,6 +103,19 @@ def _with_continuous_rewards(cls):
     return Continuous
 
 
+def road_lanes(road):
+    """highway-env's lanes as the bird's-eye camera's, in the ROS frame: centre lines sampled every metre (straight
+    lanes at their ends), markings from the line types, the first of which is on the lane's left (highway-env's
+    lateral coordinate grows to the right)."""
+    lanes = []
+    for lane in road.network.lanes_list():
+        count = 2 if isinstance(lane, StraightLane) else max(2, int(lane.length) + 1)
+        shape = np.array([position_to_ros(*lane.position(s, 0.0)) for s in np.linspace(0.0, lane.length, count)])
+        left, right = (MARKINGS.get(line, "") for line in lane.line_types)
+        lanes.append(Lane(shape, float(lane.width_at(0.0)), left, right))
+    return lanes
+
+
 class HighwayBackend:
     name = "highway-env"
 
@@ -105,6 +123,7 @@ class HighwayBackend:
         self.config = config
         self.limits = VehicleLimits()
         self.dt = 1.0 / config.policy_hz
+        self._birdseye_cameras = {}
         problem = scenario_problem(config.scenario)
         if problem:
             raise ScenarioError(problem)
@@ -170,7 +189,11 @@ class HighwayBackend:
                            goal_reached=bool(ended) and not (ego.crashed or off_road))
 
     def camera(self):
-        """The top-down ego camera, (height, width, 3) uint8 RGB."""
+        """The top-down ego camera, (height, width, 3) uint8 RGB: highway-env's own (north up), or with
+        `birdseye` the bridge's heading-up one."""
+        if self.config.birdseye:
+            ego, others = self.footprints()
+            return self._birdseye_camera().render(ego, others)
         frame = self.env.render()
         expected = (self.config.image_height, self.config.image_width, 3)
         if frame is None or frame.shape != expected:
@@ -183,6 +206,21 @@ class HighwayBackend:
             return Box(*position_to_ros(*v.position), angle_to_ros(v.heading), float(v.LENGTH), float(v.WIDTH))
         ego = self._vehicle
         return box(ego), [box(v) for v in self.env.road.vehicles if v is not ego]
+
+    def _birdseye_camera(self):
+        """The heading-up camera over this episode's road, rasterised once per distinct road geometry (highway-env
+        builds a new road at each reset, mostly the same one)."""
+        lanes = road_lanes(self.env.road)
+        key = tuple((lane.shape.tobytes(), lane.width, lane.left, lane.right) for lane in lanes)
+        if key not in self._birdseye_cameras:
+            shapes = np.concatenate([lane.shape for lane in lanes])
+            margin = max(lane.width for lane in lanes) + 5.0
+            bounds = (tuple(shapes.min(axis=0) - margin), tuple(shapes.max(axis=0) + margin))
+            ppm = self.config.pixels_per_metre
+            road_map = RoadMap(lanes, [], bounds, map_ppm=min(MAX_MAP_PPM, 2 * ppm), marking_width=max(0.3, 1.0 / ppm))
+            self._birdseye_cameras[key] = BirdsEyeCamera(road_map, self.config.image_width, self.config.image_height,
+                                                         ppm)
+        return self._birdseye_cameras[key]
 
     @property
     def _vehicle(self):
