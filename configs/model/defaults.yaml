@@ -25,6 +25,9 @@ model:
   # The ego's speed, lane offset and heading error (odometry and /sim/status) in the embedding beside the camera,
   # with a head that reconstructs them. Off: the camera alone, as in the paper.
   measurements: false
+  # With measurements: also the privileged lane offset, heading error and radar of /sim/status (true), or the
+  # ego's speed from odometry alone (false: what any car has; the `camera` preset).
+  privileged: true
 loss:
   # Weights inside each KL pair (DreamerV3 2023: dyn 0.5, rep 0.1; 2024 uses dyn 1.0).
   dyn: 0.5

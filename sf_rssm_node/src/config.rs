@@ -21,6 +21,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("fast_fast", include_str!("../../configs/model/fast_fast.yaml")),
     ("wide_steer", include_str!("../../configs/model/wide_steer.yaml")),
     ("dynamics", include_str!("../../configs/model/dynamics.yaml")),
+    ("camera", include_str!("../../configs/model/camera.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -94,9 +95,27 @@ pub struct ModelConfig {
     /// The ego's measurements (speed, lane offset, heading error) in the embedding beside the camera.
     #[serde(default)]
     pub measurements: bool,
+    /// With `measurements`, whether they include the privileged ones from `/sim/status` (lane offset, heading
+    /// error, the radar's gap and closing speed) beside the ego's speed from odometry, which every car has. Off:
+    /// the camera and the speed alone (the `camera` preset). Runs saved before the setting read all five.
+    #[serde(default = "privileged_by_default")]
+    pub privileged: bool,
+}
+
+fn privileged_by_default() -> bool {
+    true
 }
 
 impl ModelConfig {
+    /// How many of a step's measurements (`world_model::measurements_of`, speed first) the model reads.
+    pub fn measurement_inputs(&self) -> i64 {
+        match (self.measurements, self.privileged) {
+            (false, _) => 0,
+            (true, false) => 1,
+            (true, true) => crate::model::world_model::MEASUREMENTS,
+        }
+    }
+
     /// The parameter count of the world model, actor and critics from the sizes alone, within a fifth (the weight
     /// matrices; norms and biases left out), so an oversized config is refused before it allocates.
     pub fn approximate_parameters(&self) -> f64 {

@@ -1,8 +1,13 @@
 //! The world model's contracts: causality, resets, the slow tick schedule, stop-gradients, ablation switches,
 //! stable parameter names, and checkpoint errors.
+use rand::SeedableRng;
+use rand::rngs::StdRng;
 use sf_rssm_node::config::Config;
+use sf_rssm_node::model::behavior::Behavior;
+use sf_rssm_node::model::plain::PlainFastPath;
 use sf_rssm_node::model::rssm::State;
-use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel};
+use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch, WorldModel, measurements_of};
+use sf_rssm_node::observation::{EgoOdometry, SimStatus};
 use sf_rssm_node::run::{self as checkpoint, CheckpointError};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -557,4 +562,62 @@ fn measurements_reach_the_posterior_and_are_reconstructed() {
     let losses = wm.loss(&b, &config.loss);
     let term = losses.terms.iter().find(|(n, _)| *n == "measurements").expect("a measurement loss").1.double_value(&[]);
     assert!(term > 0.0 && term.is_finite());
+}
+
+/// A step's odometry and status, with the privileged fields (lane offset, heading error, radar) set by `shift`.
+fn road_at(shift: f64) -> (EgoOdometry, SimStatus) {
+    let odometry = EgoOdometry { speed: 22.0, ..EgoOdometry::default() };
+    let status = SimStatus {
+        lane_offset: 0.3 + shift,
+        heading_error: -0.02 + 0.1 * shift,
+        radar: Some((35.0 - 20.0 * shift, 2.0 + shift)),
+        ..SimStatus::default()
+    };
+    (odometry, status)
+}
+
+/// The debug-sized camera student, or (`privileged`) the same model reading all five measurements.
+fn student_config(privileged: bool) -> Config {
+    let layers = ["debug".to_string(), "camera".to_string()];
+    Config::resolve(&layers, &[format!("model.privileged={privileged}")]).unwrap()
+}
+
+/// The actions a model's control path takes over 8 steps of one camera and speed, the status's privileged fields
+/// set by `shift`; its latent draws come from one seed, so only the inputs can tell two runs apart.
+fn control_actions(privileged: bool, shift: f64) -> Vec<[f32; 2]> {
+    let config = student_config(privileged);
+    let (vs, wm) = model(&config);
+    let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
+    let path = PlainFastPath::of(&wm, &behavior.actor).unwrap();
+    let (odometry, status) = road_at(shift);
+    let measurements = measurements_of(&odometry, &status);
+    let rgb: Vec<u8> = (0..64 * 64 * 3).map(|i| (i * 7 % 251) as u8).collect();
+    let mut rng = StdRng::seed_from_u64(3);
+    let h = vec![0.1f32; config.model.deter as usize];
+    (0..8).map(|_| path.step(&rgb, &measurements, &h, false, &mut rng).action).collect()
+}
+
+#[test]
+fn the_camera_student_reads_no_privileged_field_of_the_status() {
+    let _rng = hold_rng();
+    // The road path (plain Rust): the same actions whatever the lane, heading and radar fields say.
+    assert_eq!(control_actions(false, 0.0), control_actions(false, 1.0));
+    // The same change moves a model that reads them, so the comparison above can tell.
+    assert_ne!(control_actions(true, 0.0), control_actions(true, 1.0));
+    // The training path (libtorch): the embedding and the actor's input the same too.
+    let config = student_config(false);
+    let (_vs, wm) = model(&config);
+    let measured = |shift| {
+        let (odometry, status) = road_at(shift);
+        Tensor::from_slice(&measurements_of(&odometry, &status)).view([1, MEASUREMENTS])
+    };
+    let images = Tensor::randint(256, [1, 64, 64, 3], (Kind::Uint8, Device::Cpu));
+    let feature_size = config.model.deter + config.model.stoch * config.model.classes;
+    let features = Tensor::rand([1, feature_size], (Kind::Float, Device::Cpu));
+    tch::no_grad(|| {
+        assert_same(&wm.embed(&images, &measured(0.0)), &wm.embed(&images, &measured(1.0)), "embedding");
+        let (a, b) = (wm.actor_input(&features, Some(&measured(0.0))), wm.actor_input(&features, Some(&measured(1.0))));
+        assert_same(&a, &b, "actor input");
+        assert_eq!(a.size()[1], features.size()[1] + 1, "the actor reads the features and the speed");
+    });
 }

@@ -154,7 +154,7 @@ impl Behavior {
     pub fn new(p: &nn::Path, config: &ModelConfig, behavior: &BehaviorConfig) -> Self {
         let features = config.deter + config.stoch * config.classes;
         let head = HeadSizes { units: config.hidden, layers: config.head_layers };
-        let actor_inputs = features + if config.measurements { super::world_model::MEASUREMENTS } else { 0 };
+        let actor_inputs = features + config.measurement_inputs();
         Behavior {
             actor: Actor::new(p / "actor", actor_inputs, head, config.action_dim, behavior.init_std),
             critic: Critic::new(p / "critic", features, head, config.reward_bins),

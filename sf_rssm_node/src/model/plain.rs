@@ -223,9 +223,11 @@ impl PlainMlp {
     }
 }
 
-/// symlog(measurements / scales), as the world model feeds them to its encoder and the actor.
-fn scaled_measurements(measurements: &[f32; MEASUREMENTS as usize]) -> Vec<f32> {
-    measurements.iter().zip(MEASUREMENT_SCALES).map(|(m, s)| (m / s).signum() * (m / s).abs().ln_1p()).collect()
+/// symlog(measurements / scales) of the first `read` measurements, as the world model feeds them to its encoder
+/// and the actor.
+fn scaled_measurements(measurements: &[f32; MEASUREMENTS as usize], read: usize) -> Vec<f32> {
+    let scaled = measurements.iter().zip(MEASUREMENT_SCALES).take(read);
+    scaled.map(|(m, s)| (m / s).signum() * (m / s).abs().ln_1p()).collect()
 }
 
 /// What one control step computed: the observation's embedding, the fast posterior's drawn one-hot latent
@@ -240,8 +242,8 @@ pub struct FastStep {
 pub struct PlainFastPath {
     encoder: PlainEncoder,
     measurement_encoder: Option<PlainMlp>,
-    /// Whether the actor reads the observed measurements beside the features (models with measurements).
-    actor_reads_measurements: bool,
+    /// How many measurements the embedding and the actor read (0: none; 1: the speed; all).
+    measurements_read: usize,
     posterior: PlainMlp,
     stoch: usize,
     classes: usize,
@@ -257,7 +259,7 @@ impl PlainFastPath {
         let measurement_encoder = model.measurement_encoder().map(PlainMlp::of).transpose()?;
         Ok(PlainFastPath {
             encoder: PlainEncoder::of(&model.encoder, model.config.image_size as usize)?,
-            actor_reads_measurements: measurement_encoder.is_some(),
+            measurements_read: model.config.measurement_inputs() as usize,
             measurement_encoder,
             posterior: PlainMlp::of(posterior)?,
             stoch: stoch as usize,
@@ -272,7 +274,7 @@ impl PlainFastPath {
     pub fn embed(&self, rgb: &[u8], measurements: &[f32; MEASUREMENTS as usize]) -> Vec<f32> {
         let mut embed = self.encoder.encode(rgb);
         if let Some(mlp) = &self.measurement_encoder {
-            embed.extend(mlp.forward(&scaled_measurements(measurements)));
+            embed.extend(mlp.forward(&scaled_measurements(measurements, self.measurements_read)));
         }
         embed
     }
@@ -297,9 +299,7 @@ impl PlainFastPath {
         measurements: &[f32; MEASUREMENTS as usize],
     ) -> ([f32; 2], [f32; 2]) {
         let mut input = features.to_vec();
-        if self.actor_reads_measurements {
-            input.extend(scaled_measurements(measurements));
-        }
+        input.extend(scaled_measurements(measurements, self.measurements_read));
         let out = self.actor.forward(&input);
         let std = |s: f32| 0.9 / (1.0 + (-(s + self.std_offset)).exp()) + 0.1;
         ([out[0].tanh(), out[1].tanh()], [std(out[2]), std(out[3])])

@@ -157,12 +157,13 @@ impl WorldModel {
             Branch::new(p / "slow", sizes(config.slow_k * config.action_dim), config.slow_transition, config.unimix)
         });
         let features = config.deter + config.stoch * config.classes;
+        let measured = config.measurement_inputs();
         let measurement_encoder = config
             .measurements
-            .then(|| Mlp::new(p / "measurement_encoder", MEASUREMENTS, config.hidden, 1, config.hidden, 1.0));
-        let measurement_decoder = config.measurements.then(|| {
-            Mlp::new(p / "measurement_decoder", features, config.hidden, config.head_layers, MEASUREMENTS, 1.0)
-        });
+            .then(|| Mlp::new(p / "measurement_encoder", measured, config.hidden, 1, config.hidden, 1.0));
+        let measurement_decoder = config
+            .measurements
+            .then(|| Mlp::new(p / "measurement_decoder", features, config.hidden, config.head_layers, measured, 1.0));
         WorldModel {
             config: config.clone(),
             measurement_encoder,
@@ -189,7 +190,7 @@ impl WorldModel {
     /// [`Self::embed`] of images already encoded (`[n, encoder.output_size]`, e.g. by the plain encoder).
     pub fn embed_encoded(&self, pixels: Tensor, measurements: &Tensor) -> Tensor {
         match &self.measurement_encoder {
-            Some(mlp) => Tensor::cat(&[pixels, scaled_measurements(measurements).apply(mlp)], -1),
+            Some(mlp) => Tensor::cat(&[pixels, self.scaled_measurements(measurements).apply(mlp)], -1),
             None => pixels,
         }
     }
@@ -298,10 +299,18 @@ impl WorldModel {
     pub fn actor_input(&self, features: &Tensor, observed: Option<&Tensor>) -> Tensor {
         let Some(head) = &self.measurement_decoder else { return features.shallow_clone() };
         let measurements = match observed {
-            Some(m) => scaled_measurements(m),
+            Some(m) => self.scaled_measurements(m),
             None => features.apply(head),
         };
         Tensor::cat(&[features.shallow_clone(), measurements.detach()], -1)
+    }
+
+    /// `symlog(m / scale)` of the measurements `[..., MEASUREMENTS]` this model reads (the first
+    /// `measurement_inputs`: the speed alone, or all).
+    fn scaled_measurements(&self, measurements: &Tensor) -> Tensor {
+        let read = self.config.measurement_inputs();
+        let scales = Tensor::from_slice(&MEASUREMENT_SCALES[..read as usize]).to_device(measurements.device());
+        symlog(&(measurements.narrow(-1, 0, read) / scales))
     }
 
     /// Predicted image in [0, 1] units from features `[n, feat]`.
@@ -338,7 +347,8 @@ impl WorldModel {
         let mut terms =
             vec![("image", image), ("reward", reward), ("cont", cont), ("dyn_fast", dyn_fast), ("rep_fast", rep_fast)];
         if let Some(head) = &self.measurement_decoder {
-            let error = (fast_features.apply(head) - scaled_measurements(&batch.measurements.flatten(0, 1))).square();
+            let target = self.scaled_measurements(&batch.measurements.flatten(0, 1));
+            let error = (fast_features.apply(head) - target).square();
             let measurements = error.sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float);
             total += weights.measurements * &measurements;
             terms.push(("measurements", measurements));
@@ -368,12 +378,6 @@ impl WorldModel {
         terms.insert(0, ("loss", total.shallow_clone()));
         Losses { total, terms: terms.into_iter().map(|(n, v)| (n, v.detach())).collect(), observed: obs }
     }
-}
-
-/// `symlog(m / scale)` of measurements `[..., MEASUREMENTS]`.
-fn scaled_measurements(measurements: &Tensor) -> Tensor {
-    let scales = Tensor::from_slice(&MEASUREMENT_SCALES).to_device(measurements.device());
-    symlog(&(measurements / scales))
 }
 
 /// DreamerV3's KL pair per step `[b, t]`: dyn = max(free, KL[sg(post) || prior]), rep = max(free, KL[post || sg(prior)]).
