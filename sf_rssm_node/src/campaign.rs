@@ -3,7 +3,7 @@
 //!
 //! Round 0 is the prefill: recorded bags given with `--prefill`, or a collection with `--prefill-policy`
 //! (random by default; the noisy lane keeper or the expert give the world model real driving to learn from),
-//! optionally followed by `--pretrain-updates` world-model-only updates before behaviour learning starts.
+//! optionally followed by `--pretrain-updates` updates before imagination starts (cloning runs from the first).
 //!
 //! ```text
 //! CAMPAIGN/bags/round_NNN/   the recordings of each collection (round_000: the prefill)
@@ -62,7 +62,8 @@ pub struct CampaignOptions {
     /// The largest per-episode action noise of round 0's collection (see drive --action-noise).
     #[arg(long, default_value_t = 0.0)]
     pub prefill_noise: f64,
-    /// World-model-only updates on the prefill before behaviour learning starts (behavior.start_after).
+    /// Updates on the prefill before imagination starts (behavior.start_after): the world model learns its
+    /// dynamics first, while cloning the labelled steps (which needs no dynamics) runs from the first update.
     #[arg(long, default_value_t = 0)]
     pub pretrain_updates: u64,
     /// Greedy evaluation episodes per round, on held-out seeds.
@@ -200,15 +201,25 @@ fn prefill_collector(options: &CampaignOptions) -> String {
     }
 }
 
-pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<RoundResult>> {
-    if !options.bridge.exists() {
-        bail!("the bridge {} does not exist: run scripts/setup.sh, or pass --bridge", options.bridge.display());
+/// The options' own conflicts, before anything starts.
+fn check_options(options: &CampaignOptions) -> Result<()> {
+    let sets_start = options.overrides.iter().any(|o| o.trim_start().starts_with("behavior.start_after="));
+    if options.pretrain_updates > 0 && sets_start {
+        bail!("--pretrain-updates and --set behavior.start_after both say when imagination starts: give one");
     }
     if options.train_ratio.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
         bail!("--train-ratio must be a positive number");
     }
     if !(options.collector_file_s.is_finite() && options.collector_file_s > 0.0) {
         bail!("--collector-file-s must be a positive number of seconds");
+    }
+    Ok(())
+}
+
+pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<RoundResult>> {
+    check_options(options)?;
+    if !options.bridge.exists() {
+        bail!("the bridge {} does not exist: run scripts/setup.sh, or pass --bridge", options.bridge.display());
     }
     std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
     let phase = Launcher::new(&options.bridge, bridge_flags(options), options.out.join("logs"), stop)?;
@@ -356,6 +367,25 @@ mod tests {
     use std::collections::HashSet;
 
     use super::*;
+
+    fn parsed(args: &[&str]) -> CampaignOptions {
+        #[derive(clap::Parser)]
+        struct Command {
+            #[command(flatten)]
+            options: CampaignOptions,
+        }
+        <Command as clap::Parser>::parse_from(["campaign", "--out", "unused"].iter().chain(args)).options
+    }
+
+    /// --pretrain-updates set start_after after the user's --set, silently overriding it.
+    #[test]
+    fn pretraining_and_a_start_after_of_ones_own_are_refused_together() {
+        let both = parsed(&["--pretrain-updates", "300", "--set", "behavior.start_after=100"]);
+        let err = check_options(&both).expect_err("two settings of one thing").to_string();
+        assert!(err.contains("give one"), "{err}");
+        check_options(&parsed(&["--pretrain-updates", "300"])).expect("one setting");
+        check_options(&parsed(&["--set", "behavior.start_after=100"])).expect("one setting");
+    }
 
     /// Five campaign seeds of two rounds, ten episodes each: no traffic seed is collected or evaluated twice.
     #[test]
