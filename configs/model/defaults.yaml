@@ -45,10 +45,15 @@ loss:
   # Reconstruction of the measurements (symlog squared error), with model.measurements.
   measurements: 1.0
 curiosity:
-  # Eq. 15-16, used by behaviour learning: r_i = scale exp(-decay t) ||h_slow - h_fast|| (r_e_max / r_i_max).
+  # Eq. 15-16, used by behaviour learning: r_i = scale exp(-decay t) D (r_e_max / r_i_max), D the branches'
+  # disagreement (enabled: false drops the reward; the node still publishes the novelty).
   enabled: true
   scale: 0.1
   decay: 1.0e-6
+  # D: prior_kl, the symmetric KL between the fast and the slow prior over the same step's latent at the slow ticks
+  # (the node publishes it over its training mean: about 1 on familiar scenes); deter_l2, Eq. 15's
+  # ||h_slow - h_fast|| (the curiosity_l2 preset).
+  form: prior_kl
 train:
   batch: 16
   length: 64

@@ -17,6 +17,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("no_residual", include_str!("../../configs/model/no_residual.yaml")),
     ("no_cross", include_str!("../../configs/model/no_cross.yaml")),
     ("no_curiosity", include_str!("../../configs/model/no_curiosity.yaml")),
+    ("curiosity_l2", include_str!("../../configs/model/curiosity_l2.yaml")),
     ("single_scale", include_str!("../../configs/model/single_scale.yaml")),
     ("fast_fast", include_str!("../../configs/model/fast_fast.yaml")),
     ("wide_steer", include_str!("../../configs/model/wide_steer.yaml")),
@@ -176,6 +177,27 @@ pub struct CuriosityConfig {
     pub enabled: bool,
     pub scale: f64,
     pub decay: f64,
+    /// What the branches' disagreement is measured on. Runs saved before the setting used Eq. 15's distance.
+    #[serde(default = "CuriosityForm::legacy")]
+    pub form: CuriosityForm,
+}
+
+/// The disagreement between the branches that curiosity reads (`model::returns` explains each).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CuriosityForm {
+    /// The symmetric KL between the fast and the slow branch's priors over the latent of the same step, at the slow
+    /// ticks: two predictions of one observation, in one space. The node divides it by its training mean.
+    PriorKl,
+    /// Eq. 15 as the paper writes it: the L2 distance between the two deterministic states (the `curiosity_l2`
+    /// preset, for the ablation).
+    DeterL2,
+}
+
+impl CuriosityForm {
+    fn legacy() -> Self {
+        CuriosityForm::DeterL2
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -373,7 +373,8 @@ fn no_actor_or_critic_gradient_reaches_the_world_model() {
     let (vs, wm) = model(&config);
     let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
     let losses = wm.loss(&batch(), &config.loss);
-    let mut state = BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default() };
+    let mut state =
+        BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default(), novelty: Default::default() };
     let bl = behavior.losses(
         &wm,
         losses.observed.starts(),
@@ -479,7 +480,8 @@ fn dynamics_backpropagation_reaches_the_actor_and_no_world_model_parameter() {
         }
     });
     let losses = wm.loss(&batch(), &config.loss);
-    let mut state = BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default() };
+    let mut state =
+        BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default(), novelty: Default::default() };
     set_world_model_trainable(&vs, false);
     let bl = behavior.losses(
         &wm,

@@ -11,9 +11,9 @@ use tch::{Kind, Tensor};
 
 use super::dists::{bins, twohot_mean, twohot_nll};
 use super::nets::{HeadSizes, Mlp};
-use super::returns::{CuriosityMaxima, ReturnNorm, curiosity, lambda_returns};
+use super::returns::{CuriosityMaxima, NoveltyNorm, ReturnNorm, curiosity, curiosity_reward, lambda_returns};
 use super::world_model::WorldModel;
-use crate::config::{ActorGradient, BehaviorConfig, CuriosityConfig, ModelConfig};
+use crate::config::{ActorGradient, BehaviorConfig, CuriosityConfig, CuriosityForm, ModelConfig};
 
 /// The weight of each imagined step: the probability of still being in the episode, discounted.
 /// `weight_0 = start_cont`, `weight_t = start_cont prod_{i=1..t} gamma c_i` (DreamerV3's cumprod of discount
@@ -148,6 +148,32 @@ pub struct BehaviorLosses {
 pub struct BehaviorState {
     pub returns: ReturnNorm,
     pub maxima: CuriosityMaxima,
+    /// The training mean of the branches' prior disagreement (`curiosity.form: prior_kl`), which the node divides
+    /// by; updated on every world-model batch. Runs saved before it have none.
+    #[serde(default)]
+    pub novelty: NoveltyNorm,
+}
+
+impl BehaviorState {
+    /// Folds an observed training batch's prior disagreement at its slow ticks into the novelty normaliser (the
+    /// node's "familiar" is the training data's, never an evaluation's).
+    pub fn observe(&mut self, observed: &super::world_model::Observed) {
+        if let Some(slow) = &observed.slow {
+            tch::no_grad(|| {
+                let disagreement = super::returns::prior_disagreement(&observed.fast_prior, &slow.prior);
+                self.novelty.update(&disagreement, &slow.tick);
+            });
+        }
+    }
+}
+
+/// The `prior_kl` disagreement of imagined states `[n]` that the slow branch ticked into (0 on the others), from
+/// the fast prior at `h_fast` and the slow prior at the new `h_slow`: both predict the latent of that step.
+fn tick_disagreement(world: &WorldModel, state: &super::rssm::State) -> Option<Tensor> {
+    let (branch, slow) = (world.rssm.slow.as_ref()?, state.slow.as_ref()?);
+    let ticked = (&state.counter - 1).remainder(world.rssm.k).eq(0).to_kind(Kind::Float);
+    let fast_prior = world.rssm.fast.prior_logits(&state.fast.h);
+    Some(super::returns::prior_disagreement(&fast_prior, &branch.prior_logits(&slow.h)) * ticked)
 }
 
 impl Behavior {
@@ -181,11 +207,15 @@ impl Behavior {
         let dynamics = config.actor_grad == ActorGradient::Dynamics;
         // With REINFORCE the world model runs under no-grad; the actor's distributions keep their graph either
         // way, for the log-densities and the entropy, so the actor is not run again over the rollout.
-        let (features, actions, (means, stds), rewards, conts, fast_h, slow_h) = {
+        let prior_kl = curiosity_config.enabled && curiosity_config.form == CuriosityForm::PriorKl;
+        let (features, actions, (means, stds), rewards, conts, fast_h, slow_h, disagreement) = {
             let mut s = starts;
             let mut features = vec![s.fast.features()];
             let mut fast_h = vec![s.fast.h.detach()];
             let mut slow_h = s.slow.as_ref().map(|b| vec![b.h.detach()]);
+            // The start is an observed state: its step's priors are not at hand, and index 0 is unused by the returns.
+            let mut disagreement =
+                (prior_kl && s.slow.is_some()).then(|| vec![s.fast.h.select(-1, 0).zeros_like().detach()]);
             let (mut actions, mut means, mut stds) = (Vec::new(), Vec::new(), Vec::new());
             for _ in 0..horizon {
                 // The actor reads sg(features): its own gradient comes only through the actions it takes.
@@ -202,25 +232,25 @@ impl Behavior {
                 if let (Some(list), Some(b)) = (slow_h.as_mut(), s.slow.as_ref()) {
                     list.push(b.h.detach());
                 }
+                if let Some(list) = disagreement.as_mut() {
+                    list.extend(tch::no_grad(|| tick_disagreement(world, &s)));
+                }
             }
             let features = Tensor::stack(&features, 1); // [n, H + 1, feat]
             let (rewards, conts) = through_model(dynamics, || {
                 (world.reward_mean(&features), features.apply(&world.cont).squeeze_dim(-1).sigmoid())
             });
             let policy = (Tensor::stack(&means, 1), Tensor::stack(&stds, 1));
-            (features, Tensor::stack(&actions, 1), policy, rewards, conts, fast_h, slow_h)
+            (features, Tensor::stack(&actions, 1), policy, rewards, conts, fast_h, slow_h, disagreement)
         };
-        let intrinsic = match (&slow_h, curiosity_config.enabled) {
-            (Some(slow), true) => Some(tch::no_grad(|| {
-                curiosity(
-                    &Tensor::stack(&fast_h, 1),
-                    &Tensor::stack(slow, 1),
-                    &rewards,
-                    &mut state.maxima,
-                    curiosity_config.scale,
-                    curiosity_config.decay,
-                    env_steps,
-                )
+        let (c, maxima) = (curiosity_config, &mut state.maxima);
+        let intrinsic = match (&slow_h, &disagreement, c.enabled, c.form) {
+            (Some(slow), _, true, CuriosityForm::DeterL2) => Some(tch::no_grad(|| {
+                let (fast, slow) = (Tensor::stack(&fast_h, 1), Tensor::stack(slow, 1));
+                curiosity(&fast, &slow, &rewards, maxima, c.scale, c.decay, env_steps)
+            })),
+            (_, Some(d), true, CuriosityForm::PriorKl) => Some(tch::no_grad(|| {
+                curiosity_reward(&Tensor::stack(d, 1), &rewards, maxima, c.scale, c.decay, env_steps)
             })),
             _ => None,
         };

@@ -1,5 +1,21 @@
 //! Returns for behaviour learning: lambda-returns, return normalisation and the curiosity reward (Eq. 15-16).
+//!
+//! Curiosity's disagreement between the branches (`curiosity.form`), decided in README "Curiosity":
+//! * `prior_kl` (the default): at each slow tick, both branches predict the latent of the same step before seeing
+//!   its observation, the fast one from `h_fast` (one step of history old), the slow one from `h_slow` (its own
+//!   k-step stride). Their disagreement is the symmetric KL between the two priors, summed over the latents
+//!   ([`prior_disagreement`]). The cross-timescale loss pulls the fast posterior onto the slow one at every step, so
+//!   both categoricals are one space. Where the model has learned the scene the two predictions agree; where it has
+//!   not, two predictors from different histories fail differently. Between ticks there is no slow prediction of
+//!   the current step: imagination counts the disagreement at the ticks only, and the node holds its last tick's.
+//!   The node divides it by its mean over the training batches ([`NoveltyNorm`], saved with the checkpoint), so a
+//!   familiar scene reads about 1.
+//! * `deter_l2`: Eq. 15's `||h_slow - h_fast||_2`, every step. The two deterministic states are different spaces
+//!   (nothing ties their coordinates), so the distance is mostly a fixed offset: 0.35 +- 0.03 on familiar and on
+//!   unseen scenarios alike (issue 32). Kept as the `curiosity_l2` ablation.
 use tch::{Kind, Tensor};
+
+use super::dists::categorical_kl;
 
 /// DreamerV3's lambda-returns over an imagined trajectory of H + 1 states (the start and H imagined ones):
 /// `R_t = r_{t+1} + gamma c_{t+1} ((1 - lambda) v_{t+1} + lambda R_{t+1})`, `R_H = v_H`.
@@ -70,8 +86,69 @@ impl CuriosityMaxima {
     }
 }
 
+/// Eq. 15's distance `||h_slow - h_fast||_2` over the last axis (the `deter_l2` form), under stop-gradient.
+pub fn deter_distance(h_fast: &Tensor, h_slow: &Tensor) -> Tensor {
+    (h_slow.detach() - h_fast.detach()).norm_scalaropt_dim(2, [-1].as_slice(), false)
+}
+
+/// The `prior_kl` form: `(KL(f || s) + KL(s || f)) / 2` of the fast and the slow prior (log-probabilities
+/// `[..., latents, C]`), summed over the latents, under stop-gradient: `[...]`. Zero where they agree.
+pub fn prior_disagreement(fast_prior: &Tensor, slow_prior: &Tensor) -> Tensor {
+    let (f, s) = (fast_prior.detach(), slow_prior.detach());
+    (categorical_kl(&f, &s) + categorical_kl(&s, &f)) * 0.5
+}
+
+/// The mean of the `prior_kl` disagreement over the slow ticks of the training batches: an EMA over updates (decay
+/// [`NoveltyNorm::DECAY`], started at the first batch), so it follows the model as it trains. Saved with the
+/// checkpoint (progress.json); the node publishes the disagreement divided by it. A run saved before it has
+/// `count` 0 and the node publishes 0.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct NoveltyNorm {
+    pub mean: f64,
+    /// Batches folded in.
+    pub count: u64,
+}
+
+impl NoveltyNorm {
+    pub const DECAY: f64 = 0.99;
+
+    /// Folds in one batch's disagreement `[...]` at the steps where `ticks` (bool, same shape) holds.
+    pub fn update(&mut self, disagreement: &Tensor, ticks: &Tensor) {
+        let ticks = ticks.to_kind(Kind::Float);
+        let count = ticks.sum(Kind::Float).double_value(&[]);
+        if count < 1.0 {
+            return;
+        }
+        let mean = (disagreement.detach() * &ticks).sum(Kind::Float).double_value(&[]) / count;
+        self.mean = if self.count == 0 { mean } else { Self::DECAY * self.mean + (1.0 - Self::DECAY) * mean };
+        self.count += 1;
+    }
+
+    /// `disagreement` over the training mean: about 1 on what the model was trained on; 0 before any batch.
+    pub fn normalise(&self, disagreement: f64) -> f64 {
+        if self.count == 0 || self.mean <= 1e-12 { 0.0 } else { disagreement / self.mean }
+    }
+}
+
+/// Eq. 16 on a disagreement `[...]` per state (`signal`, from [`deter_distance`] or [`prior_disagreement`]):
+/// `r_i = scale exp(-decay t) signal (r_e_max / r_i_max)`, under stop-gradient. `t` is the global env-step count;
+/// the maxima are updated with this batch first.
+pub fn curiosity_reward(
+    signal: &Tensor,
+    extrinsic: &Tensor,
+    maxima: &mut CuriosityMaxima,
+    scale: f64,
+    decay: f64,
+    t: f64,
+) -> Tensor {
+    let signal = signal.detach();
+    maxima.extrinsic = maxima.extrinsic.max(extrinsic.detach().abs().max().double_value(&[]));
+    maxima.intrinsic = maxima.intrinsic.max(signal.max().double_value(&[]));
+    signal * maxima.weight(scale, decay, t)
+}
+
 /// Eq. 15-16: `r_i = scale exp(-decay t) ||h_slow - h_fast||_2 (r_e_max / r_i_max)` per state, under
-/// stop-gradient. `t` is the global env-step count; the maxima are updated with this batch first.
+/// stop-gradient (the `deter_l2` form).
 pub fn curiosity(
     h_fast: &Tensor,
     h_slow: &Tensor,
@@ -81,10 +158,7 @@ pub fn curiosity(
     decay: f64,
     t: f64,
 ) -> Tensor {
-    let distance = (h_slow.detach() - h_fast.detach()).norm_scalaropt_dim(2, [-1].as_slice(), false);
-    maxima.extrinsic = maxima.extrinsic.max(extrinsic.detach().abs().max().double_value(&[]));
-    maxima.intrinsic = maxima.intrinsic.max(distance.max().double_value(&[]));
-    distance * maxima.weight(scale, decay, t)
+    curiosity_reward(&deter_distance(h_fast, h_slow), extrinsic, maxima, scale, decay, t)
 }
 
 #[cfg(test)]
@@ -132,6 +206,50 @@ mod tests {
             norm.update(&wide);
         }
         assert!((norm.scale() - 90.0 * (1.0 - 0.99f64.powi(1000))).abs() < 1e-2, "{}", norm.scale());
+    }
+
+    #[test]
+    fn the_prior_disagreement_is_zero_where_the_priors_agree_and_grows_with_their_disagreement() {
+        let _rng = crate::test_support::hold_rng();
+        tch::manual_seed(3);
+        let cpu = (Kind::Float, tch::Device::Cpu);
+        // Two unimixed priors over 4 latents x 6 classes, and mixtures walking from the first to the second.
+        let p = crate::model::dists::unimix_logits(&Tensor::randn([1, 4, 6], cpu), 0.01);
+        let q = crate::model::dists::unimix_logits(&(Tensor::randn([1, 4, 6], cpu) * 3.0), 0.01);
+        let between = |w: f64| (p.exp() * (1.0 - w) + q.exp() * w).log();
+        assert!(values(&prior_disagreement(&p, &p))[0].abs() < 1e-6, "the same prior: no disagreement");
+        let steps: Vec<f64> = [0.0, 0.25, 0.5, 0.75, 1.0]
+            .iter()
+            .map(|&w| values(&prior_disagreement(&between(0.0), &between(w)))[0])
+            .collect();
+        assert!(steps.windows(2).all(|w| w[1] > w[0]), "grows as the priors part: {steps:?}");
+        assert!(steps[4] > 1.0, "two unrelated priors disagree by more than a nat: {steps:?}");
+        // Symmetric, per row, and under stop-gradient.
+        let (pq, qp) = (prior_disagreement(&p, &q), prior_disagreement(&q, &p));
+        assert!((values(&pq)[0] - values(&qp)[0]).abs() < 1e-5);
+        let rows = prior_disagreement(&Tensor::cat(&[&p, &q], 0), &Tensor::cat(&[&q, &q], 0));
+        assert_eq!(rows.size(), vec![2]);
+        assert!((values(&rows)[0] - values(&pq)[0]).abs() < 1e-5 && values(&rows)[1].abs() < 1e-6);
+        assert!(!prior_disagreement(&p.set_requires_grad(true), &q).requires_grad());
+    }
+
+    #[test]
+    fn the_novelty_norm_averages_the_ticks_only_and_follows_the_batches() {
+        let mut norm = NoveltyNorm::default();
+        assert_eq!(norm.normalise(3.0), 0.0, "no training batch seen: nothing to compare with");
+        let d = Tensor::from_slice(&[2.0f32, 100.0, 4.0, 100.0]).view([2, 2]);
+        let ticks = Tensor::from_slice(&[true, false, true, false]).view([2, 2]);
+        norm.update(&d, &ticks);
+        assert_eq!(
+            norm,
+            NoveltyNorm { mean: 3.0, count: 1 },
+            "the first batch sets the mean; steps between ticks ignored"
+        );
+        norm.update(&d, &ticks.zeros_like());
+        assert_eq!(norm.count, 1, "a batch without ticks changes nothing");
+        norm.update(&(d * 2.0), &ticks);
+        assert!((norm.mean - (0.99 * 3.0 + 0.01 * 6.0)).abs() < 1e-9 && norm.count == 2, "{norm:?}");
+        assert!((norm.normalise(norm.mean) - 1.0).abs() < 1e-12, "the training mean reads 1");
     }
 
     #[test]

@@ -4,7 +4,8 @@
 //! measurements, the fast branch's posterior on its already advanced state, the actor (mean or sample). After the
 //! command is out (`after_act`), in libtorch: the slow branch's step at its ticks, the fast branch's
 //! deterministic step into the next observation (it needs only the state and the action), the online curiosity
-//! from the distance between the branches, and the decoded one-step prior prediction. `act` hands its half-done
+//! (`curiosity.form`: the fast and the slow prior's disagreement at the slow ticks over its training mean, held
+//! between ticks; or Eq. 15-16 on the branches' distance), and the decoded one-step prior prediction. `act` hands its half-done
 //! step to `after_act` explicitly (`Pending`); a caller that never calls `after_act` gets the slow branch's step
 //! done at the start of the next `act`, so the recurrent state advances either way. Every second it looks at
 //! the run's progress file; a newer checkpoint is loaded on a background thread and swapped in between steps,
@@ -19,8 +20,10 @@ use rand::rngs::StdRng;
 use tch::{Device, Kind, Tensor};
 
 use super::{Insight, Policy};
+use crate::config::CuriosityForm;
 use crate::model::dists::mode_onehot;
 use crate::model::plain::PlainFastPath;
+use crate::model::returns::prior_disagreement;
 use crate::model::rssm::{Advanced, SfRssm, State};
 use crate::model::world_model::measurements_of;
 use crate::observation::{CameraFrame, Step};
@@ -49,6 +52,8 @@ pub struct LearnedPolicy {
     /// The control path's samples (latents and actions).
     rng: StdRng,
     pending: Option<Pending>,
+    /// The fast and the slow prior's disagreement at the last slow tick (`curiosity.form: prior_kl`).
+    disagreement: f64,
     episode_start: bool,
     steps: u64,
     loaded_mtime: Option<SystemTime>,
@@ -96,6 +101,7 @@ impl LearnedPolicy {
             next: None,
             rng: StdRng::from_os_rng(),
             pending: None,
+            disagreement: 0.0,
             episode_start: true,
             steps: 0,
             loaded_mtime: progress_mtime(run),
@@ -114,7 +120,7 @@ impl LearnedPolicy {
         let blank = Step::blank(size, size);
         self.act(&blank);
         self.after_act();
-        (self.next, self.pending, self.episode_start, self.steps) = (None, None, true, 0);
+        (self.next, self.pending, self.episode_start, self.steps, self.disagreement) = (None, None, true, 0, 0.0);
         eprintln!("[sf-rssm] model warmed up in {:.0} ms", started.elapsed().as_secs_f64() * 1e3);
     }
 
@@ -173,14 +179,23 @@ impl LearnedPolicy {
     }
 
     /// Completes a pending step: the slow branch's update, then the fast branch's deterministic step into the
-    /// next observation with the action taken, which the next `act` starts from. Returns the distance between
-    /// the branches.
+    /// next observation with the action taken, which the next `act` starts from. At a slow tick it also takes the
+    /// two priors' disagreement. Returns the distance between the branches.
     fn complete(&mut self, pending: &Pending) -> Option<f64> {
         let rssm = &self.brain.model.rssm;
-        let (next, ..) = tch::no_grad(|| {
+        let (next, _, tick) = tch::no_grad(|| {
             let evidence = rssm.slow.as_ref().map(|branch| branch.evidence(&pending.embed));
             rssm.update_slow(&pending.mid, evidence.as_ref(), true)
         });
+        let ticked = tick.is_some_and(|t| t.int64_value(&[0]) != 0);
+        if let (true, CuriosityForm::PriorKl, Some(branch), Some(slow)) =
+            (ticked, self.brain.config.curiosity.form, &rssm.slow, &next.slow)
+        {
+            self.disagreement = tch::no_grad(|| {
+                let fast_prior = rssm.fast.prior_logits(&pending.mid.fast.h);
+                prior_disagreement(&fast_prior, &branch.prior_logits(&slow.h)).double_value(&[0])
+            });
+        }
         let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
         self.next = Some(tch::no_grad(|| rssm.advance_fast(next, &pending.action)));
         distance
@@ -235,8 +250,10 @@ impl Policy for LearnedPolicy {
         let insight = tch::no_grad(|| {
             let model = &self.brain.model;
             let config = &self.brain.config.curiosity;
-            let curiosity = match (distance, self.brain.progress.behavior) {
-                (Some(d), Some(state)) if config.enabled => {
+            let curiosity = match (distance, self.brain.progress.behavior, config.form) {
+                // Novelty: the disagreement over its training mean, whether or not imagination is rewarded with it.
+                (Some(_), Some(state), CuriosityForm::PriorKl) => state.novelty.normalise(self.disagreement),
+                (Some(d), Some(state), CuriosityForm::DeterL2) if config.enabled => {
                     let t = (self.brain.progress.env_steps + self.steps) as f64;
                     d * state.maxima.weight(config.scale, config.decay, t)
                 }
@@ -263,7 +280,8 @@ impl Policy for LearnedPolicy {
 mod tests {
     use super::*;
     use crate::config::Config;
-    use crate::model::behavior::Behavior;
+    use crate::model::behavior::{Behavior, BehaviorState};
+    use crate::model::returns::{CuriosityMaxima, NoveltyNorm, ReturnNorm};
     use crate::model::world_model::WorldModel;
     use crate::observation::tests::{GOOD_STATUS, status_array};
     use crate::observation::{EgoOdometry, validate_status};
@@ -287,6 +305,120 @@ mod tests {
             false,
         )
         .expect("saved");
+    }
+
+    /// A run folder holding an untrained debug world model and actor with the given presets on top, and `behavior`
+    /// as the saved behaviour state.
+    fn run_with(dir: &Path, presets: &[&str], behavior: Option<BehaviorState>, env_steps: u64) -> Config {
+        let layers: Vec<String> = ["debug"].iter().chain(presets).map(|s| s.to_string()).collect();
+        let config = Config::resolve(&layers, &[]).expect("the presets");
+        tch::manual_seed(0);
+        let vs = VarStore::new(Device::Cpu);
+        let _model = WorldModel::new(&vs.root(), &config.model);
+        let _behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
+        let progress = Progress { step: 0, bags: vec![], behavior, env_steps };
+        save(&RunDir(dir.to_path_buf()), &vs, &[], &config, &progress, false).expect("saved");
+        config
+    }
+
+    fn behavior_state(novelty: NoveltyNorm) -> BehaviorState {
+        let maxima = CuriosityMaxima { extrinsic: 2.0, intrinsic: 4.0 };
+        BehaviorState { returns: ReturnNorm::new(0.99), maxima, novelty }
+    }
+
+    /// The curiosity and the branch distance `after_act` gives at steps 0..n, and the raw disagreement behind each.
+    fn drive(policy: &mut LearnedPolicy, n: u8) -> Vec<(f32, f32, f64)> {
+        (0..n)
+            .map(|i| {
+                policy.act(&step(i));
+                let insight = policy.after_act().expect("a learned policy has insights");
+                (insight.curiosity, insight.branch_distance, policy.disagreement)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_curiosity_is_the_priors_disagreement_over_the_training_mean_the_checkpoint_keeps() {
+        let _rng = crate::test_support::hold_rng();
+        // The normaliser comes from the trainer's batches and goes into the checkpoint.
+        let config = Config::resolve(&["debug".to_string()], &[]).expect("the debug preset");
+        assert_eq!(config.curiosity.form, CuriosityForm::PriorKl, "the default form");
+        let mut learner = crate::train::trainer::Learner::new(&config, Device::Cpu);
+        let (b, t) = (2, 12);
+        let cpu = Device::Cpu;
+        let is_first = Tensor::zeros([b, t], (Kind::Bool, cpu));
+        let _ = is_first.narrow(1, 0, 1).fill_(1);
+        let batch = crate::model::world_model::SequenceBatch {
+            images: Tensor::randint(256, [b, t, 64, 64, 3], (Kind::Uint8, cpu)),
+            actions: Tensor::rand([b, t, 2], (Kind::Float, cpu)),
+            rewards: Tensor::rand([b, t], (Kind::Float, cpu)),
+            is_first,
+            is_terminal: Tensor::zeros([b, t], (Kind::Bool, cpu)),
+            measurements: Tensor::zeros([b, t, crate::model::world_model::MEASUREMENTS], (Kind::Float, cpu)),
+        };
+        learner.update(&batch, None, 100.0, 0).expect("an update");
+        let trained = learner.behavior_state.novelty;
+        assert!(trained.count == 1 && trained.mean > 0.0, "the update folded in its batch: {trained:?}");
+        let dir = tempfile::tempdir().expect("a temp dir");
+        run_with(dir.path(), &[], Some(behavior_state(trained)), 0);
+        let loaded = load_run(dir.path(), Device::Cpu).expect("loads").progress.behavior.expect("a behaviour state");
+        assert_eq!(loaded.novelty, trained, "saved and loaded");
+
+        // The node publishes the disagreement at the last tick (k = 4) over the saved mean, held between ticks.
+        let mut policy = LearnedPolicy::load(dir.path(), true).expect("loads");
+        let steps = drive(&mut policy, 9);
+        for (i, &(curiosity, _, raw)) in steps.iter().enumerate() {
+            assert!(raw > 0.0, "step {i}: an untrained model's priors disagree");
+            assert!((f64::from(curiosity) - raw / trained.mean).abs() < 1e-5 * raw / trained.mean, "step {i}");
+            let tick = i - i % 4;
+            assert_eq!(raw, steps[tick].2, "step {i} holds tick {tick}'s disagreement");
+        }
+        assert_ne!(steps[0].2, steps[4].2, "each tick takes its own");
+
+        // Another training mean scales it; a run saved before the normaliser existed publishes 0.
+        for (novelty, expected) in
+            [(NoveltyNorm { mean: 2.0 * trained.mean, count: 7 }, 0.5), (NoveltyNorm::default(), 0.0)]
+        {
+            let dir = tempfile::tempdir().expect("a temp dir");
+            run_with(dir.path(), &[], Some(behavior_state(novelty)), 0);
+            let mut policy = LearnedPolicy::load(dir.path(), true).expect("loads");
+            for (i, (curiosity, _, raw)) in drive(&mut policy, 5).into_iter().enumerate() {
+                let want = expected * raw / trained.mean;
+                assert!((f64::from(curiosity) - want).abs() <= 1e-5 * want, "step {i}: {curiosity} vs {want}");
+            }
+        }
+        let old: Progress = serde_json::from_str(
+            r#"{"step": 3, "bags": [], "env_steps": 9,
+                "behavior": {"returns": {"lo": 0.0, "hi": 1.0, "decay": 0.99}, "maxima": {"extrinsic": 1.0, "intrinsic": 2.0}}}"#,
+        )
+        .expect("a progress.json from before the normaliser loads");
+        assert_eq!(old.behavior.expect("its behaviour state").novelty, NoveltyNorm::default());
+    }
+
+    #[test]
+    fn the_curiosity_l2_preset_publishes_eq_15_as_before() {
+        let _rng = crate::test_support::hold_rng();
+        let dir = tempfile::tempdir().expect("a temp dir");
+        let novelty = NoveltyNorm { mean: 0.25, count: 9 };
+        let config = run_with(dir.path(), &["curiosity_l2"], Some(behavior_state(novelty)), 1000);
+        let c = &config.curiosity;
+        assert_eq!(c.form, CuriosityForm::DeterL2);
+        let mut policy = LearnedPolicy::load(dir.path(), true).expect("loads");
+        for (i, (curiosity, distance, raw)) in drive(&mut policy, 6).into_iter().enumerate() {
+            // Eq. 15-16 as the node published it before curiosity.form: scale exp(-decay t) d (r_e_max / r_i_max).
+            let t = 1000.0 + (i + 1) as f64;
+            let want = f64::from(distance) * c.scale * (-c.decay * t).exp() * (2.0 / 4.0);
+            assert!(
+                distance > 0.0 && (f64::from(curiosity) - want).abs() <= 1e-6 * want,
+                "step {i}: {curiosity} vs {want}"
+            );
+            assert_eq!(raw, 0.0, "the priors are not compared under deter_l2");
+        }
+        // A config saved before curiosity.form had it: it reads as deter_l2.
+        let mut yaml: serde_yaml::Value = serde_yaml::from_str(&config.to_yaml().unwrap()).unwrap();
+        yaml["curiosity"].as_mapping_mut().unwrap().remove("form");
+        let old: Config = serde_yaml::from_value(yaml).expect("an old config loads");
+        assert_eq!(old.curiosity.form, CuriosityForm::DeterL2);
     }
 
     /// Step `i` of one episode: a camera and a speed of its own.

@@ -127,7 +127,11 @@ impl Learner {
             // The slow critic starts as a copy of the critic.
             Behavior::update_slow_critic(&vs, 1.0);
         }
-        let behavior_state = BehaviorState { returns: ReturnNorm::new(b.return_decay), maxima: Default::default() };
+        let behavior_state = BehaviorState {
+            returns: ReturnNorm::new(b.return_decay),
+            maxima: Default::default(),
+            novelty: Default::default(),
+        };
         Learner { vs, model, behavior, adam, actor_adam, critic_adam, behavior_state, config: config.clone() }
     }
 
@@ -150,6 +154,7 @@ impl Learner {
             bail!("the loss became {loss} at step {step}");
         }
         let grad_norm = self.adam.step(&losses.total);
+        self.behavior_state.observe(&losses.observed);
         let mut behavior_terms = Vec::new();
         if let Some(behavior) = &self.behavior {
             // Imagination starts after `start_after` pretraining updates; cloning the demonstrations in replay
