@@ -82,7 +82,7 @@ def test_the_learned_node_publishes_curiosity_and_its_prediction(campaign_dir, t
     data = [m.data for m in curiosity]
     assert len(data) == steps() >= 100, "one curiosity value per step"
     assert all(math.isfinite(x) and x >= 0 for x in data)
-    assert len(set(data)) > 10, "it changes from step to step"
+    assert len(set(data)) > 10, "it changes from tick to tick (held between the slow branch's ticks)"
     assert echoed.count("data: ") == 5
     assert all(p.width == 64 and p.height == 64 and p.encoding == "rgb8" and len(p.data) == 64 * 64 * 3
                for p in predictions)
