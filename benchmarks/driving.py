@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
         [--variants full,single_scale] [--seeds 5 | 5,3,3] [--episodes 10] [--pretrain-updates 300]
         [--rounds 3] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--section driving]
-        [--work runs/bench-driving]
+        [--bridge-config configs/bridge/FILE.yaml] [--work runs/bench-driving]
 
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
 still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
@@ -12,7 +12,11 @@ speed, wheels straight), cruise (15 m/s straight), the lane keeper (scripted) an
 following and lane changes on the true state). Each learned variant is one `sf-rssm campaign` per seed: round 0
 records the noisy expert (`--prefill-policy expert --prefill-noise 0.2`), the world model pretrains on it, then
 behaviour learning, and any later rounds collect with the learned actor (`cpu` preset plus the variant; curved
-scenarios add `wide_steer`, and their baselines use its range too).
+scenarios add `wide_steer`, and their baselines use its range too). A variant of several presets joins them with `+`
+(`camera+single_scale`); `--bridge-config` gives every campaign and baseline the same bridge settings (the
+scenario flags win), e.g. the heading-up camera of configs/bridge/birdseye.yaml.
+
+The camera students (`--variants camera,camera+single_scale --section driving-camera`) write the `camera_` figures.
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
@@ -59,12 +63,13 @@ EVAL_SEED_BASE = 2_000_000
 
 
 def campaign_episodes(out, variant, scenario, seed, a, env):
-    presets = f"cpu,{'wide_steer,' if scenario in WIDE_STEER else ''}{variant}"
+    presets = f"cpu,{'wide_steer,' if scenario in WIDE_STEER else ''}{variant.replace('+', ',')}"
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
             "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--eval-seed", EVAL_SEED_BASE,
             "--configs", presets, "--seed", seed,
             "--prefill-policy", "expert", "--prefill-noise", 0.2, "--pretrain-updates", a.pretrain_updates,
-            "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario)]
+            "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario),
+            *(["--bridge-config", a.bridge_config] if a.bridge_config else [])]
     proc = subprocess.run([str(x) for x in args], env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"campaign {out} failed:\n{proc.stderr[-3000:]}")
@@ -74,7 +79,8 @@ def campaign_episodes(out, variant, scenario, seed, a, env):
 
 def baseline_episodes(work, policy, scenario, seed, a, env):
     first = campaign_eval_seed(EVAL_SEED_BASE, seed, a.rounds - 1)
-    bridge_args = [*scenario_flags(scenario), "--reward", "carla", "--seed", str(first),
+    bridge_args = [*(["--config", a.bridge_config] if a.bridge_config else []), *scenario_flags(scenario),
+                   "--reward", "carla", "--seed", str(first),
                    "--max-episodes", str(a.episodes), "--episode-steps", str(EPISODE_STEPS)]
     max_steer = str(WIDE_STEER.get(scenario, DEFAULT_MAX_STEER))
     run = run_lockstep(env, work, policy, bridge_args, node_args=["--seed", str(seed), "--max-steer", max_steer],
@@ -140,6 +146,32 @@ def plot_curves(work, scenario, variants, seeds, png):
     plt.close(fig)
 
 
+# The figures each section reports, named as its issue asks: the first scenario's, and the racetrack's for camera.
+FIGURE_NAMES = {
+    "driving": dict(lane_keeper="return_sf_over_lane_keeper", expert="return_sf_over_expert",
+                    single="return_sf_over_single", crash_free="crash_free_sf"),
+    "driving-camera": dict(lane_keeper="camera_return_over_lane_keeper", expert="camera_return_over_expert",
+                           single="camera_sf_over_single", crash_free="camera_crash_free",
+                           racetrack="camera_racetrack_over_expert"),
+}
+
+
+def section_figures(section, index, scenario, variants, stats):
+    """The section's figures from one scenario's statistics (`index` 0: the first scenario)."""
+    names, full = FIGURE_NAMES.get(section, {}), stats[variants[0]]
+    figures = {}
+    if index == 0 and names:
+        figures[names["lane_keeper"]] = f"{full['return'] / stats['scripted']['return']:.3f}"
+        figures[names["expert"]] = f"{full['return'] / stats['expert']['return']:.3f}"
+        single = next((stats[v] for v in variants[1:] if v.endswith("single_scale")), None)
+        if single:
+            figures[names["single"]] = f"{full['return'] / single['return']:.3f}"
+        figures[names["crash_free"]] = f"{full['crash_free']:.3f}"
+    if scenario == "racetrack-v0" and "racetrack" in names:
+        figures[names["racetrack"]] = f"{full['return'] / stats['expert']['return']:.3f}"
+    return figures
+
+
 def policies_of(variants):
     """The learned variants, then the baselines."""
     return [*variants, *BASELINES]
@@ -194,6 +226,7 @@ def main():
     p.add_argument("--jobs", type=int, default=1, help="tasks at a time (each campaign then trains on one thread)")
     p.add_argument("--section", default="driving",
                    help="the BENCHMARKS.md section to write; the issue's figures come only with the default one")
+    p.add_argument("--bridge-config", help="bridge settings (a YAML file) for every campaign and baseline")
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-driving")
     a = p.parse_args()
     scenarios, variants = a.scenarios.split(","), a.variants.split(",")
@@ -237,13 +270,7 @@ def main():
                      "| policy | CARLA return [95% CI] | crash-free | speed m/s | distance m | collisions/km "
                      "| off road |",
                      "|---|---|---|---|---|---|---|", *rows, ""]
-        if si == 0 and a.section == "driving":
-            full, single = stats[variants[0]], stats.get("single_scale")
-            figures["return_sf_over_lane_keeper"] = f"{full['return'] / stats['scripted']['return']:.3f}"
-            figures["return_sf_over_expert"] = f"{full['return'] / stats['expert']['return']:.3f}"
-            if single and variants[0] != "single_scale":
-                figures["return_sf_over_single"] = f"{full['return'] / single['return']:.3f}"
-            figures["crash_free_sf"] = f"{full['crash_free']:.3f}"
+        figures.update(section_figures(a.section, si, scenario, variants, stats))
     body = "\n".join([f"Ran {done['wall_hours']:.2f} hours of wall-clock in all (resumed runs add up; "
                       f"{sum(done['hours'].values()):.2f} hours summed over the tasks, {a.jobs} at a time). "
                       f"The figures are from {scenarios[0]}.", "",
