@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/driving.py [--scenarios highway-fast-v0,racetrack-v0,sumo:highway-ramp]
         [--variants full,single_scale] [--seeds 5 | 5,3,3] [--episodes 10] [--pretrain-updates 300]
         [--rounds 3] [--collect-steps 1500] [--train-updates 300] [--jobs 1] [--section driving]
-        [--bridge-config configs/bridge/FILE.yaml] [--work runs/bench-driving]
+        [--bridge-config configs/bridge/FILE.yaml] [--node-bin PATH] [--work runs/bench-driving]
 
 Scored with the CARLA-style reward (progress along the lane minus collision impulse minus steering), which standing
 still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, distance per episode and collisions
@@ -42,7 +42,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from report import SEEDS_PER_CAMPAIGN, campaign_eval_seed, write_section  # noqa: E402
-from sim_bridge.launch import NODE_BIN, local_env, run_lockstep  # noqa: E402
+from sim_bridge.launch import BRIDGE_BIN, NODE_BIN, local_env, run_lockstep  # noqa: E402
 
 EPISODE_STEPS = 150
 BASELINES = ["random", "zero", "cruise", "scripted", "expert"]
@@ -64,7 +64,8 @@ EVAL_SEED_BASE = 2_000_000
 
 def campaign_episodes(out, variant, scenario, seed, a, env):
     presets = f"cpu,{'wide_steer,' if scenario in WIDE_STEER else ''}{variant.replace('+', ',')}"
-    args = [NODE_BIN, "campaign", "--out", out, "--rounds", a.rounds, "--collect-steps", a.collect_steps,
+    args = [a.node_bin, "campaign", "--out", out, "--bridge", BRIDGE_BIN, "--rounds", a.rounds,
+            "--collect-steps", a.collect_steps,
             "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--eval-seed", EVAL_SEED_BASE,
             "--configs", presets, "--seed", seed,
             "--prefill-policy", "expert", "--prefill-noise", 0.2, "--pretrain-updates", a.pretrain_updates,
@@ -84,7 +85,7 @@ def baseline_episodes(work, policy, scenario, seed, a, env):
                    "--max-episodes", str(a.episodes), "--episode-steps", str(EPISODE_STEPS)]
     max_steer = str(WIDE_STEER.get(scenario, DEFAULT_MAX_STEER))
     run = run_lockstep(env, work, policy, bridge_args, node_args=["--seed", str(seed), "--max-steer", max_steer],
-                       timeout=1800, name=f"{scenario.replace(':', '_')}_{policy}{seed}")
+                       timeout=1800, node_bin=a.node_bin, name=f"{scenario.replace(':', '_')}_{policy}{seed}")
     return run.bridge["episodes"]
 
 
@@ -227,6 +228,9 @@ def main():
     p.add_argument("--section", default="driving",
                    help="the BENCHMARKS.md section to write; the issue's figures come only with the default one")
     p.add_argument("--bridge-config", help="bridge settings (a YAML file) for every campaign and baseline")
+    p.add_argument("--node-bin", type=Path, default=NODE_BIN,
+                   help="the sf-rssm build to run (default: this checkout's), e.g. a copy kept apart while the tree "
+                        "is rebuilt")
     p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-driving")
     a = p.parse_args()
     scenarios, variants = a.scenarios.split(","), a.variants.split(",")
