@@ -59,9 +59,12 @@ def nets(tmp_path_factory):
                     "--vehicle-class", "passenger"], check=True, capture_output=True)
     (d / "grid.sumocfg").write_text('<configuration><input><net-file value="grid.net.xml"/>'
                                     '<route-files value="grid.rou.xml"/></input></configuration>\n')
+    # One-lane roads at 70 km/h: netgenerate guesses lights at the four-way junctions only.
+    lights = netgenerate(d / "lights.net.xml", "--grid", "--grid.number", "4", "--grid.length", "120",
+                         "--default.lanenumber", "1", "--default.speed", "19.44", "--tls.guess")
     corrupt = d / "corrupt.net.xml"
     corrupt.write_bytes(spider.read_bytes()[:5000])
-    return dict(spider=spider, left_hand=left_hand, roundabout=roundabout(d), sumocfg=d / "grid.sumocfg",
+    return dict(spider=spider, lights=lights, left_hand=left_hand, roundabout=roundabout(d), sumocfg=d / "grid.sumocfg",
                 routes=d / "grid.rou.xml", no_cars=no_cars, corrupt=corrupt)
 
 
@@ -126,6 +129,53 @@ def test_the_lane_frame_follows_the_route_through_junctions(nets):
         assert state.truncated or state.goal_reached, state
         assert b.route == planned and b.route_index >= 1, (planned, b.route, b.route_index)
         assert np.mean(offsets) < 0.6 and np.median(headings) < 0.1
+    finally:
+        b.close()
+
+
+def test_the_expert_keeps_right_of_way_lights_and_turns_on_a_generated_network(nets):
+    """Ten episodes on a grid of traffic lights and priority junctions in dense randomTrips traffic, steering within
+    the wide range `sf-rssm evaluate` gives a user's network: the expert drives its routes through the junctions'
+    turns without a crash or leaving the road, and stands at some point (a red light, a foe given way to). Before
+    it kept neither, 6 of 10 such episodes ended off the road in a turn."""
+    text = nets["lights"].read_text()
+    assert 'type="traffic_light"' in text and 'type="priority"' in text
+    b = make_backend(BridgeConfig(backend="sumo", net=str(nets["lights"]), density=2.0).validate())
+    endings, stood, turns = [], 0, 0
+    try:
+        for seed in range(10):
+            state = b.reset(seed)
+            while not (state.terminated or state.truncated):
+                state = b.step(state.expert_accel, max(-0.6, min(0.6, state.expert_steer)))
+                stood += state.speed < 0.1
+            endings.append("crash" if state.collision_impulse else "offroad" if state.terminated and
+                           not state.goal_reached else "ok")
+            turns += b.route_index
+    finally:
+        b.close()
+    assert endings == ["ok"] * 10 and turns >= 10 and stood > 0, (endings, turns, stood)
+
+
+def test_the_expert_stops_at_a_red_light_and_goes_on_green(nets):
+    b = make_backend(BridgeConfig(backend="sumo", net=str(nets["lights"]), density=0.0,
+                                  episode_steps=400).validate())
+    try:
+        # A start with a light far enough ahead to stop for it comfortably.
+        seed = next(seed for seed in range(40) if b.reset(seed) and any(
+            dist > 50 for _, _, dist, _ in libsumo.vehicle.getNextTLS(EGO)[:1]))
+        state = b.reset(seed)
+        light, _, _, _ = libsumo.vehicle.getNextTLS(EGO)[0]
+        links = len(libsumo.trafficlight.getRedYellowGreenState(light))
+        libsumo.trafficlight.setRedYellowGreenState(light, "r" * links)
+        for _ in range(150):
+            state = b.step(state.expert_accel, state.expert_steer)
+        ahead = libsumo.vehicle.getNextTLS(EGO)
+        assert state.speed < 0.1 and ahead and ahead[0][0] == light and 0 <= ahead[0][2] < 3.0, (state, ahead)
+        libsumo.trafficlight.setRedYellowGreenState(light, "G" * links)
+        for _ in range(40):
+            state = b.step(state.expert_accel, state.expert_steer)
+        assert not state.terminated and state.speed > 3.0
+        assert not libsumo.vehicle.getNextTLS(EGO) or libsumo.vehicle.getNextTLS(EGO)[0][0] != light
     finally:
         b.close()
 

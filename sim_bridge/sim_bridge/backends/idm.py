@@ -42,14 +42,15 @@ def gap_accepted(gap, follower_speed, closing):
     return gap >= MERGE_MIN_GAP + follower_speed * REACTION_S + max(0.0, closing) ** 2 / (2.0 * SAFE_DECEL)
 
 
-def steering(offset, heading_error, speed, limits):
+def steering(offset, heading_error, speed, limits, curvature=0.0):
     """The steering angle [rad, +left] that brings the car onto a lane's centre line: a lateral-position loop
     (offset +left [m]) feeding a heading loop (heading relative to the lane [rad]), through the kinematic
-    bicycle's slip angle."""
+    bicycle's slip angle. `curvature` [1/m, +left], the lane's just ahead, is fed forward as the yaw rate that
+    follows it: a junction's turn is over in a second or two, before the loops alone would catch up with it."""
     speed = max(speed, 0.1)
     heading_command = math.asin(max(-1.0, min(1.0, -offset / TAU_LATERAL / speed)))
     heading_command = max(-math.pi / 4, min(math.pi / 4, heading_command))
-    heading_rate = wrap_angle(heading_command - heading_error) / TAU_HEADING
+    heading_rate = wrap_angle(heading_command - heading_error) / TAU_HEADING + speed * curvature
     slip = math.asin(max(-1.0, min(1.0, limits.length / 2 / speed * heading_rate)))
     steer = math.atan(2.0 * math.tan(slip))
     return max(-limits.max_steer, min(limits.max_steer, steer))

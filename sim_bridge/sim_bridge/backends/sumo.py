@@ -6,7 +6,8 @@ sees it and reacts to it. Collisions (oriented boxes), off-road (outside every l
 progress are computed here from the lanes' shapes, because SUMO checks collisions only between vehicles on the
 same lane and never for a vehicle it does not move itself. For the same reason SUMO's own driver models never
 drive the ego: the privileged expert is the bridge's (IDM on the true leader, lane keeping, and leaving a lane that
-ends, such as the on-ramp's acceleration lane, for a neighbour that goes on once the gap is safe).
+ends, such as the on-ramp's acceleration lane, for a neighbour that goes on once the gap is safe), and at junctions
+SUMO's junction model is its judge: it stops where SUMO's lights and right of way say a car must (`_junction_stops`).
 
 libsumo runs one simulation per process: every backend object drives that same simulation, so only the newest
 one is valid.
@@ -56,8 +57,27 @@ MATCH_RADIUS_M = 20.0
 NEARBY_VARIABLES = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
 # The expert slows for a junction's turn once that takes braking harder than this [m/s^2].
 TURN_BRAKING = 0.5
-# Destinations tried for the ego's route from its start; the longest route found is driven.
+# Destinations tried for the ego's route from its start; the longest route found that the car can drive is driven.
 ROUTE_TRIES = 10
+# The expert's steering feeds forward the curvature of its way over the next PREVIEW_S seconds (at least
+# MIN_PREVIEW_M metres).
+PREVIEW_S = 0.5
+MIN_PREVIEW_M = 2.0
+# Traffic-light states (SUMO's link states) the expert stops at: red and red-yellow; at yellow it stops where it
+# still can at its comfortable deceleration.
+RED_STATES = "rRu"
+YELLOW_STATES = "yY"
+# The expert stops this far before a stop line or the start of a conflict area [m] (its front bumper).
+STOP_MARGIN_M = 1.0
+# A crossing is free when the ego and a foe are never within this time of each other in its conflict area [s]
+# (SUMO's junction model's default gap for a minor road, jmTimegapMinor).
+CROSSING_GAP_S = 1.0
+# A foe that stands this slowly [m/s] before its conflict area is waiting (at a red light, for its own foes), not
+# coming; it is given way again once it moves.
+WAITING_SPEED = 0.1
+# A foe cannot stop before the conflict any more within its braking distance at this deceleration [m/s^2]
+# (SUMO's passenger car's decel).
+FOE_DECEL = 4.5
 # The ego starts at this fraction of its lane's speed limit.
 START_SPEED_FRACTION = 0.8
 
@@ -96,6 +116,23 @@ def _box_of(front, angle, length, width):
 def _edge_of(lane_id):
     """The edge of a lane id (EDGE_INDEX; a junction's internal lanes are :JUNCTION_..._INDEX)."""
     return lane_id.rsplit("_", 1)[0]
+
+
+def _travel_time(distance, speed, cruise):
+    """Seconds to drive `distance` [m] from `speed`, speeding up at IDM's comfortable acceleration to `cruise`."""
+    if distance <= 0.0:
+        return 0.0
+    a, cruise = idm.COMFORT_ACCEL, max(cruise, speed, 0.1)
+    accelerating = (cruise ** 2 - speed ** 2) / (2 * a)
+    if distance <= accelerating:
+        return (math.sqrt(speed ** 2 + 2 * a * distance) - speed) / a
+    return (cruise - speed) / a + (distance - accelerating) / cruise
+
+
+def _heading(segment):
+    """The direction [rad] of a two-point segment of a lane's shape."""
+    (x0, y0), (x1, y1) = segment
+    return math.atan2(y1 - y0, x1 - x0)
 
 
 def _allows_cars(lane_id):
@@ -181,6 +218,7 @@ class SumoBackend:
                     and libsumo.lane.getLength(lane) >= MIN_SPAWN_LANE_M]
         # Where the ego may go: every edge a passenger car may drive on.
         self.destinations = sorted({libsumo.lane.getEdgeID(lane) for lane in drivable})
+        self._turns = {}  # (edge, next edge) -> _drivable_turn's answer
         if self.network.spawn_edges:
             self.spawn_lanes = [(f"{edge}_{i}", span) for edge, first, last, span in self.network.spawn_edges
                                 for i in range(first, last + 1)]
@@ -255,16 +293,57 @@ class SumoBackend:
             f"vehicles); use another seed, a lower density or a smaller spawn_clearance_m")
 
     def _plan_route(self, start_edge, rng):
-        """The longest of the routes SUMO plans from `start_edge` to a few random destinations (the start edge alone
-        where none is reachable)."""
+        """The longest of the routes SUMO plans from `start_edge` to a few random destinations that takes no junction
+        turn tighter than the car can steer (`_drivable_turn`); where every one does, the longest one cut before its
+        first such turn (the start edge alone where none is reachable). A generated network's junctions may join
+        roads at a sharp angle by a lane a couple of metres long that no 5 m car follows, and SUMO's router
+        knows nothing of a car's turning circle."""
         best = [start_edge], 0.0
         for goal in rng.choice(self.destinations, size=min(ROUTE_TRIES, len(self.destinations)), replace=False):
             if goal == start_edge:
                 continue
             found = libsumo.simulation.findRoute(start_edge, str(goal), vType="ego")
-            if found.edges and found.length > best[1]:
-                best = list(found.edges), found.length
+            edges = list(found.edges)
+            for i in range(len(edges) - 1):
+                if not self._drivable_turn(edges[i], edges[i + 1]):
+                    edges = edges[:i + 1]
+                    break
+            length = sum(libsumo.lane.getLength(f"{edge}_0") for edge in edges)
+            if len(edges) > 1 and length > best[1]:
+                best = edges, length
         return best[0]
+
+    def _drivable_turn(self, edge, next_edge):
+        """Whether some lane of `edge` reaches `next_edge` through junction lanes that each curve no tighter (the
+        heading change from the lane before to the lane after, over their length) than the car can steer; the
+        first and the last may take half a car's length of the roads beside them, as a driver cuts a corner."""
+        key = edge, next_edge
+        if key not in self._turns:
+            # The kinematic bicycle's tightest curvature, sin(beta) / (length / 2).
+            tightest = math.sin(slip_angle(self.limits.max_steer)) / (self.limits.length / 2)
+            self._turns[key] = False
+            for lane in self.edge_lanes.get(edge, ()):
+                for link in libsumo.lane.getLinks(lane):
+                    if _edge_of(link[0]) != next_edge:
+                        continue
+                    way = [lane, *self._junction_chain(link[4]), link[0]]
+                    cut = self.limits.length / 2
+                    if all(abs(wrap_angle(_heading(self.lanes[after].shape[:2]) -
+                                          _heading(self.lanes[before].shape[-2:])))
+                           <= tightest * (libsumo.lane.getLength(piece) + cut * ((i == 0) + (i == len(way) - 3)))
+                           for i, (before, piece, after) in enumerate(zip(way, way[1:], way[2:]))):
+                        self._turns[key] = True
+        return self._turns[key]
+
+    @staticmethod
+    def _junction_chain(internal):
+        """The internal lanes from `internal` on, in order (a junction may chain several); empty for ''."""
+        chain = []
+        while internal.startswith(":") and internal not in chain:
+            chain.append(internal)
+            following = [nxt[4] or nxt[0] for nxt in libsumo.lane.getLinks(internal)]
+            internal = next((n for n in following if n.startswith(":")), "")
+        return chain
 
     @staticmethod
     def _point_on(shape, along):
@@ -359,6 +438,9 @@ class SumoBackend:
         if not edge.startswith(":") and abs(offset) <= lane.width / 2 + OFFROAD_MARGIN_M:
             # On a road off its route (a turn missed): a navigator plans again from here.
             self.route, self.route_index, self._route_lanes = self._plan_route(edge, self._rng), 0, {}
+            # SUMO's view of the ego's way ahead (its leader, lights and junction foes) follows the new route.
+            if libsumo.vehicle.getRoadID(EGO) == edge:
+                libsumo.vehicle.setRoute(EGO, self.route)
         return lane_id, along, offset, heading, lane.width
 
     def _lanes_ahead(self):
@@ -377,13 +459,8 @@ class SumoBackend:
         found = []
         for lane in self.edge_lanes.get(edge, ()):
             for link in libsumo.lane.getLinks(lane):
-                if _edge_of(link[0]) != next_edge:
-                    continue
-                internal = link[4]
-                while internal.startswith(":") and internal not in found:
-                    found.append(internal)
-                    following = [nxt[4] or nxt[0] for nxt in libsumo.lane.getLinks(internal)]
-                    internal = next((n for n in following if n.startswith(":")), "")
+                if _edge_of(link[0]) == next_edge:
+                    found += [internal for internal in self._junction_chain(link[4]) if internal not in found]
         return found
 
     def _at_route_end(self, lane_id, along):
@@ -444,6 +521,8 @@ class SumoBackend:
             end = libsumo.lane.getLength(lane_id) - along - self.limits.length / 2
             if end < idm.MIN_GAP + 1.5 * self.speed ** 2 / (2 * idm.COMFORT_DECEL):
                 leaders.append((end, self.speed))
+        # A place to stop at is a standing leader IDM keeps its standstill gap to, that far beyond it.
+        leaders += [(stop + idm.MIN_GAP, self.speed) for stop in self._junction_stops()]
         accel = min([idm.acceleration(self.speed, desired)] +
                     [idm.acceleration(self.speed, desired, gap, closing) for gap, closing in leaders])
         turn = self._turn_ahead(lane_id, along)
@@ -456,7 +535,78 @@ class SumoBackend:
         # The node's command (a speed setpoint, never below 0) cannot reverse, so the expert stops instead.
         min_accel = min(self.limits.max_accel, max(-self.limits.max_accel, -self.speed / self.dt))
         accel = max(min_accel, min(self.limits.max_accel, float(accel)))
-        return accel, idm.steering(offset, wrap_angle(self.yaw - lane_heading), self.speed, self.limits)
+        preview = max(MIN_PREVIEW_M, self.speed * PREVIEW_S)
+        curvature = wrap_angle(self._heading_ahead(lane_id, along + preview) - lane_heading) / preview
+        return accel, idm.steering(offset, wrap_angle(self.yaw - lane_heading), self.speed, self.limits, curvature)
+
+    def _heading_ahead(self, lane_id, along):
+        """The heading [rad] of the ego's way at `along` metres from the start of `lane_id`, on past its end along
+        the junction lanes by which the route goes on and the lane they lead to."""
+        if lane_id.startswith(":"):
+            way = self._junction_chain(lane_id)
+        else:
+            i = self.route_index
+            link = next((link for link in libsumo.lane.getLinks(lane_id)
+                         if i + 1 < len(self.route) and _edge_of(link[0]) == self.route[i + 1]), None)
+            way = [lane_id, *self._junction_chain(link[4] if link else "")]
+        way += [nxt[0] for nxt in libsumo.lane.getLinks(way[-1])[:1]] if way[-1].startswith(":") else []
+        for lane in way:
+            shape = self.lanes[lane].shape
+            length = float(np.hypot(*np.diff(shape, axis=0).T).sum())
+            if along <= length or lane is way[-1]:
+                return self._point_on(shape, min(along, length))[2]
+            along -= length
+
+    def _junction_stops(self):
+        """Where the expert stops for the next junction [m ahead of its front bumper], as SUMO's junction model
+        has it: at the stop line of a red light (of a yellow one while it can still stop comfortably), and for each
+        foe that SUMO says is approaching a crossing of the ego's way through the junction (getJunctionFoes) and
+        would be in the conflict area within CROSSING_GAP_S of the ego, when the ego must give way to it by the
+        junction's right of way (SUMO's response matrix: priority roads, right before left, a turn's oncoming
+        traffic), or when the foe will be there anyway (it is inside, or too close to stop). It stops at the stop
+        line, or inside the junction before the conflict area; nowhere once it cannot stop there any more, since
+        standing in a foe's way is worse than clearing it. SUMO's own drivers yield to the ego as to any car: it is
+        on its lanes, and they see its approach."""
+        stops = []
+        braking = self.speed ** 2 / (2 * self.limits.max_accel)
+        for _, _, dist, state in libsumo.vehicle.getNextTLS(EGO)[:1]:
+            if state in RED_STATES or (state in YELLOW_STATES and dist > self.speed ** 2 / (2 * idm.COMFORT_DECEL)):
+                stops.append(dist - STOP_MARGIN_M)
+        lane = libsumo.vehicle.getLaneID(EGO)
+        if not lane:
+            return stops
+        if lane.startswith(":"):
+            junction, line = lane[1:].rsplit("_", 2)[0], None
+        else:
+            junction = libsumo.edge.getToJunction(libsumo.lane.getEdgeID(lane))
+            line = libsumo.lane.getLength(lane) - libsumo.vehicle.getLanePosition(EGO) - STOP_MARGIN_M
+        cruise = libsumo.lane.getMaxSpeed(lane)
+        for foe, ego_in, foe_in, ego_out, foe_out, ego_lane, _, ego_yields, foe_yields in \
+                libsumo.vehicle.getJunctionFoes(EGO, RADAR_RANGE_M):
+            if foe == EGO or not ego_lane.startswith(f":{junction}_"):
+                continue
+            speed, length = libsumo.vehicle.getSpeed(foe), libsumo.vehicle.getLength(foe)
+            inside = foe_in <= 0.0 < foe_out + length
+            if not inside and (foe_in <= 0.0 or speed < WAITING_SPEED or self._stops_at_red(foe, foe_in)):
+                continue
+            committed = inside or foe_in < speed ** 2 / (2 * FOE_DECEL) + STOP_MARGIN_M
+            if foe_yields and not ego_yields and not committed:
+                continue
+            foe_from = 0.0 if inside else foe_in / speed
+            foe_until = (foe_out + length) / max(speed, WAITING_SPEED)
+            ego_from = _travel_time(ego_in, self.speed, cruise)
+            ego_until = _travel_time(ego_out + self.limits.length, self.speed, cruise)
+            if ego_from < foe_until + CROSSING_GAP_S and foe_from < ego_until + CROSSING_GAP_S:
+                stop = next((d for d in (line, ego_in - STOP_MARGIN_M) if d is not None and d >= braking), None)
+                if stop is not None:
+                    stops.append(stop)
+        return stops
+
+    @staticmethod
+    def _stops_at_red(vehicle, distance):
+        """Whether `vehicle`, `distance` metres before a conflict area, faces a red light before it."""
+        return any(state in RED_STATES and dist <= distance for _, _, dist, state in
+                   libsumo.vehicle.getNextTLS(vehicle)[:1])
 
     def _turn_ahead(self, lane_id, along):
         """(distance [m], speed limit [m/s]) of the junction lane by which `lane_id` joins the route's next edge;
