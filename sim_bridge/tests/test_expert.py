@@ -198,3 +198,16 @@ def test_the_racetrack_preset_names_the_scenario():
     root = Path(__file__).resolve().parents[2]
     cfg = config_from_args(parse_args(["--config", str(root / "configs/bridge/highway-racetrack.yaml")]))
     assert (cfg.backend, cfg.scenario, cfg.episode_steps, cfg.vehicles) == ("highway", "racetrack-v0", 150, 10)
+
+
+@pytest.mark.parametrize("scenario, crashes", [("roundabout-v0", 0), ("intersection-v0", 1)])
+def test_at_a_roundabout_and_an_intersection_the_expert_gives_way(scenario, crashes):
+    """highway-env's IDM brakes only for a leader in its own lane: before the expert yielded, it cut into the
+    roundabout's traffic in most episodes (crash-free 0.3 and 0.5 of 10 at the intersection)."""
+    b = make_backend(BridgeConfig(scenario=scenario, episode_steps=100).validate())
+    try:
+        last = [drive(b, seed, expert)[0][-1] for seed in SEEDS]
+    finally:
+        b.close()
+    endings = ["goal" if s.goal_reached else ending([s]) for s in last]
+    assert endings.count("crash") <= crashes and "offroad" not in endings, endings

@@ -31,8 +31,10 @@ if "XDG_RUNTIME_DIR" not in os.environ:
 import gymnasium as gym  # noqa: E402
 import highway_env  # noqa: E402,F401  (registers the environments)
 from gymnasium.envs.registration import load_env_creator  # noqa: E402
+from highway_env import utils  # noqa: E402
 from highway_env.envs.common.action import DiscreteMetaAction  # noqa: E402
 from highway_env.road.lane import LineType, StraightLane  # noqa: E402
+from highway_env.road.regulation import RegulatedRoad  # noqa: E402
 from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle  # noqa: E402
 
@@ -43,6 +45,13 @@ MIN_LANE_CHANGE_CLOSING_M = 0.02
 MARKINGS = {LineType.STRIPED: "dashed", LineType.CONTINUOUS: "solid", LineType.CONTINUOUS_LINE: "solid"}
 # The road raster's resolution: twice the camera's, at most this [px/m] (the SUMO backend's limit).
 MAX_MAP_PPM = 8.0
+# The expert tests its way for crossing traffic as if driving at least this fast [m/s], so that standing at a
+# roundabout's entry it still sees whether going would cut in front of a car.
+YIELD_PROBE_SPEED = 5.0
+# RegulatedRoad.is_conflict_possible's horizon and step [s].
+CONFLICT_HORIZON_S, CONFLICT_STEP_S = 3.0, 0.25
+# Only vehicles this close [m] can cross its way within highway-env's conflict horizon (3 s at 10 m/s, both ways).
+YIELD_RANGE_M = 60.0
 # Observation and action types of environments the contract cannot drive, and why.
 UNDRIVABLE_TYPES = {
     "KinematicsGoal": "its observation is goal-conditioned (a parking spot the contract has no topic for)",
@@ -114,6 +123,26 @@ def road_lanes(road):
         left, right = (MARKINGS.get(line, "") for line in lane.line_types)
         lanes.append(Lane(shape, float(lane.width_at(0.0)), left, right))
     return lanes
+
+
+def _conflict_possible(vehicle, other):
+    """RegulatedRoad.is_conflict_possible, and the same test with `other` driving straight on at its velocity:
+    highway-env predicts a car along its route only, which misses one that cuts into a roundabout from its entry
+    (and fails where a route keeps a lane number from a wider road onto a narrower one)."""
+    try:
+        if RegulatedRoad.is_conflict_possible(vehicle, other):
+            return True
+    except IndexError:
+        pass
+    times = np.arange(CONFLICT_STEP_S, CONFLICT_HORIZON_S, CONFLICT_STEP_S)
+    positions, headings = vehicle.predict_trajectory_constant_speed(times)
+    for t, position, heading in zip(times, positions, headings):
+        straight = np.asarray(other.position) + np.asarray(other.velocity) * t
+        if np.linalg.norm(straight - position) <= vehicle.LENGTH and utils.rotated_rectangles_intersect(
+                (position, 1.5 * vehicle.LENGTH, 0.9 * vehicle.WIDTH, heading),
+                (straight, 1.5 * other.LENGTH, 0.9 * other.WIDTH, other.heading)):
+            return True
+    return False
 
 
 class HighwayBackend:
@@ -247,6 +276,8 @@ class HighwayBackend:
         i = vehicles.index(ego)
         vehicles[i] = expert
         try:
+            # Giving way is IDM toward a standstill, as highway-env's own regulated drivers yield (target speed 0).
+            expert.target_speed = 0.0 if self._must_yield() else ego.lane.speed_limit
             expert.act()
         finally:
             vehicles[i] = ego
@@ -257,6 +288,41 @@ class HighwayBackend:
         accel = np.clip(expert.action["acceleration"], min_accel, self.limits.max_accel)
         steer = np.clip(-expert.action["steering"], -self.limits.max_steer, self.limits.max_steer)
         return float(accel), float(steer)
+
+    def _must_yield(self):
+        """Whether the expert must give way now: another vehicle's way crosses the shadow's within highway-env's
+        conflict test (RegulatedRoad.is_conflict_possible: both at constant speed along their lanes for 3 s), and that
+        vehicle will not stop for it, having the priority by highway-env's rule (the higher lane priority, else the
+        one ahead) or never yielding at all (only a RegulatedRoad's ControlledVehicles yield, so the roundabout's
+        drivers give way to nobody). IDMVehicle itself brakes only for a leader in its own lane, so the shadow cut
+        in front of the roundabout's traffic at every entry. Cars in the ego's lane are IDM's, and those behind it
+        on its way are theirs to keep clear of."""
+        ego, expert = self._vehicle, self._expert
+        road = ego.road
+        # Its way is predicted along the ego's lane (the shadow's route is the lane it was made on).
+        speed, route = expert.speed, expert.route
+        expert.speed, expert.route = max(expert.speed, YIELD_PROBE_SPEED), [ego.lane_index]
+        try:
+            for other in road.vehicles:
+                if other is expert or other.lane_index == ego.lane_index or \
+                        np.linalg.norm(np.asarray(other.position) - ego.position) > YIELD_RANGE_M:
+                    continue
+                behind = ego.front_distance_to(other) < 0 and abs(wrap_angle(other.heading - ego.heading)) < math.pi / 4
+                if behind or not _conflict_possible(expert, other):
+                    continue
+                yields = isinstance(road, RegulatedRoad) and isinstance(other, ControlledVehicle) and \
+                    not isinstance(other, MDPVehicle)
+                if yields and RegulatedRoad.respect_priorities(expert, other) is not expert:
+                    continue
+                # Standing where it is would still be in the other's way (it is inside the crossing): it clears it.
+                expert.speed = 0.0
+                in_the_way = _conflict_possible(expert, other)
+                expert.speed = max(speed, YIELD_PROBE_SPEED)
+                if not in_the_way:
+                    return True
+            return False
+        finally:
+            expert.speed, expert.route = speed, route
 
     def _distance_to_target_lane(self):
         """How far the ego is from the centre of the lane the expert is changing to [m]; None when it keeps its
