@@ -55,3 +55,14 @@ def test_a_request_that_cannot_be_scored_fails_in_one_line_before_driving(tmp_pa
     proc = evaluate(tmp_path / "out", *args)
     assert proc.returncode == 1 and message in proc.stderr, proc.stderr
     assert not (tmp_path / "out").exists(), "nothing is written for a request that cannot run"
+
+
+def test_baselines_steer_with_the_range_a_curved_scenario_needs(tmp_path):
+    """Without --max-steer the expert on the racetrack gets the wide range (0.6 rad), not the highway's 0.1 rad,
+    at which it cannot follow the track's curves and leaves it in every episode."""
+    proc = evaluate(tmp_path, "--policies", "expert", "--scenarios", "racetrack-v0", "--episodes", "2",
+                    "--episode-steps", "60", env=next_domain_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "steering within 0.6 rad" in proc.stderr, proc.stderr[-2000:]
+    [score] = json.loads((tmp_path / "evaluation.json").read_text())
+    assert score["max_steer"] == 0.6 and score["offroad"] == 0 and score["crash_free"] == 1.0, score

@@ -42,7 +42,8 @@ pub struct EvaluateOptions {
     /// The first bridge seed of every cell: held out from training (campaigns collect below 2,000,000).
     #[arg(long, default_value_t = 2_000_000)]
     pub seed: u64,
-    /// The baselines' steering range [rad] (the learned policy has its run's).
+    /// The baselines' steering range [rad] (the learned policy has its run's); default: each scenario's
+    /// (`scenario_max_steer`).
     #[arg(long)]
     pub max_steer: Option<f64>,
     #[arg(long)]
@@ -72,6 +73,24 @@ pub struct Score {
     pub offroad: usize,
     pub goal_reached: usize,
     pub carla_returns: Vec<f64>,
+    /// A baseline's steering range [rad]; None for the learned policy (its run's own).
+    #[serde(default)]
+    pub max_steer: Option<f64>,
+}
+
+/// The `wide_steer` model preset's steering range [rad]: curves, roundabouts and junction turns take up to about
+/// 0.5 rad (a 5 m car at 0.1 rad turns on a 50 m radius).
+pub const WIDE_MAX_STEER: f64 = 0.6;
+
+/// Scenarios whose roads bend gently enough for the highway range (`DEFAULT_MAX_STEER`, 0.1 rad).
+const STRAIGHT_SCENARIOS: &[&str] =
+    &["highway-v0", "highway-fast-v0", "merge-v0", "exit-v0", "two-way-v0", "sumo:highway-ramp"];
+
+/// The baselines' steering range on `scenario` where `--max-steer` does not set it: the highway range on the
+/// motorways, the wide one everywhere else, a user's own SUMO network included (it may hold any junction), so that
+/// no baseline is scored with its wheels held to 0.1 rad on a curved road (even the expert then leaves the track).
+pub fn scenario_max_steer(scenario: &str) -> f64 {
+    if STRAIGHT_SCENARIOS.contains(&scenario) { crate::vehicle::DEFAULT_MAX_STEER } else { WIDE_MAX_STEER }
 }
 
 /// The bridge flags of a scenario as `evaluate` names them.
@@ -92,7 +111,14 @@ fn policy_name(kind: PolicyKind) -> String {
 }
 
 /// A score from a bridge summary's episodes.
-fn score(scenario: &str, condition: &str, policy: &str, seed: u64, summary: &serde_json::Value) -> Score {
+fn score(
+    scenario: &str,
+    condition: &str,
+    policy: &str,
+    seed: u64,
+    max_steer: Option<f64>,
+    summary: &serde_json::Value,
+) -> Score {
     let episodes = summary["episodes"].as_array().cloned().unwrap_or_default();
     let field = |key: &str| episodes.iter().map(|e| e[key].as_f64().unwrap_or(f64::NAN)).collect::<Vec<f64>>();
     let count = |key: &str| episodes.iter().filter(|e| e[key].as_bool() == Some(true)).count();
@@ -119,24 +145,23 @@ fn score(scenario: &str, condition: &str, policy: &str, seed: u64, summary: &ser
         offroad: count("offroad"),
         goal_reached: count("goal_reached"),
         carla_returns: returns,
+        max_steer,
     }
 }
 
 /// Drives every policy on every scenario x condition; writes the table, the JSON and the PNG.
 pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Score>> {
-    let mut drivers: Vec<(String, Vec<String>)> = Vec::new();
+    // (name, node arguments, whether it is a baseline that takes the scenario's steering range)
+    let mut drivers: Vec<(String, Vec<String>, bool)> = Vec::new();
     if let Some(run) = &options.checkpoint {
         if !run.join("config.yaml").is_file() {
             bail!("--checkpoint {}: not a training run (no config.yaml)", run.display());
         }
-        drivers.push(("learned".into(), vec!["--checkpoint".into(), run.display().to_string(), "--greedy".into()]));
+        let args = vec!["--checkpoint".into(), run.display().to_string(), "--greedy".into()];
+        drivers.push(("learned".into(), args, false));
     }
     for &kind in &options.policies {
-        let mut args = vec!["--policy".to_string(), policy_name(kind)];
-        if let Some(max_steer) = options.max_steer {
-            args.extend(["--max-steer".to_string(), max_steer.to_string()]);
-        }
-        drivers.push((policy_name(kind), args));
+        drivers.push((policy_name(kind), vec!["--policy".to_string(), policy_name(kind)], true));
     }
     if drivers.is_empty() {
         bail!("nothing to score: give --checkpoint RUN, --policies, or both");
@@ -159,10 +184,11 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
     let mut scores = Vec::new();
     for (scenario, scenario_flags) in options.scenarios.iter().zip(&flags) {
         for condition in &options.conditions {
-            for (policy, node_args) in &drivers {
+            for (policy, node_args, baseline) in &drivers {
+                let max_steer = baseline.then(|| options.max_steer.unwrap_or_else(|| scenario_max_steer(scenario)));
                 let done = before.iter().find(|s| {
-                    (&s.scenario, &s.condition, &s.policy, s.episodes, s.seed)
-                        == (scenario, condition, policy, options.episodes as usize, options.seed)
+                    (&s.scenario, &s.condition, &s.policy, s.episodes, s.seed, s.max_steer)
+                        == (scenario, condition, policy, options.episodes as usize, options.seed, max_steer)
                 });
                 if let Some(score) = done {
                     eprintln!(
@@ -172,7 +198,12 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
                     scores.push(score.clone());
                     continue;
                 }
-                eprintln!("[evaluate] {}/{cells}: {policy} on {scenario}, {condition}", scores.len() + 1);
+                let steering = max_steer.map(|rad| format!(", steering within {rad} rad")).unwrap_or_default();
+                eprintln!("[evaluate] {}/{cells}: {policy} on {scenario}, {condition}{steering}", scores.len() + 1);
+                let mut node_args = node_args.clone();
+                if let Some(rad) = max_steer {
+                    node_args.extend(["--max-steer".to_string(), rad.to_string()]);
+                }
                 let mut bridge_args = scenario_flags.clone();
                 bridge_args.extend(
                     [
@@ -188,8 +219,8 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
                     .map(String::from),
                 );
                 let name = format!("{}_{condition}_{policy}", file_safe(scenario));
-                let summary = launcher.drive(&name, node_args, &bridge_args)?;
-                scores.push(score(scenario, condition, policy, options.seed, &summary));
+                let summary = launcher.drive(&name, &node_args, &bridge_args)?;
+                scores.push(score(scenario, condition, policy, options.seed, max_steer, &summary));
                 std::fs::write(&json, serde_json::to_string_pretty(&scores)?)?;
             }
         }
@@ -318,13 +349,24 @@ mod tests {
     }
 
     #[test]
+    fn curved_scenarios_and_user_networks_get_the_wide_steering_range() {
+        for curved in ["racetrack-v0", "roundabout-v0", "intersection-v0", "sumo:urban-grid", "sumo:/x/city.net.xml"] {
+            assert_eq!(scenario_max_steer(curved), WIDE_MAX_STEER, "{curved}");
+        }
+        assert_eq!(scenario_max_steer("highway-fast-v0"), crate::vehicle::DEFAULT_MAX_STEER);
+        let (_, preset) = crate::config::PRESETS.iter().find(|(name, _)| *name == "wide_steer").unwrap();
+        let preset: serde_yaml::Value = serde_yaml::from_str(preset).unwrap();
+        assert_eq!(preset["action"]["max_steer"].as_f64(), Some(WIDE_MAX_STEER), "the wide_steer preset's range");
+    }
+
+    #[test]
     fn a_score_counts_crashes_per_km_and_the_interval_of_the_mean() {
         let summary = serde_json::json!({"episodes": [
             {"carla_return": 10.0, "distance_m": 500.0, "mean_speed": 10.0, "crashed": true, "offroad": false},
             {"carla_return": 30.0, "distance_m": 1500.0, "mean_speed": 20.0, "crashed": false, "offroad": true,
              "goal_reached": false},
         ]});
-        let s = score("a", "default", "scripted", 7, &summary);
+        let s = score("a", "default", "scripted", 7, None, &summary);
         assert_eq!((s.episodes, s.offroad, s.goal_reached), (2, 1, 0));
         assert!((s.carla_return_mean - 20.0).abs() < 1e-9 && s.crash_free == 0.0, "one crash, one off the road");
         assert!((s.collisions_per_km - 0.5).abs() < 1e-9 && (s.distance_m - 1000.0).abs() < 1e-9);
@@ -336,8 +378,10 @@ mod tests {
     #[test]
     fn the_table_has_a_row_per_score() {
         let summary = serde_json::json!({"episodes": [{"carla_return": 5.0, "distance_m": 100.0, "mean_speed": 8.0}]});
-        let table =
-            format_table(&[score("a", "default", "random", 0, &summary), score("b", "fog", "zero", 0, &summary)]);
+        let table = format_table(&[
+            score("a", "default", "random", 0, None, &summary),
+            score("b", "fog", "zero", 0, None, &summary),
+        ]);
         assert_eq!(table.lines().count(), 4);
         assert!(table.contains("| b | fog | zero | 1 | 5.0 [5.0, 5.0] | 100% | 8.0 | 100 |"), "{table}");
     }
