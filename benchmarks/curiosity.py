@@ -138,7 +138,7 @@ def main():
         f"/sf_rssm/curiosity messages. Training took {trained_min:.1f} min; all {(time.time() - started) / 60:.1f} "
         f"min. The training mean the node divides by: {novelty}.",
         "", *rows, "",
-        f"Per drive: " + "; ".join(f"{s}: " + ", ".join(f"{x:.3f}" for x in xs) for s, xs in per_scenario.items()),
+        "Per drive: " + "; ".join(f"{s}: " + ", ".join(f"{x:.3f}" for x in xs) for s, xs in per_scenario.items()),
         "", "Goal: curiosity_novel_over_familiar (the first unseen scenario's mean over the familiar one's) at "
         "least 1.5; Eq. 15's distance gave 0.98-1.03 (issue 32)."])
     command = "benchmarks/curiosity.py " + " ".join(sys.argv[1:])
