@@ -25,6 +25,14 @@ OTHER = (60, 110, 220)
 DASH_ON_M, DASH_OFF_M = 3.0, 6.0
 # The ego sits this far down the image: more road ahead than behind.
 EGO_ROW_FRACTION = 0.65
+# The road map's resolution is twice the camera's, up to this [px/m] (a motorway at 8 px/m is about 100 MB).
+MAX_MAP_PPM = 8.0
+
+
+def map_resolution(pixels_per_metre):
+    """(map_ppm, marking_width [m]) of the road map behind a camera of `pixels_per_metre`: twice its resolution (at
+    most MAX_MAP_PPM), and lane markings a camera pixel wide, at least 0.3 m."""
+    return min(MAX_MAP_PPM, 2 * pixels_per_metre), max(0.3, 1.0 / pixels_per_metre)
 
 
 @dataclass(frozen=True)

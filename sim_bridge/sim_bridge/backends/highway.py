@@ -17,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap
+from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, map_resolution
 from ..frames import angle_to_ros, position_to_ros, wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
 from . import EGO_MASS_KG, NO_LEADER, EgoState, ScenarioError, radar
@@ -43,8 +43,6 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle  # noqa
 MIN_LANE_CHANGE_CLOSING_M = 0.02
 # highway-env's line types as the bird's-eye camera paints them.
 MARKINGS = {LineType.STRIPED: "dashed", LineType.CONTINUOUS: "solid", LineType.CONTINUOUS_LINE: "solid"}
-# The road raster's resolution: twice the camera's, at most this [px/m] (the SUMO backend's limit).
-MAX_MAP_PPM = 8.0
 # The expert tests its way for crossing traffic as if driving at least this fast [m/s], so that standing at a
 # roundabout's entry it still sees whether going would cut in front of a car.
 YIELD_PROBE_SPEED = 5.0
@@ -152,7 +150,9 @@ class HighwayBackend:
         self.config = config
         self.limits = VehicleLimits()
         self.dt = 1.0 / config.policy_hz
+        # The bird's-eye cameras by road geometry, and the road the last frame was drawn on with its camera.
         self._birdseye_cameras = {}
+        self._birdseye_road = (None, None)
         problem = scenario_problem(config.scenario)
         if problem:
             raise ScenarioError(problem)
@@ -237,8 +237,11 @@ class HighwayBackend:
         return box(ego), [box(v) for v in self.env.road.vehicles if v is not ego]
 
     def _birdseye_camera(self):
-        """The heading-up camera over this episode's road, rasterised once per distinct road geometry (highway-env
-        builds a new road at each reset, mostly the same one)."""
+        """The heading-up camera over this episode's road: its lanes are read once per road (highway-env builds a
+        new one at each reset), and rasterised once per distinct geometry (mostly the same one)."""
+        road, camera = self._birdseye_road
+        if road is self.env.road:
+            return camera
         lanes = road_lanes(self.env.road)
         key = tuple((lane.shape.tobytes(), lane.width, lane.left, lane.right) for lane in lanes)
         if key not in self._birdseye_cameras:
@@ -246,9 +249,10 @@ class HighwayBackend:
             margin = max(lane.width for lane in lanes) + 5.0
             bounds = (tuple(shapes.min(axis=0) - margin), tuple(shapes.max(axis=0) + margin))
             ppm = self.config.pixels_per_metre
-            road_map = RoadMap(lanes, [], bounds, map_ppm=min(MAX_MAP_PPM, 2 * ppm), marking_width=max(0.3, 1.0 / ppm))
+            road_map = RoadMap(lanes, [], bounds, *map_resolution(ppm))
             self._birdseye_cameras[key] = BirdsEyeCamera(road_map, self.config.image_width, self.config.image_height,
                                                          ppm)
+        self._birdseye_road = (self.env.road, self._birdseye_cameras[key])
         return self._birdseye_cameras[key]
 
     @property

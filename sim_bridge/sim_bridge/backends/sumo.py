@@ -21,7 +21,7 @@ import libsumo
 import numpy as np
 from libsumo import constants as tc
 
-from ..birdseye import BirdsEyeCamera, Box, Lane, cached_road_map, inside_polygon
+from ..birdseye import BirdsEyeCamera, Box, Lane, cached_road_map, inside_polygon, map_resolution
 from ..frames import wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
 from . import EGO_MASS_KG, NO_LEADER, RADAR_RANGE_M, EgoState, ScenarioError, SpawnError, idm, radar
@@ -43,8 +43,6 @@ from .sumo_networks import (
 EGO = "ego"
 # SUMO's step [s] (about: SUMO keeps whole milliseconds); a policy tick runs a whole number of them.
 SUMO_STEP_S = 0.1
-# The road map's resolution is twice the camera's, up to this [px/m] (a motorway at 8 px/m is about 100 MB).
-MAX_MAP_PPM = 8.0
 # The ego is off the road when its centre is this far beyond the border of the nearest lane [m].
 OFFROAD_MARGIN_M = 0.5
 SPAWN_TRIES = 40
@@ -205,8 +203,7 @@ class SumoBackend:
         margin = 40.0
         self.road_map = cached_road_map(cache_root() / "road-maps", list(self.lanes.values()), self.junctions,
                                         ((x0 - margin, y0 - margin), (x1 + margin, y1 + margin)),
-                                        map_ppm=min(MAX_MAP_PPM, 2 * self.config.pixels_per_metre),
-                                        marking_width=max(0.3, 1.0 / self.config.pixels_per_metre))
+                                        *map_resolution(self.config.pixels_per_metre))
         # Fringe nodes (one road in, one out): where grid traffic enters and leaves.
         self.fringe = []
         for j in libsumo.junction.getIDList():
