@@ -48,6 +48,7 @@ MARKINGS = {LineType.STRIPED: "dashed", LineType.CONTINUOUS: "solid", LineType.C
 YIELD_PROBE_SPEED = 5.0
 # RegulatedRoad.is_conflict_possible's horizon and step [s].
 CONFLICT_HORIZON_S, CONFLICT_STEP_S = 3.0, 0.25
+CONFLICT_TIMES = np.arange(CONFLICT_STEP_S, CONFLICT_HORIZON_S, CONFLICT_STEP_S)
 # Only vehicles this close [m] can cross its way within highway-env's conflict horizon (3 s at 10 m/s, both ways).
 YIELD_RANGE_M = 60.0
 # Observation and action types of environments the contract cannot drive, and why.
@@ -123,18 +124,17 @@ def road_lanes(road):
     return lanes
 
 
-def _conflict_possible(vehicle, other):
+def _conflict_possible(vehicle, way, other):
     """RegulatedRoad.is_conflict_possible, and the same test with `other` driving straight on at its velocity:
     highway-env predicts a car along its route only, which misses one that cuts into a roundabout from its entry
-    (and fails where a route keeps a lane number from a wider road onto a narrower one)."""
+    (and fails where a route keeps a lane number from a wider road onto a narrower one). `way` is `vehicle`'s
+    predict_trajectory_constant_speed(CONFLICT_TIMES), the same for every `other`."""
     try:
         if RegulatedRoad.is_conflict_possible(vehicle, other):
             return True
     except IndexError:
         pass
-    times = np.arange(CONFLICT_STEP_S, CONFLICT_HORIZON_S, CONFLICT_STEP_S)
-    positions, headings = vehicle.predict_trajectory_constant_speed(times)
-    for t, position, heading in zip(times, positions, headings):
+    for t, position, heading in zip(CONFLICT_TIMES, *way):
         straight = np.asarray(other.position) + np.asarray(other.velocity) * t
         if np.linalg.norm(straight - position) <= vehicle.LENGTH and utils.rotated_rectangles_intersect(
                 (position, 1.5 * vehicle.LENGTH, 0.9 * vehicle.WIDTH, heading),
@@ -306,13 +306,18 @@ class HighwayBackend:
         # Its way is predicted along the ego's lane (the shadow's route is the lane it was made on).
         speed, route = expert.speed, expert.route
         expert.speed, expert.route = max(expert.speed, YIELD_PROBE_SPEED), [ego.lane_index]
+        way, standing_way = None, None
         try:
             for other in road.vehicles:
                 if other is expert or other.lane_index == ego.lane_index or \
                         np.linalg.norm(np.asarray(other.position) - ego.position) > YIELD_RANGE_M:
                     continue
                 behind = ego.front_distance_to(other) < 0 and abs(wrap_angle(other.heading - ego.heading)) < math.pi / 4
-                if behind or not _conflict_possible(expert, other):
+                if behind:
+                    continue
+                # The shadow's way, predicted once for every vehicle it is tested against.
+                way = way or expert.predict_trajectory_constant_speed(CONFLICT_TIMES)
+                if not _conflict_possible(expert, way, other):
                     continue
                 yields = isinstance(road, RegulatedRoad) and isinstance(other, ControlledVehicle) and \
                     not isinstance(other, MDPVehicle)
@@ -320,7 +325,8 @@ class HighwayBackend:
                     continue
                 # Standing where it is would still be in the other's way (it is inside the crossing): it clears it.
                 expert.speed = 0.0
-                in_the_way = _conflict_possible(expert, other)
+                standing_way = standing_way or expert.predict_trajectory_constant_speed(CONFLICT_TIMES)
+                in_the_way = _conflict_possible(expert, standing_way, other)
                 expert.speed = max(speed, YIELD_PROBE_SPEED)
                 if not in_the_way:
                     return True
