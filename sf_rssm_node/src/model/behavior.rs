@@ -170,10 +170,9 @@ impl BehaviorState {
 /// The `prior_kl` disagreement of imagined states `[n]` that the slow branch ticked into (0 on the others), from
 /// the fast prior at `h_fast` and the slow prior at the new `h_slow`: both predict the latent of that step.
 fn tick_disagreement(world: &WorldModel, state: &super::rssm::State) -> Option<Tensor> {
-    let (branch, slow) = (world.rssm.slow.as_ref()?, state.slow.as_ref()?);
+    let slow = state.slow.as_ref()?;
     let ticked = (&state.counter - 1).remainder(world.rssm.k).eq(0).to_kind(Kind::Float);
-    let fast_prior = world.rssm.fast.prior_logits(&state.fast.h);
-    Some(super::returns::prior_disagreement(&fast_prior, &branch.prior_logits(&slow.h)) * ticked)
+    Some(world.rssm.prior_disagreement(&state.fast.h, &slow.h)? * ticked)
 }
 
 impl Behavior {

@@ -318,6 +318,13 @@ impl SfRssm {
         StepEvidence { fast: self.fast.evidence(embed), slow: self.slow.as_ref().map(|s| s.evidence(embed)) }
     }
 
+    /// The `prior_kl` curiosity's disagreement `[b]` between the fast prior at `fast_h` and the slow prior at
+    /// `slow_h` ([`super::returns::prior_disagreement`]); None without a slow branch.
+    pub fn prior_disagreement(&self, fast_h: &Tensor, slow_h: &Tensor) -> Option<Tensor> {
+        let slow = self.slow.as_ref()?;
+        Some(super::returns::prior_disagreement(&self.fast.prior_logits(fast_h), &slow.prior_logits(slow_h)))
+    }
+
     pub fn initial(&self, batch: i64) -> State {
         let fast = self.fast.initial(batch);
         let slow = self.slow.as_ref().map(|s| s.initial(batch));

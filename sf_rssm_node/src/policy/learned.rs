@@ -1,15 +1,14 @@
 //! The learned driver: the world model's fast branch and the actor, from a training run.
 //!
-//! On the control path, per step, in plain Rust at batch one (`model::plain`): encode the camera and the
-//! measurements, the fast branch's posterior on its already advanced state, the actor (mean or sample). After the
-//! command is out (`after_act`), in libtorch: the slow branch's step at its ticks, the fast branch's
-//! deterministic step into the next observation (it needs only the state and the action), the online curiosity
-//! (`curiosity.form`: the fast and the slow prior's disagreement at the slow ticks over its training mean, held
-//! between ticks; or Eq. 15-16 on the branches' distance), and the decoded one-step prior prediction. `act` hands its half-done
-//! step to `after_act` explicitly (`Pending`); a caller that never calls `after_act` gets the slow branch's step
-//! done at the start of the next `act`, so the recurrent state advances either way. Every second it looks at
-//! the run's progress file; a newer checkpoint is loaded on a background thread and swapped in between steps,
-//! starting from the initial state at its first step.
+//! On the control path, per step, in plain Rust at batch one (`model::plain`): encode the camera and the measurements,
+//! the fast branch's posterior on its already advanced state, the actor (mean or sample). After the command is out
+//! (`after_act`), in libtorch: the slow branch's step at its ticks, the fast branch's deterministic step into the next
+//! observation (it needs only the state and the action), the online curiosity (`curiosity.form`: the fast and the slow
+//! prior's disagreement at the slow ticks over its training mean, held between ticks; or Eq. 15-16 on the branches'
+//! distance), and the decoded one-step prior prediction. `act` hands its half-done step to `after_act` explicitly
+//! (`Pending`); a caller that never calls `after_act` gets the slow branch's step done at the start of the next `act`,
+//! so the recurrent state advances either way. Every second it looks at the run's progress file; a newer checkpoint is
+//! loaded on a background thread and swapped in between steps, starting from the initial state at its first step.
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver};
 use std::time::{Duration, Instant, SystemTime};
@@ -23,7 +22,6 @@ use super::{Insight, Policy};
 use crate::config::CuriosityForm;
 use crate::model::dists::mode_onehot;
 use crate::model::plain::PlainFastPath;
-use crate::model::returns::prior_disagreement;
 use crate::model::rssm::{Advanced, SfRssm, State};
 use crate::model::world_model::measurements_of;
 use crate::observation::{CameraFrame, Step};
@@ -188,13 +186,10 @@ impl LearnedPolicy {
             rssm.update_slow(&pending.mid, evidence.as_ref(), true)
         });
         let ticked = tick.is_some_and(|t| t.int64_value(&[0]) != 0);
-        if let (true, CuriosityForm::PriorKl, Some(branch), Some(slow)) =
-            (ticked, self.brain.config.curiosity.form, &rssm.slow, &next.slow)
+        if let (true, CuriosityForm::PriorKl, Some(slow)) = (ticked, self.brain.config.curiosity.form, &next.slow)
+            && let Some(d) = tch::no_grad(|| rssm.prior_disagreement(&pending.mid.fast.h, &slow.h))
         {
-            self.disagreement = tch::no_grad(|| {
-                let fast_prior = rssm.fast.prior_logits(&pending.mid.fast.h);
-                prior_disagreement(&fast_prior, &branch.prior_logits(&slow.h)).double_value(&[0])
-            });
+            self.disagreement = d.double_value(&[0]);
         }
         let distance = next.slow.as_ref().map(|s| (&s.h - &next.fast.h).norm().double_value(&[]));
         self.next = Some(tch::no_grad(|| rssm.advance_fast(next, &pending.action)));
@@ -288,24 +283,6 @@ mod tests {
     use crate::run::{Progress, save};
     use msgs::builtin_interfaces::Time;
     use tch::nn::VarStore;
-
-    /// A run folder holding an untrained debug world model and actor.
-    fn untrained_run(dir: &Path) {
-        let config = Config::resolve(&["debug".to_string()], &[]).expect("the debug preset");
-        tch::manual_seed(0);
-        let vs = VarStore::new(Device::Cpu);
-        let _model = WorldModel::new(&vs.root(), &config.model);
-        let _behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
-        save(
-            &RunDir(dir.to_path_buf()),
-            &vs,
-            &[],
-            &config,
-            &Progress { step: 0, bags: vec![], behavior: None, env_steps: 0 },
-            false,
-        )
-        .expect("saved");
-    }
 
     /// A run folder holding an untrained debug world model and actor with the given presets on top, and `behavior`
     /// as the saved behaviour state.
@@ -437,7 +414,7 @@ mod tests {
     fn the_state_advances_whether_or_not_the_caller_runs_after_act() {
         let _rng = crate::test_support::hold_rng();
         let dir = tempfile::tempdir().expect("a temp dir");
-        untrained_run(dir.path());
+        run_with(dir.path(), &[], None, 0);
         let mut split = LearnedPolicy::load(dir.path(), true).expect("loads");
         let mut act_only = LearnedPolicy::load(dir.path(), true).expect("loads");
         for i in 0..10 {
