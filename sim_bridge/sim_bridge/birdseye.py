@@ -23,7 +23,7 @@ OTHER = (60, 110, 220)
 # Dashed lane lines: metres painted, metres gap (close to German motorway markings, 6 m / 12 m, halved to show
 # in a 32 m view).
 DASH_ON_M, DASH_OFF_M = 3.0, 6.0
-# The ego sits this far down the image: more road ahead than behind.
+# The ego sits this far down the image by default: more road ahead than behind.
 EGO_ROW_FRACTION = 0.65
 # The road map's resolution is twice the camera's, up to this [px/m] (a motorway at 8 px/m is about 100 MB).
 MAX_MAP_PPM = 8.0
@@ -206,11 +206,14 @@ def cached_road_map(folder, lanes, polygons, bounds, map_ppm, marking_width):
 class BirdsEyeCamera:
     """Samples a RoadMap around the ego, heading up, and draws vehicles; frames are (height, width, 3) uint8."""
 
-    def __init__(self, road_map, width, height, pixels_per_metre):
+    def __init__(self, road_map, width, height, pixels_per_metre, forward_ppm=None, ego_row=EGO_ROW_FRACTION):
+        """`forward_ppm` (default `pixels_per_metre`) scales the image's rows alone: a car that follows at 1.5 s
+        needs 30 m and more ahead in view, lane keeping needs the lateral resolution. `ego_row` is where the ego
+        sits, as a fraction of the height from the top."""
         self.road_map = road_map
         rows, cols = np.mgrid[0:height, 0:width]
         # Pixel centres in the ego frame: forward (up the image) and left (toward column 0).
-        self.forward = ((EGO_ROW_FRACTION * height - 0.5 - rows) / pixels_per_metre).ravel()
+        self.forward = ((ego_row * height - 0.5 - rows) / (forward_ppm or pixels_per_metre)).ravel()
         self.left = ((width / 2 - 0.5 - cols) / pixels_per_metre).ravel()
         self.shape = (height, width, 3)
         self.radius = float(np.hypot(self.forward, self.left).max())
@@ -235,3 +238,9 @@ class BirdsEyeCamera:
             dx, dy = wx - box.x, wy - box.y
             frame[(np.abs(dx * bc + dy * bs) <= box.length / 2) & (np.abs(dy * bc - dx * bs) <= box.width / 2)] = colour
         return frame.reshape(self.shape)
+
+
+def birdseye_camera(road_map, config):
+    """The camera a bridge config asks for over `road_map`: its size, zoom and framing."""
+    return BirdsEyeCamera(road_map, config.image_width, config.image_height, config.pixels_per_metre,
+                          config.birdseye_forward_ppm, config.birdseye_ego_row)

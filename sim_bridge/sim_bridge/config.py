@@ -64,6 +64,11 @@ class BridgeConfig:
     # down the frame, the road turning with the ego, so a heading error tilts every lane line) instead of
     # highway-env's north-up one. SUMO has only that one.
     birdseye: bool = False
+    # The bird's-eye camera's rows: pixels per metre along the heading (0: pixels_per_metre, square pixels) and
+    # where the ego sits, as a fraction of the height from the top. 1 px/m with the ego at 0.85 shows 54 m ahead,
+    # beyond the 1.5 s gap a car keeps at 25 m/s, at the lateral resolution pixels_per_metre gives.
+    birdseye_forward_ppm: float = 0.0
+    birdseye_ego_row: float = 0.65
     role: str = "ego"
     # ROS namespace of every topic (e.g. /c0), so several bridges and nodes share a ROS domain; empty: none.
     namespace: str = ""
@@ -135,6 +140,9 @@ class BridgeConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.birdseye_forward_ppm < 0 or not 0 < self.birdseye_ego_row <= 1:
+            raise ConfigError(f"birdseye_forward_ppm must be non-negative and birdseye_ego_row in (0, 1], got "
+                              f"{self.birdseye_forward_ppm}, {self.birdseye_ego_row}")
         for name in ("reward_progress_weight", "reward_impulse_weight", "reward_steer_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be non-negative, got {getattr(self, name)!r}")

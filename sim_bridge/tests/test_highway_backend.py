@@ -52,6 +52,31 @@ def test_the_birdseye_camera_turns_with_the_ego_so_a_heading_error_tilts_the_lan
         b.close()
 
 
+def test_the_birdseye_camera_can_look_far_ahead_at_the_lateral_resolution():
+    """A leader 40 m ahead, where a car at 25 m/s keeps its 1.5 s gap, is out of the square 2 px/m view (20 m
+    ahead) and in one of 1 px/m along the heading with the ego low in the frame; the lanes stay as wide."""
+    leader_rows, bottoms = [], []
+    for framing in ({}, {"birdseye_forward_ppm": 1.0, "birdseye_ego_row": 0.85}):
+        b = make_backend(BridgeConfig(birdseye=True, **framing).validate())
+        try:
+            b.reset(0)
+            ego = b.env.vehicle
+            ego.heading = 0.0
+            leader = next(v for v in b.env.road.vehicles if v is not ego)
+            leader.position, leader.heading = ego.position + np.array([-1000.0, 0.0]), 0.0
+            without = b.camera()
+            leader.position = ego.position + np.array([40.0, 0.0])
+            with_leader = b.camera()
+        finally:
+            b.close()
+        leader_rows.append(np.flatnonzero((with_leader != without).any(axis=(1, 2))))
+        bottoms.append(with_leader[-1])
+    assert len(leader_rows[0]) == 0, f"the square view shows the leader at rows {leader_rows[0]}"
+    # The ego is 0.85 x 64 = 54 rows down; 40 m ahead at 1 px/m is 40 rows above it, the car 5 rows long.
+    assert leader_rows[1].min() >= 54 - 40 - 4 and leader_rows[1].max() <= 54 - 40 + 4, leader_rows[1]
+    assert len(road_columns(bottoms[0])) == len(road_columns(bottoms[1])), "the same lateral scale"
+
+
 def test_same_seed_same_frames(backend):
     backend.reset(5)
     first = [backend.camera()] + [(backend.step(0.0, 0.0), backend.camera())[1] for _ in range(3)]

@@ -17,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from ..birdseye import BirdsEyeCamera, Box, Lane, RoadMap, map_resolution
+from ..birdseye import Box, Lane, RoadMap, birdseye_camera, map_resolution
 from ..frames import angle_to_ros, position_to_ros, wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
 from . import EGO_MASS_KG, NO_LEADER, EgoState, ScenarioError, radar
@@ -248,10 +248,8 @@ class HighwayBackend:
             shapes = np.concatenate([lane.shape for lane in lanes])
             margin = max(lane.width for lane in lanes) + 5.0
             bounds = (tuple(shapes.min(axis=0) - margin), tuple(shapes.max(axis=0) + margin))
-            ppm = self.config.pixels_per_metre
-            road_map = RoadMap(lanes, [], bounds, *map_resolution(ppm))
-            self._birdseye_cameras[key] = BirdsEyeCamera(road_map, self.config.image_width, self.config.image_height,
-                                                         ppm)
+            road_map = RoadMap(lanes, [], bounds, *map_resolution(self.config.pixels_per_metre))
+            self._birdseye_cameras[key] = birdseye_camera(road_map, self.config)
         self._birdseye_road = (self.env.road, self._birdseye_cameras[key])
         return self._birdseye_cameras[key]
 

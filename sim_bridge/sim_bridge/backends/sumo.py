@@ -21,7 +21,7 @@ import libsumo
 import numpy as np
 from libsumo import constants as tc
 
-from ..birdseye import BirdsEyeCamera, Box, Lane, cached_road_map, inside_polygon, map_resolution
+from ..birdseye import Box, Lane, birdseye_camera, cached_road_map, inside_polygon, map_resolution
 from ..frames import wrap_angle
 from ..vehicle import VehicleLimits, slip_angle
 from . import EGO_MASS_KG, NO_LEADER, RADAR_RANGE_M, EgoState, ScenarioError, SpawnError, idm, radar
@@ -172,8 +172,7 @@ class SumoBackend:
         except ScenarioError:
             self.close()
             raise
-        self.camera_ = BirdsEyeCamera(self.road_map, config.image_width, config.image_height,
-                                      config.pixels_per_metre)
+        self.camera_ = birdseye_camera(self.road_map, config)
         # Beyond what the camera shows and the ego can touch (12 m between centres), whatever the zoom.
         self.nearby_m = max(self.camera_.radius + 10.0, 12.0)
 
