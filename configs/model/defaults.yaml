@@ -28,6 +28,10 @@ model:
   # With measurements: also the privileged lane offset, heading error and radar of /sim/status (true), or the
   # ego's speed from odometry alone (false: what any car has; the `camera` preset).
   privileged: true
+  # With measurements, what the actor reads beside the features: their reconstruction by the model
+  # (reconstructed: on the road, in cloning and in imagination alike), or the observed ones on the road and in
+  # cloning (observed: imagination, which has none, then reads the reconstruction).
+  actor_measurements: reconstructed
 loss:
   # Weights inside each KL pair (DreamerV3 2023: dyn 0.5, rep 0.1; 2024 uses dyn 1.0).
   dyn: 0.5
@@ -69,6 +73,9 @@ behavior:
   enabled: true
   # World-model updates before behaviour learning starts (0: from the first update).
   start_after: 0
+  # Updates from start_after on in which the critic and the return scale learn before the actor takes the imagined
+  # gradient (a zero critic and a unit scale would hand it raw returns as advantages).
+  critic_warmup: 100
   # reinforce (DreamerV3 2024) or dynamics (backpropagation through the imagined dynamics, DreamerV3 2023).
   actor_grad: reinforce
   # Behaviour cloning of demonstration steps in replay (bags recorded by the lane keeper or the expert), added to

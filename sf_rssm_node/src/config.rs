@@ -101,10 +101,34 @@ pub struct ModelConfig {
     /// the camera and the speed alone (the `camera` preset). Runs saved before the setting read all five.
     #[serde(default = "privileged_by_default")]
     pub privileged: bool,
+    /// With `measurements`, what the actor reads beside the features. Runs saved before the setting read them
+    /// observed.
+    #[serde(default = "ActorMeasurements::observed")]
+    pub actor_measurements: ActorMeasurements,
 }
 
 fn privileged_by_default() -> bool {
     true
+}
+
+/// The measurements the actor reads beside the latent features (`WorldModel::actor_input`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorMeasurements {
+    /// The model's reconstruction at the features, on the road, in cloning and in imagination alike: a function of
+    /// the model state, so imagination trains the actor on the inputs the road gives it.
+    Reconstructed,
+    /// The exact observed ones on the road and in cloning; imagination, which has no observation, reads the
+    /// reconstruction. For a cloned privileged driver (the `cpu` preset): its lane keeping turns on centimetres
+    /// that a few hundred updates do not make the latent carry (reconstructed, its round 0 returned 133, all
+    /// crashed, against 592).
+    Observed,
+}
+
+impl ActorMeasurements {
+    fn observed() -> Self {
+        ActorMeasurements::Observed
+    }
 }
 
 impl ModelConfig {
@@ -207,6 +231,11 @@ pub struct BehaviorConfig {
     /// World-model updates before behaviour learning starts (pretraining on recorded driving).
     #[serde(default)]
     pub start_after: u64,
+    /// Updates from `start_after` on in which only the critic and the return scale learn the imagined returns; the
+    /// actor takes their gradient after. Started with the actor, a zero critic and a unit scale make the first
+    /// advantages raw returns (tens, once pretraining has taught the reward head).
+    #[serde(default)]
+    pub critic_warmup: u64,
     #[serde(default = "BehaviorConfig::reinforce")]
     pub actor_grad: ActorGradient,
     /// Weight of behaviour cloning on demonstration steps in replay (0: DreamerV3's actor alone).

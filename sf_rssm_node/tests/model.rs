@@ -623,3 +623,43 @@ fn the_camera_student_reads_no_privileged_field_of_the_status() {
         assert_eq!(a.size()[1], features.size()[1] + 1, "the actor reads the features and the speed");
     });
 }
+
+/// The actions the road path takes with the model greedy, and the actions imagination's actor input gives at the
+/// same states (the road's drawn latents), over two settings of the privileged fields.
+fn road_and_imagined_actions(actor_reads: &str) -> Vec<([f32; 2], Vec<f32>)> {
+    let layers = ["debug".to_string(), "camera".to_string()];
+    let overrides = ["model.privileged=true".to_string(), format!("model.actor_measurements={actor_reads}")];
+    let config = Config::resolve(&layers, &overrides).unwrap();
+    let (vs, wm) = model(&config);
+    let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
+    let path = PlainFastPath::of(&wm, &behavior.actor).unwrap();
+    let rgb: Vec<u8> = (0..64 * 64 * 3).map(|i| (i * 7 % 251) as u8).collect();
+    let h = vec![0.1f32; config.model.deter as usize];
+    [0.0, 1.0]
+        .into_iter()
+        .map(|shift| {
+            let (odometry, status) = road_at(shift);
+            let measurements = measurements_of(&odometry, &status);
+            let step = path.step(&rgb, &measurements, &h, true, &mut StdRng::seed_from_u64(3));
+            let features = Tensor::from_slice(&[h.as_slice(), &step.z].concat()).view([1, -1]);
+            let (mean, _) = tch::no_grad(|| behavior.actor.distribution(&wm.actor_input(&features, None)));
+            (step.action, Vec::try_from(mean.clamp(-1.0, 1.0).view([-1])).unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn the_actor_reads_in_imagination_what_it_reads_on_the_road() {
+    let _rng = hold_rng();
+    // Imagination has no observation: its actor reads the model's reconstruction of the measurements. With
+    // `reconstructed`, the road's actor reads the same at the state its observation gave, whatever exact
+    // measurements that observation held; with `observed` (the privileged cpu preset's) it reads those, so the
+    // two differ and the comparison can tell.
+    let gap = |(road, imagined): &([f32; 2], Vec<f32>)| {
+        road.iter().zip(imagined).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max)
+    };
+    for pair in road_and_imagined_actions("reconstructed") {
+        assert!(gap(&pair) < 1e-5, "the road's action {:?} against imagination's {:?}", pair.0, pair.1);
+    }
+    assert!(road_and_imagined_actions("observed").iter().any(|pair| gap(pair) > 1e-3));
+}

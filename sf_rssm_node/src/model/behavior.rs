@@ -266,8 +266,8 @@ impl Behavior {
             None => self.critic.value(&features),
         };
         let returns = lambda_returns(&total_reward, &conts, &values, config.gamma, config.lambda); // [n, H]
-        let scale = state.returns.update(&returns);
         let weights = tch::no_grad(|| imagination_weights(start_cont, &conts, config.gamma));
+        let scale = state.returns.update(&returns, &weights);
         let start_features = features.narrow(1, 0, horizon).detach();
         let baseline = values.narrow(1, 0, horizon).detach();
         let (log_prob, entropy) = Actor::log_prob_entropy_of(&means, &stds, &actions.detach());

@@ -13,6 +13,7 @@ use tch::Tensor;
 use super::behavior::Actor;
 use super::nets::{ConvEncoder, LN_EPS, Mlp};
 use super::world_model::{MEASUREMENT_SCALES, MEASUREMENTS, WorldModel};
+use crate::config::ActorMeasurements;
 
 const KERNEL: usize = 4;
 
@@ -242,8 +243,11 @@ pub struct FastStep {
 pub struct PlainFastPath {
     encoder: PlainEncoder,
     measurement_encoder: Option<PlainMlp>,
-    /// How many measurements the embedding and the actor read (0: none; 1: the speed; all).
+    /// How many measurements the embedding reads (0: none; 1: the speed; all).
     measurements_read: usize,
+    /// The measurements' reconstruction from the features, where the actor reads it beside them
+    /// (`model.actor_measurements: reconstructed`); `None`, it reads the observed ones.
+    measurement_decoder: Option<PlainMlp>,
     posterior: PlainMlp,
     stoch: usize,
     classes: usize,
@@ -257,10 +261,14 @@ impl PlainFastPath {
         let (posterior, stoch, classes, unimix) = model.rssm.fast.posterior_head();
         let (actor_net, std_offset) = actor.head();
         let measurement_encoder = model.measurement_encoder().map(PlainMlp::of).transpose()?;
+        let reconstructed = model.config.actor_measurements == ActorMeasurements::Reconstructed;
+        let measurement_decoder =
+            model.measurement_decoder().filter(|_| reconstructed).map(PlainMlp::of).transpose()?;
         Ok(PlainFastPath {
             encoder: PlainEncoder::of(&model.encoder, model.config.image_size as usize)?,
             measurements_read: model.config.measurement_inputs() as usize,
             measurement_encoder,
+            measurement_decoder,
             posterior: PlainMlp::of(posterior)?,
             stoch: stoch as usize,
             classes: classes as usize,
@@ -292,14 +300,18 @@ impl PlainFastPath {
         logits
     }
 
-    /// The actor's mean and std at features `[h, z]` (and the measurements, for models that have them).
+    /// The actor's mean and std at features `[h, z]` and the step's observed `measurements`
+    /// (`WorldModel::actor_input`).
     pub fn action_distribution(
         &self,
         features: &[f32],
         measurements: &[f32; MEASUREMENTS as usize],
     ) -> ([f32; 2], [f32; 2]) {
         let mut input = features.to_vec();
-        input.extend(scaled_measurements(measurements, self.measurements_read));
+        match &self.measurement_decoder {
+            Some(mlp) => input.extend(mlp.forward(features)),
+            None => input.extend(scaled_measurements(measurements, self.measurements_read)),
+        }
         let out = self.actor.forward(&input);
         let std = |s: f32| 0.9 / (1.0 + (-(s + self.std_offset)).exp()) + 0.1;
         ([out[0].tanh(), out[1].tanh()], [std(out[2]), std(out[3])])
@@ -398,8 +410,15 @@ mod tests {
     #[test]
     fn the_plain_control_path_equals_the_torch_model() {
         let _rng = crate::test_support::hold_rng();
-        let config = crate::config::Config::resolve(&["cpu".to_string()], &[]).expect("the cpu preset");
-        assert!(config.model.measurements, "the preset reads measurements: both heads are compared");
+        for actor_reads in ["observed", "reconstructed"] {
+            let overrides = [format!("model.actor_measurements={actor_reads}")];
+            let config = crate::config::Config::resolve(&["cpu".to_string()], &overrides).expect("the cpu preset");
+            assert!(config.model.measurements, "the preset reads measurements: both heads are compared");
+            compare_control_paths(&config);
+        }
+    }
+
+    fn compare_control_paths(config: &crate::config::Config) {
         tch::manual_seed(4);
         let vs = VarStore::new(Device::Cpu);
         let model = WorldModel::new(&vs.root(), &config.model);

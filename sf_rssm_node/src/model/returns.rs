@@ -55,9 +55,14 @@ impl ReturnNorm {
         ReturnNorm { lo: 0.0, hi: 0.0, decay }
     }
 
-    /// Folds in a batch of returns and gives the current scale.
-    pub fn update(&mut self, returns: &Tensor) -> f64 {
-        let flat = returns.detach().flatten(0, -1).to_kind(Kind::Float);
+    /// Folds in a batch of returns where their `weights` (same shape) are positive and gives the current scale.
+    /// A terminal start's rollout carries no weight in the losses (it imagines on past a crash), so it does not
+    /// set their scale either; DreamerV3 keeps them in the percentiles.
+    pub fn update(&mut self, returns: &Tensor, weights: &Tensor) -> f64 {
+        let flat = returns.detach().masked_select(&weights.gt(0.0)).to_kind(Kind::Float);
+        if flat.numel() == 0 {
+            return self.scale();
+        }
         let lo = flat.quantile_scalar(0.05, None, false, "linear").double_value(&[]);
         let hi = flat.quantile_scalar(0.95, None, false, "linear").double_value(&[]);
         self.lo = self.decay * self.lo + (1.0 - self.decay) * lo;
@@ -193,19 +198,34 @@ mod tests {
 
     #[test]
     fn return_scale_is_clamped_at_one_and_follows_percentiles() {
+        let all = |t: &Tensor| t.ones_like();
         let mut norm = ReturnNorm::new(0.99);
         let small = Tensor::linspace(0.0, 0.5, 101, (Kind::Float, tch::Device::Cpu));
-        assert_eq!(norm.update(&small), 1.0, "a spread below 1 is not blown up");
+        assert_eq!(norm.update(&small, &all(&small)), 1.0, "a spread below 1 is not blown up");
         // Zero-initialised EMAs: one wide batch moves the percentiles 1% of the way (scale still 1), and
         // the scale approaches the spread (95th - 5th percentile of 0..100 = 90) as batches keep coming.
         let mut norm = ReturnNorm::new(0.99);
         let wide = Tensor::linspace(0.0, 100.0, 101, (Kind::Float, tch::Device::Cpu));
-        assert_eq!(norm.update(&wide), 1.0, "the first batch does not set the scale");
+        assert_eq!(norm.update(&wide, &all(&wide)), 1.0, "the first batch does not set the scale");
         assert!((norm.hi - 0.95).abs() < 1e-4 && (norm.lo - 0.05).abs() < 1e-4, "{norm:?}");
         for _ in 0..999 {
-            norm.update(&wide);
+            norm.update(&wide, &all(&wide));
         }
         assert!((norm.scale() - 90.0 * (1.0 - 0.99f64.powi(1000))).abs() < 1e-2, "{}", norm.scale());
+    }
+
+    #[test]
+    fn returns_without_weight_do_not_set_the_scale() {
+        let cpu = (Kind::Float, tch::Device::Cpu);
+        // Two weighted starts with returns 0..10, and a terminal start (weight 0) imagining returns of 1000.
+        let returns =
+            Tensor::cat(&[Tensor::linspace(0.0, 10.0, 20, cpu).view([2, 10]), Tensor::full([1, 10], 1000.0, cpu)], 0);
+        let weights = Tensor::cat(&[Tensor::ones([2, 10], cpu), Tensor::zeros([1, 10], cpu)], 0);
+        let (mut masked, mut alone) = (ReturnNorm::new(0.0), ReturnNorm::new(0.0));
+        let scale = masked.update(&returns, &weights);
+        assert_eq!(scale, alone.update(&returns.narrow(0, 0, 2), &weights.narrow(0, 0, 2)));
+        assert!((scale - 9.0).abs() < 1e-3, "the 5th to 95th percentile of 0..10: {scale}");
+        assert_eq!(masked.update(&returns, &weights.zeros_like()), scale, "no weighted return leaves it alone");
     }
 
     #[test]

@@ -17,7 +17,7 @@ use tch::{Kind, Tensor};
 use super::dists::{bins, categorical_kl, free_bits, symlog, twohot_mean, twohot_nll};
 use super::nets::{ConvDecoder, ConvEncoder, Mlp};
 use super::rssm::{Branch, BranchSizes, BranchState, SfRssm, State};
-use crate::config::{LossConfig, ModelConfig};
+use crate::config::{ActorMeasurements, LossConfig, ModelConfig};
 use crate::observation::{EgoOdometry, SimStatus};
 
 /// How many measurements a step carries: speed [m/s], lane offset [m, +left], heading error [rad, +ccw], and the
@@ -182,9 +182,14 @@ impl WorldModel {
         self.embed_encoded(self.encoder.encode(images), measurements)
     }
 
-    /// The measurements' encoder, with `model.measurements` (the actor then also reads the measurements).
+    /// The measurements' encoder, with `model.measurements` (the actor then also reads their reconstruction).
     pub fn measurement_encoder(&self) -> Option<&Mlp> {
         self.measurement_encoder.as_ref()
+    }
+
+    /// The head that reconstructs the measurements from the features, with `model.measurements`.
+    pub fn measurement_decoder(&self) -> Option<&Mlp> {
+        self.measurement_decoder.as_ref()
     }
 
     /// [`Self::embed`] of images already encoded (`[n, encoder.output_size]`, e.g. by the plain encoder).
@@ -291,16 +296,15 @@ impl WorldModel {
         }
     }
 
-    /// What the actor reads at features `[n, feat]`: the features, and with measurements also the measurements
-    /// themselves (scaled as the model takes them): the observed ones `[n, MEASUREMENTS]` where the step was
-    /// observed (a replay step, or the road), else the model's reconstruction (an imagined step). Lane keeping
-    /// turns on centimetres and hundredths of a radian, finer than a few hundred updates make the latent state
-    /// carry them; the measurements are an observation the car has at every step.
+    /// What the actor reads at features `[n, feat]`: the features and, with measurements, the measurements as
+    /// `model.actor_measurements` says (scaled as the model takes them, detached): the model's reconstruction at
+    /// those features, or the `observed` ones `[n, MEASUREMENTS]` where the step was observed (a replay step, the
+    /// road; imagination has none and reads the reconstruction).
     pub fn actor_input(&self, features: &Tensor, observed: Option<&Tensor>) -> Tensor {
         let Some(head) = &self.measurement_decoder else { return features.shallow_clone() };
-        let measurements = match observed {
-            Some(m) => self.scaled_measurements(m),
-            None => features.apply(head),
+        let measurements = match (self.config.actor_measurements, observed) {
+            (ActorMeasurements::Observed, Some(m)) => self.scaled_measurements(m),
+            _ => features.apply(head),
         };
         Tensor::cat(&[features.shallow_clone(), measurements.detach()], -1)
     }

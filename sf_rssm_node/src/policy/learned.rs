@@ -321,18 +321,7 @@ mod tests {
         let config = Config::resolve(&["debug".to_string()], &[]).expect("the debug preset");
         assert_eq!(config.curiosity.form, CuriosityForm::PriorKl, "the default form");
         let mut learner = crate::train::trainer::Learner::new(&config, Device::Cpu);
-        let (b, t) = (2, 12);
-        let cpu = Device::Cpu;
-        let is_first = Tensor::zeros([b, t], (Kind::Bool, cpu));
-        let _ = is_first.narrow(1, 0, 1).fill_(1);
-        let batch = crate::model::world_model::SequenceBatch {
-            images: Tensor::randint(256, [b, t, 64, 64, 3], (Kind::Uint8, cpu)),
-            actions: Tensor::rand([b, t, 2], (Kind::Float, cpu)),
-            rewards: Tensor::rand([b, t], (Kind::Float, cpu)),
-            is_first,
-            is_terminal: Tensor::zeros([b, t], (Kind::Bool, cpu)),
-            measurements: Tensor::zeros([b, t, crate::model::world_model::MEASUREMENTS], (Kind::Float, cpu)),
-        };
+        let batch = crate::test_support::random_batch(2, 12);
         learner.update(&batch, None, 100.0, 0).expect("an update");
         let trained = learner.behavior_state.novelty;
         assert!(trained.count == 1 && trained.mean > 0.0, "the update folded in its batch: {trained:?}");

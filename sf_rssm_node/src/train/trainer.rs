@@ -157,8 +157,9 @@ impl Learner {
         self.behavior_state.observe(&losses.observed);
         let mut behavior_terms = Vec::new();
         if let Some(behavior) = &self.behavior {
-            // Imagination starts after `start_after` pretraining updates; cloning the demonstrations in replay
-            // needs no trained dynamics, so it runs from the first update.
+            // Imagination starts after `start_after` pretraining updates, the actor's part of it `critic_warmup`
+            // updates later; cloning the demonstrations in replay needs no trained dynamics, so it runs from the
+            // first update.
             let imagine = step >= b.start_after;
             set_world_model_trainable(&self.vs, false);
             let mut actor_loss = None;
@@ -169,7 +170,7 @@ impl Learner {
                 let state = &mut self.behavior_state;
                 let bl = behavior.losses(&self.model, starts, &start_cont, b, &config.curiosity, state, env_steps);
                 critic_loss = Some(bl.critic);
-                actor_loss = Some(bl.actor);
+                actor_loss = (step >= b.start_after + b.critic_warmup).then_some(bl.actor);
                 behavior_terms = bl.terms;
             }
             if let (Some((targets, labelled)), true) = (cloning, b.bc_weight > 0.0) {
@@ -590,5 +591,38 @@ impl<'a> Training<'a> {
             last_loss: self.last_loss,
             updates_per_s: done as f64 / self.started.elapsed().as_secs_f64().max(1e-9),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The actor's weights, flattened into one vector.
+    fn actor_weights(learner: &Learner) -> Tensor {
+        let vars = learner.vs.variables();
+        let mut names: Vec<_> = vars.keys().filter(|n| n.starts_with("actor.")).collect();
+        names.sort();
+        Tensor::cat(&names.iter().map(|n| vars[*n].detach().flatten(0, -1)).collect::<Vec<_>>(), 0)
+    }
+
+    #[test]
+    fn the_actor_takes_the_imagined_gradient_only_after_the_critic_has_warmed_up() {
+        let _rng = crate::test_support::hold_rng();
+        let overrides = ["behavior.start_after=1".to_string(), "behavior.critic_warmup=2".to_string()];
+        let config = Config::resolve(&["debug".to_string()], &overrides).expect("the debug preset");
+        assert_eq!(config.behavior.bc_weight, 0.0, "imagination is the actor's only teacher");
+        let mut learner = Learner::new(&config, Device::Cpu);
+        let batch = crate::test_support::random_batch(2, 12);
+        let mut critic_trained = false;
+        for step in 0..4 {
+            let before = actor_weights(&learner);
+            let update = learner.update(&batch, None, 100.0, step).expect("an update");
+            let moved = (actor_weights(&learner) - before).abs().max().double_value(&[]) > 0.0;
+            critic_trained |= update.behavior_terms.iter().any(|(name, _)| *name == "critic_loss");
+            // Pretraining (step 0) and the warm-up (steps 1, 2) leave the actor alone; step 3 moves it.
+            assert_eq!(moved, step >= 3, "step {step}: the actor moved {moved}");
+        }
+        assert!(critic_trained, "the critic learned during the warm-up");
     }
 }
