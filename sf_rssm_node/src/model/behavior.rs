@@ -291,6 +291,8 @@ impl Behavior {
             ("actor_loss", actor.double_value(&[])),
             ("critic_loss", critic.double_value(&[])),
             ("imagined_return", returns.mean(Kind::Float).double_value(&[])),
+            // Beside the returns, the critic's values of the same states: a gap is what the advantages are made of.
+            ("imagined_value", baseline.mean(Kind::Float).double_value(&[])),
             ("imagined_reward", rewards.mean(Kind::Float).double_value(&[])),
             ("return_scale", scale),
             ("actor_entropy", entropy.mean(Kind::Float).double_value(&[])),

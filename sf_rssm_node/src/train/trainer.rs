@@ -54,6 +54,7 @@ pub const PLOTTED: &[&str] = &[
     "actor_loss",
     "critic_loss",
     "imagined_return",
+    "imagined_value",
     "curiosity",
     "return_scale",
     "actor_entropy",
