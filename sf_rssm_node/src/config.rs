@@ -121,7 +121,7 @@ pub enum ActorMeasurements {
     /// The exact observed ones on the road and in cloning; imagination, which has no observation, reads the
     /// reconstruction. For a cloned privileged driver (the `cpu` preset): its lane keeping turns on centimetres
     /// that a few hundred updates do not make the latent carry (reconstructed, its round 0 returned 133, all
-    /// crashed, against 592).
+    /// crashed, against 631 observed).
     Observed,
 }
 
