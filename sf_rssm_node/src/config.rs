@@ -120,8 +120,8 @@ pub enum ActorMeasurements {
     Reconstructed,
     /// The exact observed ones on the road and in cloning; imagination, which has no observation, reads the
     /// reconstruction. For a cloned privileged driver (the `cpu` preset): its lane keeping turns on centimetres
-    /// that a few hundred updates do not make the latent carry (reconstructed, its round 0 returned 133, all
-    /// crashed, against 631 observed).
+    /// that a few hundred updates do not make the latent carry (reconstructed, its round 0 returned 133, every
+    /// episode ended early, against 631 observed).
     Observed,
 }
 
