@@ -13,7 +13,6 @@ use tch::Tensor;
 use super::behavior::Actor;
 use super::nets::{ConvEncoder, LN_EPS, Mlp};
 use super::world_model::{MEASUREMENT_SCALES, MEASUREMENTS, WorldModel};
-use crate::config::ActorMeasurements;
 
 const KERNEL: usize = 4;
 
@@ -261,9 +260,7 @@ impl PlainFastPath {
         let (posterior, stoch, classes, unimix) = model.rssm.fast.posterior_head();
         let (actor_net, std_offset) = actor.head();
         let measurement_encoder = model.measurement_encoder().map(PlainMlp::of).transpose()?;
-        let reconstructed = model.config.actor_measurements == ActorMeasurements::Reconstructed;
-        let measurement_decoder =
-            model.measurement_decoder().filter(|_| reconstructed).map(PlainMlp::of).transpose()?;
+        let measurement_decoder = model.actor_reconstruction().map(PlainMlp::of).transpose()?;
         Ok(PlainFastPath {
             encoder: PlainEncoder::of(&model.encoder, model.config.image_size as usize)?,
             measurements_read: model.config.measurement_inputs() as usize,

@@ -182,14 +182,18 @@ impl WorldModel {
         self.embed_encoded(self.encoder.encode(images), measurements)
     }
 
-    /// The measurements' encoder, with `model.measurements` (the actor then also reads their reconstruction).
+    /// The measurements' encoder, with `model.measurements` (the actor then also reads them, as
+    /// `model.actor_measurements` says).
     pub fn measurement_encoder(&self) -> Option<&Mlp> {
         self.measurement_encoder.as_ref()
     }
 
-    /// The head that reconstructs the measurements from the features, with `model.measurements`.
-    pub fn measurement_decoder(&self) -> Option<&Mlp> {
-        self.measurement_decoder.as_ref()
+    /// The head whose reconstruction the actor reads on an observed step (the road, a replay step): the
+    /// measurement decoder under `actor_measurements: reconstructed`; None where the actor reads the observed
+    /// measurements themselves, or the model has none.
+    pub fn actor_reconstruction(&self) -> Option<&Mlp> {
+        let reconstructed = self.config.actor_measurements == ActorMeasurements::Reconstructed;
+        self.measurement_decoder.as_ref().filter(|_| reconstructed)
     }
 
     /// [`Self::embed`] of images already encoded (`[n, encoder.output_size]`, e.g. by the plain encoder).
@@ -302,8 +306,8 @@ impl WorldModel {
     /// road; imagination has none and reads the reconstruction).
     pub fn actor_input(&self, features: &Tensor, observed: Option<&Tensor>) -> Tensor {
         let Some(head) = &self.measurement_decoder else { return features.shallow_clone() };
-        let measurements = match (self.config.actor_measurements, observed) {
-            (ActorMeasurements::Observed, Some(m)) => self.scaled_measurements(m),
+        let measurements = match (self.actor_reconstruction(), observed) {
+            (None, Some(m)) => self.scaled_measurements(m),
             _ => features.apply(head),
         };
         Tensor::cat(&[features.shallow_clone(), measurements.detach()], -1)
