@@ -238,6 +238,14 @@ def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_pa
     assert horizons == [1, 5, 15, 50]
     assert all(0 < mse < 1 for _, mse in report["image_mse"]) and report["kl_prior_posterior"] > 0
     assert "image MSE h=50" in proc.stdout
+    # The steering probe: -1, 0 and +1 over 5 steps, the bicycle turning left for +1 at the recorded speeds.
+    response = {row["steer"]: row for row in report["steer_response"]}
+    assert sorted(response) == [-1.0, 0.0, 1.0] and all(row["steps"] == 5 for row in response.values())
+    left, straight, right = (response[s]["bicycle_heading_change"] for s in (1.0, 0.0, -1.0))
+    assert straight == 0 and left > 0.05 and right == pytest.approx(-left)
+    assert all(0 <= row["imagined_continuation"] <= 1 for row in response.values())
+    assert all(row["imagined_heading_change"] is None for row in response.values())  # debug: no measurements
+    assert "kinematic bicycle's" in proc.stdout
     png = (run / "eval" / "openloop.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     # 80-step episodes hold no window of 5 + 100 steps: a clear error, not a crash.

@@ -14,7 +14,7 @@
 use tch::nn;
 use tch::{Kind, Tensor};
 
-use super::dists::{bins, categorical_kl, free_bits, symlog, twohot_mean, twohot_nll};
+use super::dists::{bins, categorical_kl, free_bits, symexp, symlog, twohot_mean, twohot_nll};
 use super::nets::{ConvDecoder, ConvEncoder, Mlp};
 use super::rssm::{Branch, BranchSizes, BranchState, SfRssm, State};
 use crate::config::{ActorMeasurements, LossConfig, ModelConfig};
@@ -33,6 +33,9 @@ pub fn measurements_of(odometry: &EgoOdometry, status: &SimStatus) -> Measuremen
 
 /// The bridge's radar range, reported as the gap when no vehicle is ahead (`RADAR_RANGE_M` in sim_bridge).
 pub const RADAR_RANGE_M: f64 = 80.0;
+
+/// The heading error's index among the measurements.
+pub const HEADING_ERROR: i64 = 2;
 
 /// Each measurement's typical size, divided out before symlog so all weigh alike in the reconstruction loss:
 /// 10 m/s, a metre, 0.05 rad (lane keeping lives in hundredths of a radian, which would otherwise be lost under
@@ -319,6 +322,15 @@ impl WorldModel {
         let read = self.config.measurement_inputs();
         let scales = Tensor::from_slice(&MEASUREMENT_SCALES[..read as usize]).to_device(measurements.device());
         symlog(&(measurements.narrow(-1, 0, read) / scales))
+    }
+
+    /// The measurements the model reconstructs at features `[..., feat]`, in their units (m/s, m, rad, ...):
+    /// `[..., measurement_inputs]`; None for a model without measurements.
+    pub fn reconstructed_measurements(&self, features: &Tensor) -> Option<Tensor> {
+        let head = self.measurement_decoder.as_ref()?;
+        let read = self.config.measurement_inputs();
+        let scales = Tensor::from_slice(&MEASUREMENT_SCALES[..read as usize]).to_device(features.device());
+        Some(symexp(&features.apply(head)) * scales)
     }
 
     /// Predicted image in [0, 1] units from features `[n, feat]`.

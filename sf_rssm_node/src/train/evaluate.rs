@@ -4,6 +4,10 @@
 //! runs over the context, then its prior imagines H steps driven by the recorded actions. Reported: per-pixel
 //! squared image error (pixels in [0, 1]) at horizons 1, 5, 15 and 50, the reward error over the horizon, and
 //! the mean prior-posterior KL of the fast branch over the whole window (posterior throughout).
+//!
+//! The steering response: from the same context ends, the prior imagines `STEER_PROBE_STEPS` steps with the
+//! recorded throttle and a constant steer of -1, 0 and +1, beside the heading change the kinematic bicycle gives
+//! at the recorded speeds. A model whose imagined car does not turn cannot teach an actor to steer.
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
@@ -11,9 +15,15 @@ use tch::{Device, Kind, Tensor};
 
 use crate::data::dataset::Dataset;
 use crate::model::dists::categorical_kl;
+use crate::model::rssm::State;
+use crate::model::world_model::{HEADING_ERROR, WorldModel};
 use crate::run::load_run;
+use crate::vehicle::{Action, VehicleLimits};
 
 pub const HORIZONS: [usize; 4] = [1, 5, 15, 50];
+/// Imagined steps of the steering response: one second at highway-env's 5 Hz.
+pub const STEER_PROBE_STEPS: usize = 5;
+const STEER_PROBES: [f64; 3] = [-1.0, 0.0, 1.0];
 
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
@@ -37,6 +47,23 @@ pub struct EvalReport {
     pub image_mse: Vec<(usize, f64)>,
     pub reward_abs_error: f64,
     pub kl_prior_posterior: f64,
+    /// One row per probed steer, over `min(horizon, STEER_PROBE_STEPS)` steps.
+    pub steer_response: Vec<SteerResponse>,
+}
+
+/// What the model imagines under a constant normalised steer (+left), averaged over the windows.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SteerResponse {
+    pub steer: f64,
+    pub steps: usize,
+    /// The change of the reconstructed heading error [rad]; None for a model without measurements.
+    pub imagined_heading_change: Option<f64>,
+    /// The kinematic bicycle's heading change [rad] at the recorded speeds and tick lengths, in the run's range.
+    pub bicycle_heading_change: f64,
+    /// The product of the imagined continuation probabilities: still in the episode at the end.
+    pub imagined_continuation: f64,
+    /// The imagined rewards summed over the steps.
+    pub imagined_reward: f64,
 }
 
 /// Starts of windows of `length` steps that stay inside one episode, spread evenly, at most `count`.
@@ -73,7 +100,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
         let kl = categorical_kl(&full.fast_posterior, &full.fast_prior).mean(Kind::Float).double_value(&[]);
         // Open loop: posterior over the context, then the prior with the recorded actions.
         let context = model.observe_batch(&batch.narrow(0, c), false);
-        let mut state = context.last;
+        let mut state = context.last.shallow_clone();
         let mut predicted_frames = Vec::new();
         let mut rewards = Vec::new();
         for i in 0..h {
@@ -92,6 +119,23 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             .collect();
         let reward_error =
             (Tensor::stack(&rewards, 1) - batch.rewards.narrow(1, c, h)).abs().mean(Kind::Float).double_value(&[]);
+        let probe_steps = options.horizon.min(STEER_PROBE_STEPS);
+        let limits = VehicleLimits::with_max_steer(config.action.max_steer);
+        let throttle = batch.actions.narrow(1, c - 1, probe_steps as i64).select(-1, 1);
+        let steer_response = STEER_PROBES
+            .iter()
+            .map(|&steer| SteerResponse {
+                bicycle_heading_change: bicycle_heading_change(
+                    &dataset,
+                    &starts,
+                    options.context,
+                    probe_steps,
+                    &limits,
+                    steer,
+                ),
+                ..steer_probe(model, &context.last, steer, &throttle)
+            })
+            .collect();
         std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
         write_strip(&options.out.join("openloop.png"), &real.get(0), &predicted.get(0))?;
         Ok(EvalReport {
@@ -102,11 +146,66 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             image_mse,
             reward_abs_error: reward_error,
             kl_prior_posterior: kl,
+            steer_response,
         })
     })?;
     std::fs::write(options.out.join("eval.json"), serde_json::to_string_pretty(&report)?)?;
     std::fs::write(options.out.join("eval.md"), format_table(&report))?;
     Ok(report)
+}
+
+/// The kinematic bicycle's heading change over `steps` ticks from the last context step of each window, averaged:
+/// the tick after step j turns at the speed recorded at j for the time between their stamps.
+fn bicycle_heading_change(
+    dataset: &Dataset,
+    starts: &[usize],
+    context: usize,
+    steps: usize,
+    limits: &VehicleLimits,
+    steer: f64,
+) -> f64 {
+    let turn = |j: usize| {
+        let (now, next) = (&dataset.info[j], &dataset.info[j + 1]);
+        let dt = (next.stamp_ns - now.stamp_ns) as f64 * 1e-9;
+        limits.command(Action::new(steer as f32, 0.0), now.speed as f64, dt).yaw_rate * dt
+    };
+    let total: f64 =
+        starts.iter().map(|&start| (start + context - 1..start + context - 1 + steps).map(turn).sum::<f64>()).sum();
+    total / starts.len() as f64
+}
+
+/// What the model imagines from `start` under a constant `steer` and the recorded `throttle` `[b, steps]` (the
+/// bicycle's heading change is the caller's to fill in).
+fn steer_probe(model: &WorldModel, start: &State, steer: f64, throttle: &Tensor) -> SteerResponse {
+    let steps = throttle.size()[1];
+    let heading = |features: &Tensor| {
+        model
+            .reconstructed_measurements(features)
+            .filter(|m| m.size()[1] > HEADING_ERROR)
+            .map(|m| m.select(1, HEADING_ERROR))
+    };
+    let first_heading = heading(&start.fast.features());
+    let mut state = start.shallow_clone();
+    let mut alive = throttle.select(1, 0).ones_like();
+    let mut reward = throttle.select(1, 0).zeros_like();
+    for i in 0..steps {
+        let throttle = throttle.select(1, i);
+        let action = Tensor::stack(&[throttle.full_like(steer), throttle], 1);
+        state = model.rssm.imagine_step(&state, &action, false);
+        let features = state.fast.features();
+        reward += model.reward_mean(&features) * &alive;
+        alive *= features.apply(&model.cont).squeeze_dim(-1).sigmoid();
+    }
+    let mean = |x: &Tensor| x.mean(Kind::Float).double_value(&[]);
+    let last_heading = heading(&state.fast.features());
+    SteerResponse {
+        steer,
+        steps: steps as usize,
+        imagined_heading_change: first_heading.zip(last_heading).map(|(first, last)| mean(&(last - first))),
+        bicycle_heading_change: 0.0,
+        imagined_continuation: mean(&alive),
+        imagined_reward: mean(&reward),
+    }
 }
 
 pub fn format_table(r: &EvalReport) -> String {
@@ -118,7 +217,23 @@ pub fn format_table(r: &EvalReport) -> String {
         rule.push_str("---|");
         row.push_str(&format!(" {v:.5} |"));
     }
-    format!("{header}\n{rule}\n{row}\n")
+    let mut table = format!("{header}\n{rule}\n{row}\n");
+    if let Some(first) = r.steer_response.first() {
+        table.push_str(&format!(
+            "\nSteering response over {} imagined steps (recorded throttle, constant steer, +left):\n\n\
+             | steer | imagined heading change [rad] | kinematic bicycle's [rad] | imagined continuation | imagined reward |\n\
+             |---|---|---|---|---|\n",
+            first.steps
+        ));
+        for s in &r.steer_response {
+            let imagined = s.imagined_heading_change.map_or_else(|| "-".to_string(), |h| format!("{h:+.4}"));
+            table.push_str(&format!(
+                "| {:+.1} | {imagined} | {:+.4} | {:.3} | {:.2} |\n",
+                s.steer, s.bicycle_heading_change, s.imagined_continuation, s.imagined_reward
+            ));
+        }
+    }
+    table
 }
 
 /// Two rows of frames, real above predicted, at up to 10 horizons spread over the rollout.
