@@ -152,7 +152,7 @@ impl ModelConfig {
         let features = deter + latent;
         let branch = |action_inputs: f64| {
             (latent + action_inputs) * hidden
-                + (deter + hidden) * 3.0 * deter
+                + (deter + 2.0 * hidden) * 3.0 * deter
                 + (2.0 * deter + embed) * hidden
                 + 2.0 * hidden * latent
         };

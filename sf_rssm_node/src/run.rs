@@ -187,6 +187,12 @@ pub enum CheckpointError {
     NotSafetensors { path: PathBuf, detail: String },
     #[error("{}: checkpoint does not match the config: {count} parameters missing (first: {first})", path.display())]
     MissingParameters { path: PathBuf, count: usize, first: String },
+    #[error(
+        "{}: saved before the dynamics cell embedded the latent and the action apart (fast.input, not \
+         fast.stoch_input and fast.action_input): train the run again with this version",
+        path.display()
+    )]
+    JointCellInput { path: PathBuf },
     #[error("{}: checkpoint does not match the config: {name} is {file:?} in the file, {model:?} in the model", path.display())]
     WrongShape { path: PathBuf, name: String, file: Vec<i64>, model: Vec<i64> },
 }
@@ -214,6 +220,9 @@ pub fn load_weights_except(
     let (allowed, missing): (Vec<&String>, Vec<&String>) =
         vars.iter().map(|(n, _)| n).filter(|n| !saved.contains_key(*n)).partition(|n| may_be_missing(n));
     if let Some(first) = missing.first() {
+        if saved.contains_key("fast.input.linear.weight") {
+            return Err(CheckpointError::JointCellInput { path: path.to_path_buf() });
+        }
         return Err(CheckpointError::MissingParameters {
             path: path.to_path_buf(),
             count: missing.len(),

@@ -276,13 +276,14 @@ fn parameter_names_are_pinned() {
         "encoder.norm2.weight",
         "encoder.norm3.bias",
         "encoder.norm3.weight",
+        "fast.action_input.linear.bias",
+        "fast.action_input.linear.weight",
+        "fast.action_input.norm.bias",
+        "fast.action_input.norm.weight",
         "fast.gru.linear.weight",
         "fast.gru.norm.bias",
         "fast.gru.norm.weight",
         "fast.init",
-        "fast.input.linear.weight",
-        "fast.input.norm.bias",
-        "fast.input.norm.weight",
         "fast.posterior.layer0.linear.weight",
         "fast.posterior.layer0.norm.bias",
         "fast.posterior.layer0.norm.weight",
@@ -293,18 +294,22 @@ fn parameter_names_are_pinned() {
         "fast.prior.layer0.norm.weight",
         "fast.prior.out.bias",
         "fast.prior.out.weight",
+        "fast.stoch_input.linear.weight",
+        "fast.stoch_input.norm.bias",
+        "fast.stoch_input.norm.weight",
         "reward.layer0.linear.weight",
         "reward.layer0.norm.bias",
         "reward.layer0.norm.weight",
         "reward.out.bias",
         "reward.out.weight",
+        "slow.action_input.linear.bias",
+        "slow.action_input.linear.weight",
+        "slow.action_input.norm.bias",
+        "slow.action_input.norm.weight",
         "slow.gru.linear.weight",
         "slow.gru.norm.bias",
         "slow.gru.norm.weight",
         "slow.init",
-        "slow.input.linear.weight",
-        "slow.input.norm.bias",
-        "slow.input.norm.weight",
         "slow.posterior.layer0.linear.weight",
         "slow.posterior.layer0.norm.bias",
         "slow.posterior.layer0.norm.weight",
@@ -315,6 +320,9 @@ fn parameter_names_are_pinned() {
         "slow.prior.layer0.norm.weight",
         "slow.prior.out.bias",
         "slow.prior.out.weight",
+        "slow.stoch_input.linear.weight",
+        "slow.stoch_input.norm.bias",
+        "slow.stoch_input.norm.weight",
     ];
     assert_eq!(names, expected.iter().map(|s| s.to_string()).collect::<Vec<_>>());
 }
@@ -357,6 +365,17 @@ fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
     single.save(&single_path).unwrap();
     let err = checkpoint::load_weights(&mut target, &single_path).unwrap_err();
     assert!(matches!(&err, CheckpointError::MissingParameters { first, .. } if first.starts_with("slow.")), "{err}");
+    // A run saved before the cell embedded the latent and the action apart names what to do.
+    let renamed: Vec<(String, Tensor)> = vs
+        .variables()
+        .into_iter()
+        .map(|(name, t)| (name.replace("stoch_input", "input"), t))
+        .filter(|(name, _)| !name.contains("action_input"))
+        .collect();
+    let joint = dir.path().join("joint.safetensors");
+    Tensor::write_safetensors(&renamed, &joint).unwrap();
+    let err = checkpoint::load_weights(&mut target, &joint).unwrap_err();
+    assert!(matches!(err, CheckpointError::JointCellInput { .. }) && err.to_string().contains("train the run again"));
     // Loading the good one restores every value exactly.
     checkpoint::load_weights(&mut target, &good).unwrap();
     for (name, t) in target.variables() {

@@ -30,6 +30,15 @@ impl NormLinear {
         }
     }
 
+    /// `LN(W x + b)`: with the bias the layer keeps the size of a low-dimensional input (the action), which a
+    /// norm after a bias-free product divides away.
+    pub fn biased(p: nn::Path, inputs: i64, outputs: i64) -> Self {
+        NormLinear {
+            linear: nn::linear(&p / "linear", inputs, outputs, Default::default()),
+            norm: nn::layer_norm(&p / "norm", vec![outputs], ln_config()),
+        }
+    }
+
     /// `LN(W x)` without the activation (the GRU gates).
     pub fn normed(&self, x: &Tensor) -> Tensor {
         x.apply(&self.linear).apply(&self.norm)

@@ -61,7 +61,11 @@ pub struct Branch {
     sizes: BranchSizes,
     transition: Transition,
     unimix: f64,
-    input: NormLinear,
+    /// The cell's inputs, embedded apart as in DreamerV3 2024: the action gets `hidden` units of its own rather
+    /// than 2 of `stoch * classes + 2` columns of one layer, with which a model trained 600 updates on the
+    /// expert's bags imagined no turn under full lock (README "Behaviour and driving").
+    stoch_input: NormLinear,
+    action_input: NormLinear,
     gates: NormLinear,
     prior: Mlp,
     posterior: Mlp,
@@ -76,8 +80,9 @@ impl Branch {
             sizes,
             transition,
             unimix,
-            input: NormLinear::new(&p / "input", stoch * classes + action_inputs, hidden),
-            gates: NormLinear::new(&p / "gru", deter + hidden, 3 * deter),
+            stoch_input: NormLinear::new(&p / "stoch_input", stoch * classes, hidden),
+            action_input: NormLinear::biased(&p / "action_input", action_inputs, hidden),
+            gates: NormLinear::new(&p / "gru", deter + 2 * hidden, 3 * deter),
             prior: Mlp::new(&p / "prior", deter, hidden, 1, stoch * classes, 1.0),
             posterior: Mlp::new(&p / "posterior", deter + embed, hidden, 1, stoch * classes, 1.0),
             init: p.zeros("init", &[deter]),
@@ -97,8 +102,8 @@ impl Branch {
 
     /// The next deterministic state from (h, z) and the action input `[b, action_inputs]`.
     pub fn advance(&self, state: &BranchState, action: &Tensor) -> Tensor {
-        let x = Tensor::cat(&[&state.z, action], -1).apply(&self.input); // [b, hidden]
-        let gates = self.gates.normed(&Tensor::cat(&[&state.h, &x], -1)); // [b, 3 deter]
+        let (z, a) = (state.z.apply(&self.stoch_input), action.apply(&self.action_input)); // [b, hidden] each
+        let gates = self.gates.normed(&Tensor::cat(&[&state.h, &z, &a], -1)); // [b, 3 deter]
         let parts = gates.chunk(3, -1);
         let reset = parts[0].sigmoid();
         let cand = (reset * &parts[1]).tanh();
@@ -580,5 +585,29 @@ mod tests {
             assert!(max_difference(&imagined.h, &expected.h) < 1e-5, "imagined h at counters {counters:?}");
             assert!(max_difference(&imagined.z, &expected.z) < 1e-5, "imagined z at counters {counters:?}");
         }
+    }
+
+    #[test]
+    fn the_cell_tells_a_small_steer_from_full_lock() {
+        // The action has an embedding of its own; a norm right after a bias-free product would divide its size
+        // away (LN(W a) is the same for a = (0.2, 0) and (1, 0)), leaving only the steering's sign.
+        let _rng = crate::test_support::hold_rng();
+        tch::manual_seed(0);
+        let vs = VarStore::new(Device::Cpu);
+        let sizes = BranchSizes { deter: 64, hidden: 64, stoch: 16, classes: 16, action_inputs: 2, embed: 8 };
+        let branch = Branch::new(vs.root() / "fast", sizes, Transition::Residual, 0.01);
+        let batch = 64;
+        let options = (Kind::Float, Device::Cpu);
+        let state = BranchState {
+            h: Tensor::randn([batch, 64], options).tanh(),
+            z: mode_onehot(&Tensor::randn([batch, 16, 16], options)).flatten(1, -1),
+        };
+        let next = |steer: f64| {
+            let action = Tensor::stack(&[Tensor::full([batch], steer, options), Tensor::zeros([batch], options)], 1);
+            tch::no_grad(|| branch.advance(&state, &action))
+        };
+        let (small, large, left) = (next(0.2), next(1.0), next(-1.0));
+        let small_to_large = max_difference(&small, &large);
+        assert!(small_to_large > 0.2 * max_difference(&large, &left), "0.2 against 1: {small_to_large}");
     }
 }
