@@ -257,3 +257,29 @@ fn write_strip(path: &Path, real: &Tensor, predicted: &Tensor) -> Result<()> {
     }
     strip.save(path).with_context(|| format!("writing {}", path.display()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use tch::nn::VarStore;
+
+    #[test]
+    fn the_steering_probe_reads_the_heading_where_the_model_reconstructs_it() {
+        let _rng = crate::test_support::hold_rng();
+        tch::manual_seed(0);
+        for (measurements, expect_heading) in [("true", true), ("false", false)] {
+            let overrides = [format!("model.measurements={measurements}")];
+            let config = Config::resolve(&["debug".to_string()], &overrides).expect("the debug preset");
+            let vs = VarStore::new(Device::Cpu);
+            let model = WorldModel::new(&vs.root(), &config.model);
+            let batch = crate::test_support::random_batch(3, 4);
+            let start = tch::no_grad(|| model.observe_batch(&batch, false)).last;
+            let throttle = Tensor::zeros([3, STEER_PROBE_STEPS as i64], (Kind::Float, Device::Cpu));
+            let response = tch::no_grad(|| steer_probe(&model, &start, 1.0, &throttle));
+            assert_eq!(response.steps, STEER_PROBE_STEPS);
+            assert_eq!(response.imagined_heading_change.is_some_and(f64::is_finite), expect_heading, "{measurements}");
+            assert!((0.0..=1.0).contains(&response.imagined_continuation), "{}", response.imagined_continuation);
+        }
+    }
+}
