@@ -320,17 +320,20 @@ impl WorldModel {
     /// `measurement_inputs`: the speed alone, or all).
     fn scaled_measurements(&self, measurements: &Tensor) -> Tensor {
         let read = self.config.measurement_inputs();
-        let scales = Tensor::from_slice(&MEASUREMENT_SCALES[..read as usize]).to_device(measurements.device());
-        symlog(&(measurements.narrow(-1, 0, read) / scales))
+        symlog(&(measurements.narrow(-1, 0, read) / self.measurement_scales(measurements.device())))
+    }
+
+    /// The scales of the measurements this model reads, `[measurement_inputs]` on `device`.
+    fn measurement_scales(&self, device: tch::Device) -> Tensor {
+        let read = self.config.measurement_inputs() as usize;
+        Tensor::from_slice(&MEASUREMENT_SCALES[..read]).to_device(device)
     }
 
     /// The measurements the model reconstructs at features `[..., feat]`, in their units (m/s, m, rad, ...):
     /// `[..., measurement_inputs]`; None for a model without measurements.
     pub fn reconstructed_measurements(&self, features: &Tensor) -> Option<Tensor> {
         let head = self.measurement_decoder.as_ref()?;
-        let read = self.config.measurement_inputs();
-        let scales = Tensor::from_slice(&MEASUREMENT_SCALES[..read as usize]).to_device(features.device());
-        Some(symexp(&features.apply(head)) * scales)
+        Some(symexp(&features.apply(head)) * self.measurement_scales(features.device()))
     }
 
     /// Predicted image in [0, 1] units from features `[n, feat]`.
