@@ -246,6 +246,12 @@ def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_pa
     assert all(0 <= row["imagined_continuation"] <= 1 for row in response.values())
     assert all(row["imagined_heading_change"] is None for row in response.values())  # debug: no measurements
     assert "kinematic bicycle's" in proc.stdout
+    # The ending foresight: the scripted fixture's episodes all reach the step limit, so only windows that end
+    # inside an episode are there to probe, 5 imagined steps to their ends.
+    (inside,) = report["ending_foresight"]
+    assert inside["ending"] == "continues" and inside["windows"] == 4 and inside["steps"] == 5, inside
+    assert all(0 <= inside[k] <= 1 for k in ("observed_continuation", "imagined_continuation", "braking_continuation"))
+    assert inside["speed"] > 1 and "Ending foresight" in proc.stdout
     png = (run / "eval" / "openloop.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     # 80-step episodes hold no window of 5 + 100 steps: a clear error, not a crash.

@@ -8,6 +8,12 @@
 //! The steering response: from the same context ends, the prior imagines `STEER_PROBE_STEPS` steps with the
 //! recorded throttle and a constant steer of -1, 0 and +1, beside the heading change the kinematic bicycle gives
 //! at the recorded speeds. A model whose imagined car does not turn cannot teach an actor to steer.
+//!
+//! The ending foresight: windows that end where a recorded episode ended (by a collision, or otherwise: off the
+//! road), beside windows that end inside an episode. From `FORESIGHT_STEPS` steps before the end the prior
+//! imagines to it with the recorded actions, and again with full brake; their imagined continuations, and the
+//! continuation the posterior reads at the last step, say whether the model sees an ending coming, sees it when it
+//! is there, and knows that braking avoids it. A model that does not cannot teach an actor to keep out of crashes.
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
@@ -24,6 +30,10 @@ pub const HORIZONS: [usize; 4] = [1, 5, 15, 50];
 /// Imagined steps of the steering response: one second at highway-env's 5 Hz.
 pub const STEER_PROBE_STEPS: usize = 5;
 const STEER_PROBES: [f64; 3] = [-1.0, 0.0, 1.0];
+/// Imagined steps before each window's end in the ending foresight: one second at 5 Hz.
+pub const FORESIGHT_STEPS: usize = 5;
+/// The throttle_brake command of the foresight's braking rollout.
+const FULL_BRAKE: f64 = -1.0;
 
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
@@ -49,6 +59,37 @@ pub struct EvalReport {
     pub kl_prior_posterior: f64,
     /// One row per probed steer, over `min(horizon, STEER_PROBE_STEPS)` steps.
     pub steer_response: Vec<SteerResponse>,
+    /// One row per kind of window end that the bags hold.
+    pub ending_foresight: Vec<EndingForesight>,
+}
+
+/// How a window of the ending foresight ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// The episode ended at the window's last step with a collision impulse.
+    Collision,
+    /// The episode ended there without one (highway-env: off the road).
+    OtherTermination,
+    /// The episode goes on after the window's last step.
+    Continues,
+}
+
+/// What the model predicts of the windows that end one way, averaged over them.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EndingForesight {
+    pub ending: Ending,
+    pub windows: usize,
+    /// Imagined steps to the last one.
+    pub steps: usize,
+    /// The recorded speed where imagination starts [m/s].
+    pub speed: f64,
+    /// The continuation probability at the last step, read from its observation (the posterior).
+    pub observed_continuation: f64,
+    /// The imagined probability of still being in the episode at the last step, under the recorded actions.
+    pub imagined_continuation: f64,
+    /// The same under full brake and the recorded steer.
+    pub braking_continuation: f64,
 }
 
 /// What the model imagines under a constant normalised steer (+left), averaged over the windows.
@@ -68,14 +109,43 @@ pub struct SteerResponse {
 
 /// Starts of windows of `length` steps that stay inside one episode, spread evenly, at most `count`.
 pub fn window_starts(dataset: &Dataset, length: usize, count: usize) -> Vec<usize> {
+    spread(inside_episodes(dataset, length).collect(), count)
+}
+
+/// Every start of a window of `length` steps that stays inside one episode.
+fn inside_episodes(dataset: &Dataset, length: usize) -> impl Iterator<Item = usize> + '_ {
     let first = &dataset.steps.is_first;
-    let valid: Vec<usize> = (0..dataset.len().saturating_sub(length - 1))
-        .filter(|&s| !first[s + 1..s + length].iter().any(|f| *f))
-        .collect();
+    (0..dataset.len().saturating_sub(length - 1)).filter(move |&s| !first[s + 1..s + length].iter().any(|f| *f))
+}
+
+/// At most `count` of `valid`, spread evenly.
+fn spread(valid: Vec<usize>, count: usize) -> Vec<usize> {
     if valid.len() <= count {
         return valid;
     }
     (0..count).map(|i| valid[i * valid.len() / count]).collect()
+}
+
+/// Starts of windows of `length` steps inside one episode, grouped by how their last step ends (an episode cut
+/// off by its step limit or by its recording's end is none of them), at most `count` a group, spread evenly;
+/// the groups the bags do not hold are left out.
+pub fn ending_windows(dataset: &Dataset, length: usize, count: usize) -> Vec<(Ending, Vec<usize>)> {
+    let steps = &dataset.steps;
+    let ending = |last: usize| match (steps.is_terminal[last], steps.is_last[last]) {
+        (true, _) if dataset.info[last].collision_impulse > 0.0 => Some(Ending::Collision),
+        (true, _) => Some(Ending::OtherTermination),
+        // A step the next one follows in the same episode: not the step limit's, nor a recording's last.
+        (false, false) if steps.is_first.get(last + 1) == Some(&false) => Some(Ending::Continues),
+        (false, _) => None,
+    };
+    [Ending::Collision, Ending::OtherTermination, Ending::Continues]
+        .into_iter()
+        .map(|kind| {
+            let valid = inside_episodes(dataset, length).filter(|&s| ending(s + length - 1) == Some(kind)).collect();
+            (kind, spread(valid, count))
+        })
+        .filter(|(_, starts)| !starts.is_empty())
+        .collect()
 }
 
 pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
@@ -136,6 +206,10 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
                 ..steer_probe(model, &context.last, steer, &throttle)
             })
             .collect();
+        let ending_foresight = ending_windows(&dataset, options.context + FORESIGHT_STEPS, options.windows)
+            .into_iter()
+            .map(|(ending, starts)| ending_foresight(model, &dataset, &starts, options, ending))
+            .collect();
         std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
         write_strip(&options.out.join("openloop.png"), &real.get(0), &predicted.get(0))?;
         Ok(EvalReport {
@@ -147,6 +221,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             reward_abs_error: reward_error,
             kl_prior_posterior: kl,
             steer_response,
+            ending_foresight,
         })
     })?;
     std::fs::write(options.out.join("eval.json"), serde_json::to_string_pretty(&report)?)?;
@@ -208,6 +283,47 @@ fn steer_probe(model: &WorldModel, start: &State, steer: f64, throttle: &Tensor)
     }
 }
 
+/// The ending foresight of the windows at `starts` (`context + FORESIGHT_STEPS` steps each) that end as `ending`.
+fn ending_foresight(
+    model: &WorldModel,
+    dataset: &Dataset,
+    starts: &[usize],
+    options: &EvalOptions,
+    ending: Ending,
+) -> EndingForesight {
+    let (c, steps) = (options.context as i64, FORESIGHT_STEPS as i64);
+    let batch = dataset.windows(starts, options.context + FORESIGHT_STEPS).to_tensors(
+        dataset.height,
+        dataset.width,
+        options.device,
+    );
+    let continuation = |features: &Tensor| features.apply(&model.cont).squeeze_dim(-1).sigmoid();
+    let observed = continuation(&model.observe_batch(&batch, false).last.fast.features());
+    let start = model.observe_batch(&batch.narrow(0, c), false).last;
+    let recorded = batch.actions.narrow(1, c - 1, steps);
+    let braking = Tensor::stack(&[recorded.select(-1, 0), recorded.select(-1, 1).full_like(FULL_BRAKE)], -1);
+    let imagined = |actions: &Tensor| {
+        let mut state = start.shallow_clone();
+        let mut alive = observed.ones_like();
+        for i in 0..steps {
+            state = model.rssm.imagine_step(&state, &actions.select(1, i), false);
+            alive *= continuation(&state.fast.features());
+        }
+        alive
+    };
+    let mean = |x: &Tensor| x.mean(Kind::Float).double_value(&[]);
+    let speed = starts.iter().map(|&s| dataset.info[s + options.context - 1].speed as f64).sum::<f64>();
+    EndingForesight {
+        ending,
+        windows: starts.len(),
+        steps: FORESIGHT_STEPS,
+        speed: speed / starts.len() as f64,
+        observed_continuation: mean(&observed),
+        imagined_continuation: mean(&imagined(&recorded)),
+        braking_continuation: mean(&imagined(&braking)),
+    }
+}
+
 pub fn format_table(r: &EvalReport) -> String {
     let mut header = String::from("| model | windows | KL prior-posterior | reward abs error |");
     let mut rule = String::from("|---|---|---|---|");
@@ -230,6 +346,20 @@ pub fn format_table(r: &EvalReport) -> String {
             table.push_str(&format!(
                 "| {:+.1} | {imagined} | {:+.4} | {:.3} | {:.2} |\n",
                 s.steer, s.bicycle_heading_change, s.imagined_continuation, s.imagined_reward
+            ));
+        }
+    }
+    if let Some(first) = r.ending_foresight.first() {
+        table.push_str(&format!(
+            "\nEnding foresight: windows ending where an episode ended, or inside one; {} imagined steps to the end:\n\n\
+             | window end | windows | speed [m/s] | continuation observed at the end | imagined, recorded actions | \
+             imagined, full brake |\n|---|---|---|---|---|---|\n",
+            first.steps
+        ));
+        for e in &r.ending_foresight {
+            table.push_str(&format!(
+                "| {:?} | {} | {:.1} | {:.3} | {:.3} | {:.3} |\n",
+                e.ending, e.windows, e.speed, e.observed_continuation, e.imagined_continuation, e.braking_continuation
             ));
         }
     }
@@ -262,7 +392,48 @@ fn write_strip(path: &Path, real: &Tensor, predicted: &Tensor) -> Result<()> {
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::data::dataset::StepInfo;
     use tch::nn::VarStore;
+
+    /// Episodes of the given lengths, each ending as its flag says: `Some(impulse)` terminated with that collision
+    /// impulse, `None` cut off by the step limit.
+    fn episodes(ends: &[(usize, Option<f32>)]) -> Dataset {
+        let mut dataset = Dataset::empty(None);
+        for &(length, end) in ends {
+            for i in 0..length {
+                let last = i + 1 == length;
+                let steps = &mut dataset.steps;
+                steps.rewards.push(0.0);
+                steps.is_first.push(i == 0);
+                steps.is_last.push(last);
+                steps.is_terminal.push(last && end.is_some());
+                let impulse = if last { end.unwrap_or(0.0) } else { 0.0 };
+                dataset.info.push(StepInfo { collision_impulse: impulse, ..StepInfo::default() });
+            }
+        }
+        dataset
+    }
+
+    #[test]
+    fn ending_windows_end_where_episodes_end_and_never_cross_one() {
+        // Steps 0-9 crash at 9, 10-15 leave the road at 15, 16-23 reach the step limit, 24-27 end the recording.
+        let mut dataset = episodes(&[(10, Some(3e4)), (6, Some(0.0)), (8, None), (4, None)]);
+        dataset.steps.is_last[27] = false;
+        let groups = ending_windows(&dataset, 4, 100);
+        let of = |kind| groups.iter().find(|(k, _)| *k == kind).map(|(_, s)| s.clone());
+        assert_eq!(of(Ending::Collision), Some(vec![6]));
+        assert_eq!(of(Ending::OtherTermination), Some(vec![12]));
+        // Windows ending inside an episode: never on a step limit's last step or the recording's last.
+        let inside: Vec<usize> = (0..6).chain(10..12).chain(16..20).collect();
+        assert_eq!(of(Ending::Continues), Some(inside));
+        // Kinds no window holds are left out: 7 steps fit in no 6-step episode, nor endings in a bag without any.
+        let kinds = |dataset: &Dataset, length| -> Vec<Ending> {
+            ending_windows(dataset, length, 100).into_iter().map(|(kind, _)| kind).collect()
+        };
+        assert_eq!(kinds(&dataset, 7), [Ending::Collision, Ending::Continues]);
+        assert_eq!(kinds(&episodes(&[(8, None)]), 4), [Ending::Continues]);
+        assert_eq!(ending_windows(&dataset, 4, 2).iter().map(|(_, s)| s.len()).max(), Some(2));
+    }
 
     #[test]
     fn the_steering_probe_reads_the_heading_where_the_model_reconstructs_it() {
