@@ -32,6 +32,12 @@ model:
   # (reconstructed: on the road, in cloning and in imagination alike), or the observed ones on the road and in
   # cloning (observed: imagination, which has none, then reads the reconstruction).
   actor_measurements: reconstructed
+  # Each measurement's typical size, divided out before symlog so all weigh alike in the reconstruction loss:
+  # 10 m/s of speed, a metre of lane offset, 0.05 rad of heading error (lane keeping lives in hundredths of a
+  # radian, which would otherwise be lost under the speed's error), a 20 m radar gap and 5 m/s of closing speed.
+  # A 2 m gap, which tells a collision's gap of 0 from the tick before it (1-3 m; 0.07 apart at 20 m in symlog
+  # space), left the continue head as blind to collisions and drove worse (README "Behaviour and driving").
+  measurement_scales: [10.0, 1.0, 0.05, 20.0, 5.0]
 loss:
   # Weights inside each KL pair (DreamerV3 2023: dyn 0.5, rep 0.1; 2024 uses dyn 1.0).
   dyn: 0.5

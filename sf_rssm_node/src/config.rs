@@ -105,10 +105,18 @@ pub struct ModelConfig {
     /// observed.
     #[serde(default = "ActorMeasurements::observed")]
     pub actor_measurements: ActorMeasurements,
+    /// Each measurement's typical size (speed m/s, lane offset m, heading error rad, radar gap m, closing speed
+    /// m/s), divided out before symlog. Runs saved before the setting read today's defaults.
+    #[serde(default = "measurement_scales_before_the_setting")]
+    pub measurement_scales: [f32; crate::model::world_model::MEASUREMENTS as usize],
 }
 
 fn privileged_by_default() -> bool {
     true
+}
+
+fn measurement_scales_before_the_setting() -> [f32; crate::model::world_model::MEASUREMENTS as usize] {
+    [10.0, 1.0, 0.05, 20.0, 5.0]
 }
 
 /// The measurements the actor reads beside the latent features (`WorldModel::actor_input`).
@@ -490,6 +498,16 @@ mod tests {
         assert!(matches!(Config::resolve(&[], &["train.batch".into()]), Err(ConfigError::BadOverride(_))));
         let err = Config::resolve(&[], &["model.image_size=60".into()]).unwrap_err();
         assert!(matches!(&err, ConfigError::OutOfRange(m) if m.contains("multiple of 16")), "{err}");
+    }
+
+    #[test]
+    fn a_run_saved_before_the_measurement_scales_setting_reads_the_scales_it_was_trained_with() {
+        let c = Config::resolve(&["cpu".into()], &["model.measurement_scales=[1, 2, 3, 4, 5]".into()]).unwrap();
+        assert_eq!(c.model.measurement_scales, [1.0, 2.0, 3.0, 4.0, 5.0]);
+        let mut saved: serde_yaml::Value = serde_yaml::from_str(&c.to_yaml().unwrap()).unwrap();
+        saved["model"].as_mapping_mut().unwrap().remove("measurement_scales").expect("the key is saved");
+        let old: Config = serde_yaml::from_value(saved).unwrap();
+        assert_eq!(old.model.measurement_scales, [10.0, 1.0, 0.05, 20.0, 5.0]);
     }
 
     #[test]

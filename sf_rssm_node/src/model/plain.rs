@@ -12,7 +12,7 @@ use tch::Tensor;
 
 use super::behavior::Actor;
 use super::nets::{ConvEncoder, LN_EPS, Mlp};
-use super::world_model::{MEASUREMENT_SCALES, MEASUREMENTS, WorldModel};
+use super::world_model::{MEASUREMENTS, WorldModel};
 
 const KERNEL: usize = 4;
 
@@ -223,10 +223,10 @@ impl PlainMlp {
     }
 }
 
-/// symlog(measurements / scales) of the first `read` measurements, as the world model feeds them to its encoder
-/// and the actor.
-fn scaled_measurements(measurements: &[f32; MEASUREMENTS as usize], read: usize) -> Vec<f32> {
-    let scaled = measurements.iter().zip(MEASUREMENT_SCALES).take(read);
+/// symlog(measurements / scales) of the first `scales.len()` measurements, as the world model feeds them to its
+/// encoder and the actor.
+fn scaled_measurements(measurements: &[f32; MEASUREMENTS as usize], scales: &[f32]) -> Vec<f32> {
+    let scaled = measurements.iter().zip(scales);
     scaled.map(|(m, s)| (m / s).signum() * (m / s).abs().ln_1p()).collect()
 }
 
@@ -242,8 +242,8 @@ pub struct FastStep {
 pub struct PlainFastPath {
     encoder: PlainEncoder,
     measurement_encoder: Option<PlainMlp>,
-    /// How many measurements the embedding reads (0: none; 1: the speed; all).
-    measurements_read: usize,
+    /// The scales of the measurements the embedding reads (none; the speed's; all).
+    measurement_scales: Vec<f32>,
     /// The measurements' reconstruction from the features, where the actor reads it beside them
     /// (`model.actor_measurements: reconstructed`); `None`, it reads the observed ones.
     measurement_decoder: Option<PlainMlp>,
@@ -263,7 +263,7 @@ impl PlainFastPath {
         let measurement_decoder = model.actor_reconstruction().map(PlainMlp::of).transpose()?;
         Ok(PlainFastPath {
             encoder: PlainEncoder::of(&model.encoder, model.config.image_size as usize)?,
-            measurements_read: model.config.measurement_inputs() as usize,
+            measurement_scales: model.config.measurement_scales[..model.config.measurement_inputs() as usize].to_vec(),
             measurement_encoder,
             measurement_decoder,
             posterior: PlainMlp::of(posterior)?,
@@ -279,7 +279,7 @@ impl PlainFastPath {
     pub fn embed(&self, rgb: &[u8], measurements: &[f32; MEASUREMENTS as usize]) -> Vec<f32> {
         let mut embed = self.encoder.encode(rgb);
         if let Some(mlp) = &self.measurement_encoder {
-            embed.extend(mlp.forward(&scaled_measurements(measurements, self.measurements_read)));
+            embed.extend(mlp.forward(&scaled_measurements(measurements, &self.measurement_scales)));
         }
         embed
     }
@@ -307,7 +307,7 @@ impl PlainFastPath {
         let mut input = features.to_vec();
         match &self.measurement_decoder {
             Some(mlp) => input.extend(mlp.forward(features)),
-            None => input.extend(scaled_measurements(measurements, self.measurements_read)),
+            None => input.extend(scaled_measurements(measurements, &self.measurement_scales)),
         }
         let out = self.actor.forward(&input);
         let std = |s: f32| 0.9 / (1.0 + (-(s + self.std_offset)).exp()) + 0.1;
@@ -407,8 +407,11 @@ mod tests {
     #[test]
     fn the_plain_control_path_equals_the_torch_model() {
         let _rng = crate::test_support::hold_rng();
-        for actor_reads in ["observed", "reconstructed"] {
-            let overrides = [format!("model.actor_measurements={actor_reads}")];
+        // Both actor inputs, and scales other than the defaults, which both paths must read from the config.
+        let scaled = "model.measurement_scales=[2.0, 0.5, 0.1, 4.0, 1.0]";
+        for (actor_reads, scales) in [("observed", None), ("reconstructed", None), ("observed", Some(scaled))] {
+            let mut overrides = vec![format!("model.actor_measurements={actor_reads}")];
+            overrides.extend(scales.map(String::from));
             let config = crate::config::Config::resolve(&["cpu".to_string()], &overrides).expect("the cpu preset");
             assert!(config.model.measurements, "the preset reads measurements: both heads are compared");
             compare_control_paths(&config);

@@ -37,11 +37,6 @@ pub const RADAR_RANGE_M: f64 = 80.0;
 /// The heading error's index among the measurements.
 pub const HEADING_ERROR: i64 = 2;
 
-/// Each measurement's typical size, divided out before symlog so all weigh alike in the reconstruction loss:
-/// 10 m/s, a metre, 0.05 rad (lane keeping lives in hundredths of a radian, which would otherwise be lost under
-/// the speed's error), a 20 m gap and 5 m/s of closing speed.
-pub const MEASUREMENT_SCALES: [f32; MEASUREMENTS as usize] = [10.0, 1.0, 0.05, 20.0, 5.0];
-
 pub struct WorldModel {
     pub config: ModelConfig,
     pub encoder: ConvEncoder,
@@ -326,7 +321,7 @@ impl WorldModel {
     /// The scales of the measurements this model reads, `[measurement_inputs]` on `device`.
     fn measurement_scales(&self, device: tch::Device) -> Tensor {
         let read = self.config.measurement_inputs() as usize;
-        Tensor::from_slice(&MEASUREMENT_SCALES[..read]).to_device(device)
+        Tensor::from_slice(&self.config.measurement_scales[..read]).to_device(device)
     }
 
     /// The measurements the model reconstructs at features `[..., feat]`, in their units (m/s, m, rad, ...):
