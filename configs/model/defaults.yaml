@@ -36,7 +36,8 @@ model:
   # 10 m/s of speed, a metre of lane offset, 0.05 rad of heading error (lane keeping lives in hundredths of a
   # radian, which would otherwise be lost under the speed's error), a 20 m radar gap and 5 m/s of closing speed.
   # A 2 m gap, which tells a collision's gap of 0 from the tick before it (1-3 m; 0.07 apart at 20 m in symlog
-  # space), left the continue head as blind to collisions and drove worse (README "Behaviour and driving").
+  # space), left the continue head nearly as blind to collisions (0.86 against 0.96 at held-out ones) and drove
+  # worse (README "Behaviour and driving").
   measurement_scales: [10.0, 1.0, 0.05, 20.0, 5.0]
 loss:
   # Weights inside each KL pair (DreamerV3 2023: dyn 0.5, rep 0.1; 2024 uses dyn 1.0).
