@@ -251,6 +251,21 @@ fn bicycle_heading_change(
 
 /// What the model imagines from `start` under a constant `steer` and the recorded `throttle` `[b, steps]` (the
 /// bicycle's heading change is the caller's to fill in).
+/// The prior's rollout from `start` under `actions` `[b, steps, 2]`: the last state, the probability of still being
+/// in the episode after the last step `[b]`, and the rewards summed while in it `[b]`.
+fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> (State, Tensor, Tensor) {
+    let mut state = start.shallow_clone();
+    let mut alive = actions.select(1, 0).select(-1, 0).ones_like();
+    let mut reward = alive.zeros_like();
+    for i in 0..actions.size()[1] {
+        state = model.rssm.imagine_step(&state, &actions.select(1, i), false);
+        let features = state.fast.features();
+        reward += model.reward_mean(&features) * &alive;
+        alive *= features.apply(&model.cont).squeeze_dim(-1).sigmoid();
+    }
+    (state, alive, reward)
+}
+
 fn steer_probe(model: &WorldModel, start: &State, steer: f64, throttle: &Tensor) -> SteerResponse {
     let steps = throttle.size()[1];
     let heading = |features: &Tensor| {
@@ -260,17 +275,8 @@ fn steer_probe(model: &WorldModel, start: &State, steer: f64, throttle: &Tensor)
             .map(|m| m.select(1, HEADING_ERROR))
     };
     let first_heading = heading(&start.fast.features());
-    let mut state = start.shallow_clone();
-    let mut alive = throttle.select(1, 0).ones_like();
-    let mut reward = throttle.select(1, 0).zeros_like();
-    for i in 0..steps {
-        let throttle = throttle.select(1, i);
-        let action = Tensor::stack(&[throttle.full_like(steer), throttle], 1);
-        state = model.rssm.imagine_step(&state, &action, false);
-        let features = state.fast.features();
-        reward += model.reward_mean(&features) * &alive;
-        alive *= features.apply(&model.cont).squeeze_dim(-1).sigmoid();
-    }
+    let (state, alive, reward) =
+        imagine(model, start, &Tensor::stack(&[throttle.full_like(steer), throttle.shallow_clone()], -1));
     let mean = |x: &Tensor| x.mean(Kind::Float).double_value(&[]);
     let last_heading = heading(&state.fast.features());
     SteerResponse {
@@ -302,15 +308,7 @@ fn ending_foresight(
     let start = model.observe_batch(&batch.narrow(0, c), false).last;
     let recorded = batch.actions.narrow(1, c - 1, steps);
     let braking = Tensor::stack(&[recorded.select(-1, 0), recorded.select(-1, 1).full_like(FULL_BRAKE)], -1);
-    let imagined = |actions: &Tensor| {
-        let mut state = start.shallow_clone();
-        let mut alive = observed.ones_like();
-        for i in 0..steps {
-            state = model.rssm.imagine_step(&state, &actions.select(1, i), false);
-            alive *= continuation(&state.fast.features());
-        }
-        alive
-    };
+    let imagined = |actions: &Tensor| imagine(model, &start, actions).1;
     let mean = |x: &Tensor| x.mean(Kind::Float).double_value(&[]);
     let speed = starts.iter().map(|&s| dataset.info[s + options.context - 1].speed as f64).sum::<f64>();
     EndingForesight {
