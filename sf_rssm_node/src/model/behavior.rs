@@ -236,9 +236,8 @@ impl Behavior {
                 }
             }
             let features = Tensor::stack(&features, 1); // [n, H + 1, feat]
-            let (rewards, conts) = through_model(dynamics, || {
-                (world.reward_mean(&features), features.apply(&world.cont).squeeze_dim(-1).sigmoid())
-            });
+            let (rewards, conts) =
+                through_model(dynamics, || (world.reward_mean(&features), world.continuation(&features)));
             let policy = (Tensor::stack(&means, 1), Tensor::stack(&stds, 1));
             (features, Tensor::stack(&actions, 1), policy, rewards, conts, fast_h, slow_h, disagreement)
         };

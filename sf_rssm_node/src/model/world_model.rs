@@ -340,6 +340,11 @@ impl WorldModel {
         twohot_mean(&features.apply(&self.reward), &self.bins)
     }
 
+    /// The probability that the episode goes on at features `[..., feat]`: `[...]`.
+    pub fn continuation(&self, features: &Tensor) -> Tensor {
+        features.apply(&self.cont).squeeze_dim(-1).sigmoid()
+    }
+
     /// Eq. 14: image, reward and continue losses, plus L_fast + L_slow + L_cross in place of DreamerV3's KL.
     pub fn loss(&self, batch: &SequenceBatch, weights: &LossConfig) -> Losses {
         batch.assert_shapes();

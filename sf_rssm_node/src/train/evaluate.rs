@@ -261,7 +261,7 @@ fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> (State, Tenso
         state = model.rssm.imagine_step(&state, &actions.select(1, i), false);
         let features = state.fast.features();
         reward += model.reward_mean(&features) * &alive;
-        alive *= features.apply(&model.cont).squeeze_dim(-1).sigmoid();
+        alive *= model.continuation(&features);
     }
     (state, alive, reward)
 }
@@ -303,8 +303,7 @@ fn ending_foresight(
         dataset.width,
         options.device,
     );
-    let continuation = |features: &Tensor| features.apply(&model.cont).squeeze_dim(-1).sigmoid();
-    let observed = continuation(&model.observe_batch(&batch, false).last.fast.features());
+    let observed = model.continuation(&model.observe_batch(&batch, false).last.fast.features());
     let start = model.observe_batch(&batch.narrow(0, c), false).last;
     let recorded = batch.actions.narrow(1, c - 1, steps);
     let braking = Tensor::stack(&[recorded.select(-1, 0), recorded.select(-1, 1).full_like(FULL_BRAKE)], -1);
