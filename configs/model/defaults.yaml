@@ -75,6 +75,9 @@ train:
   log_every: 10
   checkpoint_every: 1000
   seed: 0
+  # Fraction of each batch's windows drawn to hold an episode's termination (collisions are 1-2% of the steps);
+  # 0: DreamerV3's uniform replay.
+  ending_fraction: 0.0
 behavior:
   # Actor-critic in imagination after every world-model update (off: world model only).
   enabled: true

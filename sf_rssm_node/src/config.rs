@@ -23,6 +23,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("wide_steer", include_str!("../../configs/model/wide_steer.yaml")),
     ("dynamics", include_str!("../../configs/model/dynamics.yaml")),
     ("camera", include_str!("../../configs/model/camera.yaml")),
+    ("reward_only", include_str!("../../configs/model/reward_only.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -281,6 +282,11 @@ pub struct TrainConfig {
     pub log_every: u64,
     pub checkpoint_every: u64,
     pub seed: u64,
+    /// Fraction of each batch's windows drawn to hold an episode's termination (a collision, leaving the road)
+    /// instead of uniformly. Terminations are 1-2% of the steps, so under uniform replay the continue head sees
+    /// too few collisions to learn them. 0 is DreamerV3's uniform replay (and runs saved before the setting).
+    #[serde(default)]
+    pub ending_fraction: f64,
 }
 
 impl BehaviorConfig {
@@ -426,6 +432,9 @@ impl Config {
         if self.train.batch == 0 || self.train.length < 2 {
             return out_of_range("train.batch must be at least 1 and train.length at least 2".into());
         }
+        if !(0.0..=1.0).contains(&self.train.ending_fraction) {
+            return out_of_range(format!("train.ending_fraction {} must be within [0, 1]", self.train.ending_fraction));
+        }
         let parameters = m.approximate_parameters();
         if parameters > MAX_PARAMETERS {
             return out_of_range(format!(
@@ -485,6 +494,9 @@ mod tests {
         let single = Config::resolve(&["single_scale".into()], &[]).unwrap();
         assert!(!single.model.slow && single.model.transition == Transition::Gru && !single.curiosity.enabled);
         assert_eq!(Config::resolve(&["fast_fast".into()], &[]).unwrap().model.slow_k, 1);
+        let reward_only = Config::resolve(&["cpu".into(), "reward_only".into()], &[]).unwrap();
+        assert_eq!(reward_only.behavior.bc_weight, 0.0, "no expert label over the cpu preset's cloning");
+        assert_eq!(reward_only.model.actor_measurements, ActorMeasurements::Reconstructed);
     }
 
     #[test]
@@ -498,6 +510,8 @@ mod tests {
         assert!(matches!(Config::resolve(&[], &["train.batch".into()]), Err(ConfigError::BadOverride(_))));
         let err = Config::resolve(&[], &["model.image_size=60".into()]).unwrap_err();
         assert!(matches!(&err, ConfigError::OutOfRange(m) if m.contains("multiple of 16")), "{err}");
+        let err = Config::resolve(&[], &["train.ending_fraction=1.5".into()]).unwrap_err();
+        assert!(matches!(&err, ConfigError::OutOfRange(m) if m.contains("within [0, 1]")), "{err}");
     }
 
     #[test]

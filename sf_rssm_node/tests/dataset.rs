@@ -231,9 +231,9 @@ fn sampled_windows_have_the_right_shape_and_reset_at_boundaries() {
     assert_eq!(&b.steps.is_first[4..], &[true, false, false, false]);
     assert_eq!(b.steps.images[0], 3);
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
-    let sampled = d.sample(16, 9, &mut rng).unwrap();
+    let sampled = d.sample(16, 9, 0.0, &mut rng).unwrap();
     assert_eq!(sampled.steps.rewards.len(), 16 * 9);
-    assert!(matches!(d.sample(1, 10, &mut rng), Err(DatasetError::TooShort { have: 9, length: 10 })));
+    assert!(matches!(d.sample(1, 10, 0.0, &mut rng), Err(DatasetError::TooShort { have: 9, length: 10 })));
 }
 
 #[test]
@@ -244,13 +244,37 @@ fn uniform_starts_cover_every_valid_window() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(7);
     let mut seen = [0usize; 9];
     for _ in 0..600 {
-        let b = d.sample(1, 4, &mut rng).unwrap();
+        let b = d.sample(1, 4, 0.0, &mut rng).unwrap();
         let first_tick = b.steps.images[0] as i64;
         seen[d.info.iter().position(|i| i.stamp_ns / DT_NS == first_tick).unwrap()] += 1;
     }
     // Starts 0..=5 are valid (9 steps, windows of 4): each about 100 times, none beyond.
     assert!(seen[..6].iter().all(|&n| (60..=140).contains(&n)), "{seen:?}");
     assert!(seen[6..].iter().all(|&n| n == 0), "{seen:?}");
+}
+
+#[test]
+fn windows_drawn_around_endings_hold_the_termination_anywhere_and_the_rest_stay_uniform() {
+    let dir = tempfile::tempdir().unwrap();
+    write_bag(&dir.path().join("a.mcap"), &two_episodes());
+    let d = load(dir.path());
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let start_of = |b: &sf_rssm_node::data::batch::Batch, window: usize| {
+        let first_tick = b.steps.images[window * 4 * (W * H * 3) as usize] as i64;
+        d.info.iter().position(|i| i.stamp_ns / DT_NS == first_tick).unwrap()
+    };
+    let (mut around, mut uniform) = ([0usize; 9], [0usize; 9]);
+    for _ in 0..600 {
+        // Half of a batch of 2: the first window holds the termination, the second is uniform.
+        let b = d.sample(2, 4, 0.5, &mut rng).unwrap();
+        around[start_of(&b, 0)] += 1;
+        uniform[start_of(&b, 1)] += 1;
+        assert!(b.steps.is_terminal[..4].contains(&true), "the first window holds the termination");
+    }
+    // The termination is step 4 (the truncation at step 8 is no ending): starts 1..=4 put it at each place.
+    assert!(around[1..5].iter().all(|&n| (100..=200).contains(&n)), "{around:?}");
+    assert_eq!(around[0] + around[5..].iter().sum::<usize>(), 0, "{around:?}");
+    assert!(uniform[..6].iter().all(|&n| (60..=140).contains(&n)), "{uniform:?}");
 }
 
 #[test]

@@ -419,12 +419,33 @@ impl Dataset {
 
     /// `batch` windows of `length` steps with uniformly random starts over all steps. A window may cross an
     /// episode boundary (`is_first` marks it there, as in DreamerV3); its first step is always `is_first`, since
-    /// the model starts every window from its initial state.
-    pub fn sample(&self, batch: usize, length: usize, rng: &mut impl Rng) -> Result<Batch, DatasetError> {
+    /// the model starts every window from its initial state. `ending_fraction` of the windows (rounded) instead
+    /// each hold a termination (a step with `is_terminal`) at a uniformly random place, where the bags have one.
+    pub fn sample(
+        &self,
+        batch: usize,
+        length: usize,
+        ending_fraction: f64,
+        rng: &mut impl Rng,
+    ) -> Result<Batch, DatasetError> {
         if self.len() < length || length == 0 {
             return Err(DatasetError::TooShort { have: self.len(), length });
         }
-        let starts: Vec<usize> = (0..batch).map(|_| rng.random_range(0..=self.len() - length)).collect();
+        let last_start = self.len() - length;
+        let terminations: Vec<usize> =
+            self.steps.is_terminal.iter().enumerate().filter(|(_, end)| **end).map(|(i, _)| i).collect();
+        let around_endings =
+            if terminations.is_empty() { 0 } else { (ending_fraction * batch as f64).round() as usize };
+        let starts: Vec<usize> = (0..batch)
+            .map(|i| match i < around_endings {
+                true => {
+                    let end = terminations[rng.random_range(0..terminations.len())];
+                    let earliest = (end + 1).saturating_sub(length);
+                    rng.random_range(earliest..=end).min(last_start)
+                }
+                false => rng.random_range(0..=last_start),
+            })
+            .collect();
         Ok(self.windows(&starts, length))
     }
 

@@ -507,7 +507,8 @@ impl<'a> Training<'a> {
         let step_seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(self.step);
         tch::manual_seed(step_seed as i64);
         let mut rng = StdRng::seed_from_u64(step_seed);
-        let batch = self.dataset.sample(config.train.batch, config.train.length, &mut rng)?;
+        let batch =
+            self.dataset.sample(config.train.batch, config.train.length, config.train.ending_fraction, &mut rng)?;
         let tensors = batch.to_tensors(self.dataset.height, self.dataset.width, options.device);
         let cloning = (config.behavior.bc_weight > 0.0).then(|| {
             let (targets, labelled) = batch.cloning_targets(config.action.max_steer, config.behavior.dagger);
