@@ -10,13 +10,16 @@ still cannot win, on held-out seeds, with crash-free episodes (%), mean speed, d
 per km beside it. Baselines drive the same evaluation seeds as each learned seed's last round: random, zero (keep
 speed, wheels straight), cruise (15 m/s straight), the lane keeper (scripted) and the privileged expert (IDM car
 following and lane changes on the true state). Each learned variant is one `sf-rssm campaign` per seed: round 0
-records the noisy expert (`--prefill-policy expert --prefill-noise 0.2`), the world model pretrains on it, then
+records the noisy expert (`--prefill-policy expert --prefill-noise 0.2`; `--prefill-policy random`: random actions
+with the same noise), the world model pretrains on it, then
 behaviour learning, and any later rounds collect with the learned actor (`cpu` preset plus the variant; curved
 scenarios add `wide_steer`, and their baselines use its range too). A variant of several presets joins them with `+`
 (`camera+single_scale`); `--bridge-config` gives every campaign and baseline the same bridge settings (the
 scenario flags win), e.g. the heading-up camera of configs/bridge/birdseye.yaml.
 
-The camera students (`--variants camera,camera+single_scale --section driving-camera`) write the `camera_` figures.
+The camera students (`--variants camera,camera+single_scale --section driving-camera`) write the `camera_` figures;
+learning from reward alone (`--variants reward_only,reward_only+single_scale,reward_only+no_curiosity
+--prefill-policy random --section driving-reward`) the `reward_` figures and `curiosity_gain`.
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
@@ -49,6 +52,7 @@ BASELINES = ["random", "zero", "cruise", "scripted", "expert"]
 # Scenarios whose curves need the wide steering range (configs/model/wide_steer.yaml).
 WIDE_STEER = {"racetrack-v0": 0.6, "sumo:urban-grid": 0.6}
 DEFAULT_MAX_STEER = 0.1
+PREFILL_WORDS = {"expert": "noisy demonstration", "random": "random-action"}
 
 
 def scenario_flags(name):
@@ -68,7 +72,7 @@ def campaign_episodes(out, variant, scenario, seed, a, env):
             "--collect-steps", a.collect_steps,
             "--train-updates", a.train_updates, "--eval-episodes", a.episodes, "--eval-seed", EVAL_SEED_BASE,
             "--configs", presets, "--seed", seed,
-            "--prefill-policy", "expert", "--prefill-noise", 0.2, "--pretrain-updates", a.pretrain_updates,
+            "--prefill-policy", a.prefill_policy, "--prefill-noise", 0.2, "--pretrain-updates", a.pretrain_updates,
             "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario),
             *(["--bridge-config", a.bridge_config] if a.bridge_config else [])]
     proc = subprocess.run([str(x) for x in args], env=env, capture_output=True, text=True)
@@ -148,12 +152,15 @@ def plot_curves(work, scenario, variants, seeds, png):
 
 
 # The figures each section reports, named as its issue asks: the first scenario's, and the racetrack's for camera.
+# `over` names the first variant's return over a baseline's; `ablations` over the variant ending in that preset.
 FIGURE_NAMES = {
-    "driving": dict(lane_keeper="return_sf_over_lane_keeper", expert="return_sf_over_expert",
-                    single="return_sf_over_single", crash_free="crash_free_sf"),
-    "driving-camera": dict(lane_keeper="camera_return_over_lane_keeper", expert="camera_return_over_expert",
-                           single="camera_sf_over_single", crash_free="camera_crash_free",
+    "driving": dict(over={"scripted": "return_sf_over_lane_keeper", "expert": "return_sf_over_expert"},
+                    ablations={"single_scale": "return_sf_over_single"}, crash_free="crash_free_sf"),
+    "driving-camera": dict(over={"scripted": "camera_return_over_lane_keeper", "expert": "camera_return_over_expert"},
+                           ablations={"single_scale": "camera_sf_over_single"}, crash_free="camera_crash_free",
                            racetrack="camera_racetrack_over_expert"),
+    "driving-reward": dict(over={"cruise": "reward_return_over_cruise"}, crash_free="reward_crash_free",
+                           ablations={"single_scale": "reward_sf_over_single", "no_curiosity": "curiosity_gain"}),
 }
 
 
@@ -162,11 +169,12 @@ def section_figures(section, index, scenario, variants, stats):
     names, full = FIGURE_NAMES.get(section, {}), stats[variants[0]]
     figures = {}
     if index == 0 and names:
-        figures[names["lane_keeper"]] = f"{full['return'] / stats['scripted']['return']:.3f}"
-        figures[names["expert"]] = f"{full['return'] / stats['expert']['return']:.3f}"
-        single = next((stats[v] for v in variants[1:] if v.endswith("single_scale")), None)
-        if single:
-            figures[names["single"]] = f"{full['return'] / single['return']:.3f}"
+        for baseline, name in names["over"].items():
+            figures[name] = f"{full['return'] / stats[baseline]['return']:.3f}"
+        for preset, name in names["ablations"].items():
+            ablated = next((stats[v] for v in variants[1:] if v.endswith(preset)), None)
+            if ablated:
+                figures[name] = f"{full['return'] / ablated['return']:.3f}"
         figures[names["crash_free"]] = f"{full['crash_free']:.3f}"
     if scenario == "racetrack-v0" and "racetrack" in names:
         figures[names["racetrack"]] = f"{full['return'] / stats['expert']['return']:.3f}"
@@ -224,6 +232,8 @@ def main():
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--collect-steps", type=int, default=1500)
     p.add_argument("--train-updates", type=int, default=300)
+    p.add_argument("--prefill-policy", choices=["expert", "random"], default="expert",
+                   help="round 0's recording: the noisy expert, or random actions (reward-only runs: bags that steer)")
     p.add_argument("--jobs", type=int, default=1, help="tasks at a time (each campaign then trains on one thread)")
     p.add_argument("--section", default="driving",
                    help="the BENCHMARKS.md section to write; the issue's figures come only with the default one")
@@ -238,7 +248,7 @@ def main():
         p.error("--seeds takes one count, or one per scenario")
     seeds = dict(zip(scenarios, a.seeds * len(scenarios) if len(a.seeds) == 1 else a.seeds))
     budget = (f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}"
-              f"_s{EVAL_SEED_BASE}_b{SEEDS_PER_CAMPAIGN}")
+              f"_s{EVAL_SEED_BASE}_b{SEEDS_PER_CAMPAIGN}" + ("" if a.prefill_policy == "expert" else "_random"))
     work = a.work / budget
     work.mkdir(parents=True, exist_ok=True)
     done_file = work / "results.json"
@@ -265,7 +275,8 @@ def main():
         sections += [f"### {scenario}", "",
                      f"{seeds[scenario]} seeds x {a.episodes} held-out episodes of {EPISODE_STEPS} ticks; "
                      "learned campaigns: "
-                     f"{a.collect_steps} noisy demonstration steps, {a.pretrain_updates} world-model updates, then "
+                     f"{a.collect_steps} {PREFILL_WORDS[a.prefill_policy]} steps, {a.pretrain_updates} world-model "
+                     "updates, then "
                      f"{a.rounds} rounds of {a.train_updates} updates ({a.rounds - 1} more collections of "
                      f"{a.collect_steps} learned steps), so {a.rounds * a.collect_steps} env steps and "
                      f"{a.pretrain_updates + a.rounds * a.train_updates} updates per campaign; "
