@@ -432,18 +432,21 @@ impl Dataset {
             return Err(DatasetError::TooShort { have: self.len(), length });
         }
         let last_start = self.len() - length;
-        let terminations: Vec<usize> =
-            self.steps.is_terminal.iter().enumerate().filter(|(_, end)| **end).map(|(i, _)| i).collect();
+        let terminations: Vec<usize> = if ending_fraction > 0.0 {
+            self.steps.is_terminal.iter().enumerate().filter(|(_, end)| **end).map(|(i, _)| i).collect()
+        } else {
+            Vec::new()
+        };
         let around_endings =
             if terminations.is_empty() { 0 } else { (ending_fraction * batch as f64).round() as usize };
         let starts: Vec<usize> = (0..batch)
-            .map(|i| match i < around_endings {
-                true => {
-                    let end = terminations[rng.random_range(0..terminations.len())];
-                    let earliest = (end + 1).saturating_sub(length);
-                    rng.random_range(earliest..=end).min(last_start)
+            .map(|i| {
+                if i >= around_endings {
+                    return rng.random_range(0..=last_start);
                 }
-                false => rng.random_range(0..=last_start),
+                // Any start that puts the termination inside the window; the last start still holds it.
+                let end = terminations[rng.random_range(0..terminations.len())];
+                rng.random_range((end + 1).saturating_sub(length)..=end).min(last_start)
             })
             .collect();
         Ok(self.windows(&starts, length))
