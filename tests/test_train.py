@@ -252,6 +252,9 @@ def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_pa
     assert inside["ending"] == "continues" and inside["windows"] == 4 and inside["steps"] == 5, inside
     assert all(0 <= inside[k] <= 1 for k in ("observed_continuation", "imagined_continuation", "braking_continuation"))
     assert inside["speed"] > 1 and "Ending foresight" in proc.stdout
+    # No contact with the car ahead inside the scripted fixture's episodes, and no reconstruction by a model that
+    # does not read the radar.
+    assert inside["recorded_contact"] == 0 and inside["reconstructed_contact"] is None, inside
     png = (run / "eval" / "openloop.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     # 80-step episodes hold no window of 5 + 100 steps: a clear error, not a crash.

@@ -36,6 +36,8 @@ pub const RADAR_RANGE_M: f64 = 80.0;
 
 /// The heading error's index among the measurements.
 pub const HEADING_ERROR: i64 = 2;
+/// The radar gap's index among the measurements.
+pub const RADAR_GAP: i64 = 3;
 
 pub struct WorldModel {
     pub config: ModelConfig,

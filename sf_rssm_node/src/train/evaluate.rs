@@ -22,7 +22,7 @@ use tch::{Device, Kind, Tensor};
 use crate::data::dataset::Dataset;
 use crate::model::dists::categorical_kl;
 use crate::model::rssm::State;
-use crate::model::world_model::{HEADING_ERROR, WorldModel};
+use crate::model::world_model::{HEADING_ERROR, RADAR_GAP, WorldModel};
 use crate::run::load_run;
 use crate::vehicle::{Action, VehicleLimits};
 
@@ -34,6 +34,9 @@ const STEER_PROBES: [f64; 3] = [-1.0, 0.0, 1.0];
 pub const FORESIGHT_STEPS: usize = 5;
 /// The throttle_brake command of the foresight's braking rollout.
 const FULL_BRAKE: f64 = -1.0;
+/// A radar gap under this reads as contact: 63 of 78 collisions in three reward-only collections read under 0.5 m,
+/// against 14 of 4318 steps inside an episode (README "The world model does not see collisions").
+const CONTACT_GAP_M: f64 = 1.0;
 
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
@@ -86,6 +89,11 @@ pub struct EndingForesight {
     pub speed: f64,
     /// The continuation probability at the last step, read from its observation (the posterior).
     pub observed_continuation: f64,
+    /// The share of windows whose radar gap at the last step is under `CONTACT_GAP_M`, recorded, and as the model
+    /// reconstructs it from the posterior there (None for a model that does not read the radar): whether the
+    /// features hold a collision's gap of zero.
+    pub recorded_contact: f64,
+    pub reconstructed_contact: Option<f64>,
     /// The imagined probability of still being in the episode at the last step, under the recorded actions.
     pub imagined_continuation: f64,
     /// The same under full brake and the recorded steer.
@@ -303,7 +311,10 @@ fn ending_foresight(
         dataset.width,
         options.device,
     );
-    let observed = model.continuation(&model.observe_batch(&batch, false).last.fast.features());
+    let last_features = model.observe_batch(&batch, false).last.fast.features();
+    let observed = model.continuation(&last_features);
+    let contact = |measurements: Tensor| measurements.select(-1, RADAR_GAP).lt(CONTACT_GAP_M).to_kind(Kind::Float);
+    let reconstructed = model.reconstructed_measurements(&last_features).filter(|m| m.size()[1] > RADAR_GAP);
     let start = model.observe_batch(&batch.narrow(0, c), false).last;
     let recorded = batch.actions.narrow(1, c - 1, steps);
     let braking = Tensor::stack(&[recorded.select(-1, 0), recorded.select(-1, 1).full_like(FULL_BRAKE)], -1);
@@ -316,6 +327,8 @@ fn ending_foresight(
         steps: FORESIGHT_STEPS,
         speed: speed / starts.len() as f64,
         observed_continuation: mean(&observed),
+        recorded_contact: mean(&contact(batch.measurements.select(1, -1))),
+        reconstructed_contact: reconstructed.map(|m| mean(&contact(m))),
         imagined_continuation: mean(&imagined(&recorded)),
         braking_continuation: mean(&imagined(&braking)),
     }
@@ -349,14 +362,21 @@ pub fn format_table(r: &EvalReport) -> String {
     if let Some(first) = r.ending_foresight.first() {
         table.push_str(&format!(
             "\nEnding foresight: windows ending where an episode ended, or inside one; {} imagined steps to the end:\n\n\
-             | window end | windows | speed [m/s] | continuation observed at the end | imagined, recorded actions | \
-             imagined, full brake |\n|---|---|---|---|---|---|\n",
+             | window end | windows | speed [m/s] | continuation observed at the end | radar gap under 1 m there, \
+             recorded / reconstructed | imagined, recorded actions | imagined, full brake |\n|---|---|---|---|---|---|---|\n",
             first.steps
         ));
         for e in &r.ending_foresight {
+            let reconstructed = e.reconstructed_contact.map_or_else(|| "-".to_string(), |c| format!("{c:.2}"));
             table.push_str(&format!(
-                "| {:?} | {} | {:.1} | {:.3} | {:.3} | {:.3} |\n",
-                e.ending, e.windows, e.speed, e.observed_continuation, e.imagined_continuation, e.braking_continuation
+                "| {:?} | {} | {:.1} | {:.3} | {:.2} / {reconstructed} | {:.3} | {:.3} |\n",
+                e.ending,
+                e.windows,
+                e.speed,
+                e.observed_continuation,
+                e.recorded_contact,
+                e.imagined_continuation,
+                e.braking_continuation
             ));
         }
     }
