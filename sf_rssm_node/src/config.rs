@@ -497,6 +497,8 @@ mod tests {
         let reward_only = Config::resolve(&["cpu".into(), "reward_only".into()], &[]).unwrap();
         assert_eq!(reward_only.behavior.bc_weight, 0.0, "no expert label over the cpu preset's cloning");
         assert_eq!(reward_only.model.actor_measurements, ActorMeasurements::Reconstructed);
+        assert_eq!((reward_only.model.measurement_scales[3], reward_only.loss.measurements), (2.0, 10.0));
+        assert_eq!(reward_only.train.ending_fraction, 0.25);
     }
 
     #[test]
