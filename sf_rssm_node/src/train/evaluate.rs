@@ -362,8 +362,8 @@ pub fn format_table(r: &EvalReport) -> String {
     if let Some(first) = r.ending_foresight.first() {
         table.push_str(&format!(
             "\nEnding foresight: windows ending where an episode ended, or inside one; {} imagined steps to the end:\n\n\
-             | window end | windows | speed [m/s] | continuation observed at the end | radar gap under 1 m there, \
-             recorded / reconstructed | imagined, recorded actions | imagined, full brake |\n|---|---|---|---|---|---|---|\n",
+             | window end | windows | speed [m/s] | continuation observed at the end | radar gap under {CONTACT_GAP_M} m \
+             there, recorded / reconstructed | imagined, recorded actions | imagined, full brake |\n|---|---|---|---|---|---|---|\n",
             first.steps
         ));
         for e in &r.ending_foresight {
