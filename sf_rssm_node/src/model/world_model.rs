@@ -333,6 +333,12 @@ impl WorldModel {
         Some(symexp(&features.apply(head)) * self.measurement_scales(features.device()))
     }
 
+    /// Measurement `index` (e.g. `HEADING_ERROR`) as the model reconstructs it at features `[n, feat]`: `[n]`; None
+    /// for a model that does not read it (none, or only the speed).
+    pub fn reconstructed_measurement(&self, features: &Tensor, index: i64) -> Option<Tensor> {
+        self.reconstructed_measurements(features).filter(|m| m.size()[1] > index).map(|m| m.select(1, index))
+    }
+
     /// Predicted image in [0, 1] units from features `[n, feat]`.
     pub fn decode(&self, features: &Tensor) -> Tensor {
         self.decoder.decode(features)

@@ -257,8 +257,6 @@ fn bicycle_heading_change(
     total / starts.len() as f64
 }
 
-/// What the model imagines from `start` under a constant `steer` and the recorded `throttle` `[b, steps]` (the
-/// bicycle's heading change is the caller's to fill in).
 /// The prior's rollout from `start` under `actions` `[b, steps, 2]`: the last state, the probability of still being
 /// in the episode after the last step `[b]`, and the rewards summed while in it `[b]`.
 fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> (State, Tensor, Tensor) {
@@ -274,14 +272,11 @@ fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> (State, Tenso
     (state, alive, reward)
 }
 
+/// What the model imagines from `start` under a constant `steer` and the recorded `throttle` `[b, steps]` (the
+/// bicycle's heading change is the caller's to fill in).
 fn steer_probe(model: &WorldModel, start: &State, steer: f64, throttle: &Tensor) -> SteerResponse {
     let steps = throttle.size()[1];
-    let heading = |features: &Tensor| {
-        model
-            .reconstructed_measurements(features)
-            .filter(|m| m.size()[1] > HEADING_ERROR)
-            .map(|m| m.select(1, HEADING_ERROR))
-    };
+    let heading = |features: &Tensor| model.reconstructed_measurement(features, HEADING_ERROR);
     let first_heading = heading(&start.fast.features());
     let (state, alive, reward) =
         imagine(model, start, &Tensor::stack(&[throttle.full_like(steer), throttle.shallow_clone()], -1));
@@ -313,8 +308,7 @@ fn ending_foresight(
     );
     let last_features = model.observe_batch(&batch, false).last.fast.features();
     let observed = model.continuation(&last_features);
-    let contact = |measurements: Tensor| measurements.select(-1, RADAR_GAP).lt(CONTACT_GAP_M).to_kind(Kind::Float);
-    let reconstructed = model.reconstructed_measurements(&last_features).filter(|m| m.size()[1] > RADAR_GAP);
+    let contact = |gap: Tensor| gap.lt(CONTACT_GAP_M).to_kind(Kind::Float);
     let start = model.observe_batch(&batch.narrow(0, c), false).last;
     let recorded = batch.actions.narrow(1, c - 1, steps);
     let braking = Tensor::stack(&[recorded.select(-1, 0), recorded.select(-1, 1).full_like(FULL_BRAKE)], -1);
@@ -327,8 +321,8 @@ fn ending_foresight(
         steps: FORESIGHT_STEPS,
         speed: speed / starts.len() as f64,
         observed_continuation: mean(&observed),
-        recorded_contact: mean(&contact(batch.measurements.select(1, -1))),
-        reconstructed_contact: reconstructed.map(|m| mean(&contact(m))),
+        recorded_contact: mean(&contact(batch.measurements.select(1, -1).select(-1, RADAR_GAP))),
+        reconstructed_contact: model.reconstructed_measurement(&last_features, RADAR_GAP).map(|g| mean(&contact(g))),
         imagined_continuation: mean(&imagined(&recorded)),
         braking_continuation: mean(&imagined(&braking)),
     }
