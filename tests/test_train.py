@@ -255,6 +255,13 @@ def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_pa
     # No contact with the car ahead inside the scripted fixture's episodes, and no reconstruction by a model that
     # does not read the radar.
     assert inside["recorded_contact"] == 0 and inside["reconstructed_contact"] is None, inside
+    # The actor's rollout over the horizon: the scripted fixture drives at speed and earns reward, the untrained
+    # actor's commands are in range, and a model without measurements reconstructs no speed.
+    rollout = report["actor_rollout"]
+    assert rollout["steps"] == 50 and rollout["recorded_speed"] > 5 and rollout["recorded_reward"] > 0, rollout
+    assert all(-1 <= rollout[k] <= 1 for k in ("recorded_throttle", "observed_throttle", "imagined_throttle"))
+    assert rollout["imagined_speed"] is None and 0 <= rollout["imagined_continuation"] <= 1, rollout
+    assert "The actor's rollout over 50 steps" in proc.stdout
     png = (run / "eval" / "openloop.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     # 80-step episodes hold no window of 5 + 100 steps: a clear error, not a crash.
@@ -270,6 +277,10 @@ def test_a_world_model_only_run_resumes_with_behaviour_switched_on(fixture_run, 
                  "--set", "train.steps=10", "--out", run)
     assert proc.returncode == 0, proc.stderr
     assert not any("actor_loss" in r for r in metrics(run))
+    proc = subprocess.run([NODE_BIN, "eval-wm", "--checkpoint", run, "--bags", out / "bags", "--horizon", "5",
+                           "--windows", "2", "--out", tmp_path / "eval"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "eval" / "eval.json").read_text())["actor_rollout"] is None, "no actor to roll out"
     proc = train("--bags", out / "bags", "--set", "behavior.enabled=true", "--set", "train.steps=20", "--resume", run)
     assert proc.returncode == 0, proc.stderr
     assert "no actor or critic yet: behaviour learning starts from scratch" in proc.stderr

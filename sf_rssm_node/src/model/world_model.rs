@@ -34,6 +34,8 @@ pub fn measurements_of(odometry: &EgoOdometry, status: &SimStatus) -> Measuremen
 /// The bridge's radar range, reported as the gap when no vehicle is ahead (`RADAR_RANGE_M` in sim_bridge).
 pub const RADAR_RANGE_M: f64 = 80.0;
 
+/// The speed's index among the measurements.
+pub const SPEED: i64 = 0;
 /// The heading error's index among the measurements.
 pub const HEADING_ERROR: i64 = 2;
 /// The radar gap's index among the measurements.

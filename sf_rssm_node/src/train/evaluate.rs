@@ -14,15 +14,22 @@
 //! imagines to it with the recorded actions, and again with full brake; their imagined continuations, and the
 //! continuation the posterior reads at the last step, say whether the model sees an ending coming, sees it when it
 //! is there, and knows that braking avoids it. A model that does not cannot teach an actor to keep out of crashes.
+//!
+//! The actor's rollout (runs that learned behaviour): from the same context ends, the prior imagines the horizon
+//! under the actor's own actions (its mean, as the greedy driver on the road), beside what the recorded car did over
+//! the same steps and what the actor commands on the recorded steps' posteriors. On bags the actor itself
+//! collected, the imagined road and the recorded one should agree: where imagination speeds on while the car on
+//! the road stops, the actor is trained on a road it never drives.
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
 use tch::{Device, Kind, Tensor};
 
 use crate::data::dataset::Dataset;
+use crate::model::behavior::Behavior;
 use crate::model::dists::categorical_kl;
 use crate::model::rssm::State;
-use crate::model::world_model::{HEADING_ERROR, RADAR_GAP, WorldModel};
+use crate::model::world_model::{HEADING_ERROR, Observed, RADAR_GAP, SPEED, SequenceBatch, WorldModel, fast_features};
 use crate::run::load_run;
 use crate::vehicle::{Action, VehicleLimits};
 
@@ -64,6 +71,30 @@ pub struct EvalReport {
     pub steer_response: Vec<SteerResponse>,
     /// One row per kind of window end that the bags hold.
     pub ending_foresight: Vec<EndingForesight>,
+    /// None for a run without an actor.
+    pub actor_rollout: Option<ActorRollout>,
+}
+
+/// The actor's imagined rollout over the horizon beside the recorded steps from the same starts, averaged over the
+/// windows (throttle_brake in [-1, 1], +throttle).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ActorRollout {
+    pub steps: usize,
+    /// The recorded throttle_brake over the horizon's steps.
+    pub recorded_throttle: f64,
+    /// The actor's mean throttle_brake at those recorded steps' posteriors: what it commands on that road.
+    pub observed_throttle: f64,
+    /// The actor's mean throttle_brake over its imagined steps.
+    pub imagined_throttle: f64,
+    /// The speed at the horizon's end [m/s]: recorded, and reconstructed from the imagined state (None for a
+    /// model without measurements).
+    pub recorded_speed: f64,
+    pub imagined_speed: Option<f64>,
+    /// The rewards summed over the horizon: recorded, and imagined (weighted by the imagined continuation).
+    pub recorded_reward: f64,
+    pub imagined_reward: f64,
+    /// The imagined probability of still being in the episode at the horizon's end.
+    pub imagined_continuation: f64,
 }
 
 /// How a window of the ending foresight ends.
@@ -218,6 +249,9 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             .into_iter()
             .map(|(ending, starts)| ending_foresight(model, &dataset, &starts, options, ending))
             .collect();
+        let actor_rollout = loaded.behavior.as_ref().map(|behavior| {
+            actor_rollout(model, behavior, &batch, &full, &context.last, options.context, options.horizon)
+        });
         std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
         write_strip(&options.out.join("openloop.png"), &real.get(0), &predicted.get(0))?;
         Ok(EvalReport {
@@ -230,6 +264,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             kl_prior_posterior: kl,
             steer_response,
             ending_foresight,
+            actor_rollout,
         })
     })?;
     std::fs::write(options.out.join("eval.json"), serde_json::to_string_pretty(&report)?)?;
@@ -328,6 +363,53 @@ fn ending_foresight(
     }
 }
 
+/// The actor's rollout of `horizon` imagined steps from `start` (the posterior after `context` steps of `batch`),
+/// beside the recorded steps that followed and the actor's commands at their posteriors (`observed`: the posterior
+/// over the whole of `batch`).
+fn actor_rollout(
+    model: &WorldModel,
+    behavior: &Behavior,
+    batch: &SequenceBatch,
+    observed: &Observed,
+    start: &State,
+    context: usize,
+    horizon: usize,
+) -> ActorRollout {
+    let (c, h) = (context as i64, horizon as i64);
+    let command = |features: &Tensor, measurements: Option<&Tensor>| {
+        behavior.actor.act(&model.actor_input(features, measurements), true)
+    };
+    let mut state = start.shallow_clone();
+    let mut alive = batch.rewards.select(1, 0).ones_like();
+    let (mut throttle, mut reward) = (alive.zeros_like(), alive.zeros_like());
+    for _ in 0..h {
+        let action = command(&state.fast.features(), None);
+        throttle += action.select(-1, 1);
+        state = model.rssm.imagine_step(&state, &action, false);
+        let features = state.fast.features();
+        reward += model.reward_mean(&features) * &alive;
+        alive *= model.continuation(&features);
+    }
+    // The recorded steps: action t is taken at step t, its reward and speed read at step t + 1.
+    let posterior = fast_features(observed).narrow(1, c - 1, h).flatten(0, 1);
+    let measurements = batch.measurements.narrow(1, c - 1, h).flatten(0, 1);
+    let on_road = command(&posterior, Some(&measurements));
+    let mean = |x: &Tensor| x.mean(Kind::Float).double_value(&[]);
+    // Windows stay inside one episode: every recorded reward counts.
+    let recorded_reward = batch.rewards.narrow(1, c, h).sum_dim_intlist(1, false, Kind::Float);
+    ActorRollout {
+        steps: horizon,
+        recorded_throttle: mean(&batch.actions.narrow(1, c - 1, h).select(-1, 1)),
+        observed_throttle: mean(&on_road.select(-1, 1)),
+        imagined_throttle: mean(&throttle) / horizon as f64,
+        recorded_speed: mean(&batch.measurements.select(1, c + h - 1).select(-1, SPEED)),
+        imagined_speed: model.reconstructed_measurement(&state.fast.features(), SPEED).map(|v| mean(&v)),
+        recorded_reward: mean(&recorded_reward),
+        imagined_reward: mean(&reward),
+        imagined_continuation: mean(&alive),
+    }
+}
+
 pub fn format_table(r: &EvalReport) -> String {
     let mut header = String::from("| model | windows | KL prior-posterior | reward abs error |");
     let mut rule = String::from("|---|---|---|---|");
@@ -373,6 +455,26 @@ pub fn format_table(r: &EvalReport) -> String {
                 e.braking_continuation
             ));
         }
+    }
+    if let Some(a) = &r.actor_rollout {
+        let speed = a.imagined_speed.map_or_else(|| "-".to_string(), |v| format!("{v:.1}"));
+        table.push_str(&format!(
+            "\nThe actor's rollout over {} steps: recorded, the actor on the recorded posteriors, and imagined under \
+             the actor (greedy):\n\n\
+             | | throttle_brake | speed at the end [m/s] | reward over the steps | continuation at the end |\n\
+             |---|---|---|---|---|\n\
+             | recorded | {:+.3} | {:.1} | {:.2} | - |\n\
+             | actor on the recorded road | {:+.3} | - | - | - |\n\
+             | imagined under the actor | {:+.3} | {speed} | {:.2} | {:.3} |\n",
+            a.steps,
+            a.recorded_throttle,
+            a.recorded_speed,
+            a.recorded_reward,
+            a.observed_throttle,
+            a.imagined_throttle,
+            a.imagined_reward,
+            a.imagined_continuation
+        ));
     }
     table
 }
