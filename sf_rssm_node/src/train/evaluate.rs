@@ -295,11 +295,21 @@ fn bicycle_heading_change(
 /// The prior's rollout from `start` under `actions` `[b, steps, 2]`: the last state, the probability of still being
 /// in the episode after the last step `[b]`, and the rewards summed while in it `[b]`.
 fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> (State, Tensor, Tensor) {
+    imagine_acting(model, start, actions.size()[1], |_, i| actions.select(1, i))
+}
+
+/// The prior's rollout of `steps` from `start`, `act(state, i)` giving step i's action `[b, 2]`: as [`imagine`].
+fn imagine_acting(
+    model: &WorldModel,
+    start: &State,
+    steps: i64,
+    mut act: impl FnMut(&State, i64) -> Tensor,
+) -> (State, Tensor, Tensor) {
     let mut state = start.shallow_clone();
-    let mut alive = actions.select(1, 0).select(-1, 0).ones_like();
+    let mut alive = start.fast.h.select(-1, 0).ones_like();
     let mut reward = alive.zeros_like();
-    for i in 0..actions.size()[1] {
-        state = model.rssm.imagine_step(&state, &actions.select(1, i), false);
+    for i in 0..steps {
+        state = model.rssm.imagine_step(&state, &act(&state, i), false);
         let features = state.fast.features();
         reward += model.reward_mean(&features) * &alive;
         alive *= model.continuation(&features);
@@ -379,17 +389,12 @@ fn actor_rollout(
     let command = |features: &Tensor, measurements: Option<&Tensor>| {
         behavior.actor.act(&model.actor_input(features, measurements), true)
     };
-    let mut state = start.shallow_clone();
-    let mut alive = batch.rewards.select(1, 0).ones_like();
-    let (mut throttle, mut reward) = (alive.zeros_like(), alive.zeros_like());
-    for _ in 0..h {
+    let mut throttle = start.fast.h.select(-1, 0).zeros_like();
+    let (state, alive, reward) = imagine_acting(model, start, h, |state, _| {
         let action = command(&state.fast.features(), None);
         throttle += action.select(-1, 1);
-        state = model.rssm.imagine_step(&state, &action, false);
-        let features = state.fast.features();
-        reward += model.reward_mean(&features) * &alive;
-        alive *= model.continuation(&features);
-    }
+        action
+    });
     // The recorded steps: action t is taken at step t, its reward and speed read at step t + 1.
     let posterior = fast_features(observed).narrow(1, c - 1, h).flatten(0, 1);
     let measurements = batch.measurements.narrow(1, c - 1, h).flatten(0, 1);
