@@ -206,7 +206,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
     let report = tch::no_grad(|| -> Result<EvalReport> {
         // KL over the whole window with the posterior.
         let full = model.observe_batch(&batch, false);
-        let kl = categorical_kl(&full.fast_posterior, &full.fast_prior).mean(Kind::Float).double_value(&[]);
+        let kl = mean(&categorical_kl(&full.fast_posterior, &full.fast_prior));
         // Open loop: posterior over the context, then the prior with the recorded actions.
         let context = model.observe_batch(&batch.narrow(0, c), false);
         let mut state = context.last.shallow_clone();
@@ -226,8 +226,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             .filter(|&&k| k <= options.horizon)
             .map(|&k| (k, mse.double_value(&[k as i64 - 1])))
             .collect();
-        let reward_error =
-            (Tensor::stack(&rewards, 1) - batch.rewards.narrow(1, c, h)).abs().mean(Kind::Float).double_value(&[]);
+        let reward_error = mean(&(Tensor::stack(&rewards, 1) - batch.rewards.narrow(1, c, h)).abs());
         let probe_steps = options.horizon.min(STEER_PROBE_STEPS);
         let limits = VehicleLimits::with_max_steer(config.action.max_steer);
         let throttle = batch.actions.narrow(1, c - 1, probe_steps as i64).select(-1, 1);
@@ -292,6 +291,11 @@ fn bicycle_heading_change(
     total / starts.len() as f64
 }
 
+/// The mean of all of `x`'s values.
+fn mean(x: &Tensor) -> f64 {
+    x.mean(Kind::Float).double_value(&[])
+}
+
 /// The prior's rollout from `start` under `actions` `[b, steps, 2]`: the last state, the probability of still being
 /// in the episode after the last step `[b]`, and the rewards summed while in it `[b]`.
 fn imagine(model: &WorldModel, start: &State, actions: &Tensor) -> (State, Tensor, Tensor) {
@@ -325,7 +329,6 @@ fn steer_probe(model: &WorldModel, start: &State, steer: f64, throttle: &Tensor)
     let first_heading = heading(&start.fast.features());
     let (state, alive, reward) =
         imagine(model, start, &Tensor::stack(&[throttle.full_like(steer), throttle.shallow_clone()], -1));
-    let mean = |x: &Tensor| x.mean(Kind::Float).double_value(&[]);
     let last_heading = heading(&state.fast.features());
     SteerResponse {
         steer,
@@ -358,7 +361,6 @@ fn ending_foresight(
     let recorded = batch.actions.narrow(1, c - 1, steps);
     let braking = Tensor::stack(&[recorded.select(-1, 0), recorded.select(-1, 1).full_like(FULL_BRAKE)], -1);
     let imagined = |actions: &Tensor| imagine(model, &start, actions).1;
-    let mean = |x: &Tensor| x.mean(Kind::Float).double_value(&[]);
     let speed = starts.iter().map(|&s| dataset.info[s + options.context - 1].speed as f64).sum::<f64>();
     EndingForesight {
         ending,
@@ -399,7 +401,6 @@ fn actor_rollout(
     let posterior = fast_features(observed).narrow(1, c - 1, h).flatten(0, 1);
     let measurements = batch.measurements.narrow(1, c - 1, h).flatten(0, 1);
     let on_road = command(&posterior, Some(&measurements));
-    let mean = |x: &Tensor| x.mean(Kind::Float).double_value(&[]);
     // Windows stay inside one episode: every recorded reward counts.
     let recorded_reward = batch.rewards.narrow(1, c, h).sum_dim_intlist(1, false, Kind::Float);
     ActorRollout {
