@@ -19,7 +19,8 @@ scenario flags win), e.g. the heading-up camera of configs/bridge/birdseye.yaml.
 
 The camera students (`--variants camera,camera+single_scale --section driving-camera`) write the `camera_` figures;
 learning from reward alone (`--variants reward_only,reward_only+single_scale,reward_only+no_curiosity
---prefill-policy random --section driving-reward`) the `reward_` figures and `curiosity_gain`.
+--prefill-policy random --section driving-reward`) the `reward_` figures and `curiosity_gain`; imagination beside
+cloning (`--variants camera,camera+cloning_only --section driving-imagination`) `imagination_gain`.
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
@@ -161,6 +162,7 @@ FIGURE_NAMES = {
                            racetrack="camera_racetrack_over_expert"),
     "driving-reward": dict(over={"cruise": "reward_return_over_cruise"}, crash_free="reward_crash_free",
                            ablations={"single_scale": "reward_sf_over_single", "no_curiosity": "curiosity_gain"}),
+    "driving-imagination": dict(over={}, ablations={"cloning_only": "imagination_gain"}),
 }
 
 
@@ -175,7 +177,8 @@ def section_figures(section, index, scenario, variants, stats):
             ablated = next((stats[v] for v in variants[1:] if v.endswith(preset)), None)
             if ablated:
                 figures[name] = f"{full['return'] / ablated['return']:.3f}"
-        figures[names["crash_free"]] = f"{full['crash_free']:.3f}"
+        if "crash_free" in names:
+            figures[names["crash_free"]] = f"{full['crash_free']:.3f}"
     if scenario == "racetrack-v0" and "racetrack" in names:
         figures[names["racetrack"]] = f"{full['return'] / stats['expert']['return']:.3f}"
     return figures
@@ -248,7 +251,8 @@ def main():
         p.error("--seeds takes one count, or one per scenario")
     seeds = dict(zip(scenarios, a.seeds * len(scenarios) if len(a.seeds) == 1 else a.seeds))
     budget = (f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}"
-              f"_s{EVAL_SEED_BASE}_b{SEEDS_PER_CAMPAIGN}" + ("" if a.prefill_policy == "expert" else "_random"))
+              f"_s{EVAL_SEED_BASE}_b{SEEDS_PER_CAMPAIGN}" + ("" if a.prefill_policy == "expert" else "_random")
+              + (f"_{Path(a.bridge_config).stem}" if a.bridge_config else ""))
     work = a.work / budget
     work.mkdir(parents=True, exist_ok=True)
     done_file = work / "results.json"

@@ -24,6 +24,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("dynamics", include_str!("../../configs/model/dynamics.yaml")),
     ("camera", include_str!("../../configs/model/camera.yaml")),
     ("reward_only", include_str!("../../configs/model/reward_only.yaml")),
+    ("cloning_only", include_str!("../../configs/model/cloning_only.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -499,6 +500,8 @@ mod tests {
         assert_eq!(reward_only.model.actor_measurements, ActorMeasurements::Reconstructed);
         assert_eq!((reward_only.model.measurement_scales[3], reward_only.loss.measurements), (2.0, 10.0));
         assert_eq!(reward_only.train.ending_fraction, 0.25);
+        let cloning = Config::resolve(&["cpu".into(), "camera".into(), "cloning_only".into()], &[]).unwrap();
+        assert!(cloning.behavior.bc_weight > 0.0 && cloning.behavior.critic_warmup >= 1_000_000_000);
     }
 
     #[test]
