@@ -35,12 +35,14 @@ def build_env():
     return dict(os.environ, PATH=f"{ROOT / '.venv' / 'bin'}:{os.environ['PATH']}", LIBTORCH_USE_PYTORCH="1")
 
 
-def ours(variant, updates, fused=True):
+def ours(variant, updates, fused=True, precision="fp32"):
+    """Seconds per update and parameters of our update at NM512's sizes (`cargo bench --bench update`)."""
     s = SIZES
     overrides = [f"model.{k}={s[k]}" for k in ("deter", "hidden", "stoch", "classes", "depth", "head_layers")]
     overrides += [f"train.batch={s['batch']}", f"train.length={s['length']}", f"behavior.horizon={s['horizon']}",
                   "behavior.actor_grad=reinforce"]
-    out = subprocess.run(["cargo", "bench", "--quiet", "--bench", "update", "--", variant, str(updates), *overrides],
+    args = [variant, str(updates), *overrides, f"--precision={precision}"]
+    out = subprocess.run(["cargo", "bench", "--quiet", "--bench", "update", "--", *args],
                          cwd=ROOT, capture_output=True, text=True, check=True,
                          env=dict(build_env(), SF_RSSM_FUSED="1" if fused else "0"))
     result = json.loads(out.stdout.strip().splitlines()[-1])

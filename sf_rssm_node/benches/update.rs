@@ -3,10 +3,12 @@
 //! and critic in imagination). Run by `benchmarks/world_model.py` and `benchmarks/update_speed.py`; prints one JSON
 //! object.
 //!
-//!     cargo bench --bench update -- PRESET[,PRESET...] [UPDATES] [KEY=VALUE ...]
+//!     cargo bench --bench update -- PRESET[,PRESET...] [UPDATES] [KEY=VALUE ...] [--precision=fp32|bf16|auto]
 use std::time::Instant;
 
+use clap::ValueEnum;
 use sf_rssm_node::config::Config;
+use sf_rssm_node::model::precision::{self, Precision};
 use sf_rssm_node::model::world_model::{MEASUREMENTS, SequenceBatch};
 use sf_rssm_node::train::trainer::Learner;
 use tch::{Device, Kind, Tensor};
@@ -17,6 +19,9 @@ fn main() {
         args.first().map(|p| p.split(',').map(String::from).collect()).unwrap_or_else(|| vec!["cpu".into()]);
     let updates: usize = args.get(1).and_then(|n| n.parse().ok()).unwrap_or(5);
     let overrides: Vec<String> = args.iter().skip(2).cloned().collect();
+    let asked = std::env::args().find_map(|a| a.strip_prefix("--precision=").map(String::from));
+    let precision = Precision::from_str(asked.as_deref().unwrap_or("fp32"), true).expect("fp32, bf16 or auto");
+    let precision = precision.resolve(Device::Cpu);
     let config = Config::resolve(&presets, &overrides).expect("config");
     sf_rssm_node::train::allocator::keep_buffers();
     let mut learner = Learner::new(&config, Device::Cpu);
@@ -33,7 +38,8 @@ fn main() {
     };
     let mut step = 0;
     let mut update = || {
-        learner.update(&batch, None, 1e5, step).expect("a finite loss on random data");
+        precision::with_precision(precision, || learner.update(&batch, None, 1e5, step))
+            .expect("a finite loss on random data");
         step += 1;
     };
     update(); // warm-up
@@ -44,7 +50,7 @@ fn main() {
     let seconds = start.elapsed().as_secs_f64();
     let params: usize = learner.vs.variables().values().map(|t| t.numel()).sum();
     println!(
-        "{{\"presets\": \"{}\", \"updates\": {updates}, \"seconds\": {seconds:.4}, \"updates_per_s\": {:.4}, \"parameters\": {params}, \"threads\": {}}}",
+        "{{\"presets\": \"{}\", \"updates\": {updates}, \"seconds\": {seconds:.4}, \"updates_per_s\": {:.4}, \"parameters\": {params}, \"threads\": {}, \"precision\": \"{precision:?}\"}}",
         presets.join(","),
         updates as f64 / seconds,
         tch::get_num_threads()

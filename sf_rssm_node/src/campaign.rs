@@ -25,6 +25,7 @@ use crate::config::Config;
 use crate::data::bag::bag_files;
 use crate::data::bag_folder;
 use crate::launch::{Launcher, default_bridge};
+use crate::model::precision::Precision;
 use crate::policy::PolicyKind;
 use crate::run::{self, RunDir};
 use crate::train::trainer::{TrainOptions, train};
@@ -107,6 +108,10 @@ pub struct CampaignOptions {
     /// Intra-op threads of the training phases (default: one per core this process may use; README "Threads").
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
     pub threads: Option<u16>,
+    /// What the training's batched products compute in: auto (bf16 on CUDA and on CPUs with AMX-BF16 or
+    /// AVX512-BF16, else fp32), fp32 or bf16 (README "Precision").
+    #[arg(long, value_enum, default_value = "auto")]
+    pub precision: Precision,
     /// From round 1 on, collect with K bridge + node pairs at once, each under its own ROS namespace (/c0, /c1,
     /// ...), while the learner trains on the files they record (DreamerV3's loop: collection and training overlap
     /// at the train ratio, and the nodes hot-reload each checkpoint). Without it a round collects, then trains.
@@ -340,6 +345,7 @@ fn train_options(options: &CampaignOptions, run: &RunDir, round: u32) -> TrainOp
         train_ratio: options.train_ratio,
         threads: options.threads.map(usize::from),
         follow: false,
+        precision: options.precision,
     }
 }
 

@@ -199,6 +199,10 @@ pub struct TrainArgs {
     /// Intra-op threads (default: one per core this process may use; README "Threads").
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
     threads: Option<u16>,
+    /// What the batched products compute in: auto (bf16 on CUDA and on CPUs with AMX-BF16 or AVX512-BF16, else
+    /// fp32), fp32 or bf16 (README "Precision").
+    #[arg(long, value_enum, default_value = "auto")]
+    precision: crate::model::precision::Precision,
     /// Keep training as collectors write new bag files into the --bags folders (complete files only), at
     /// --train-ratio, until interrupted: the learner of collectors on other processes or machines.
     #[arg(long)]
@@ -229,6 +233,7 @@ impl TryFrom<TrainArgs> for TrainOptions {
             train_ratio: a.train_ratio,
             threads: a.threads.map(usize::from),
             follow: a.follow,
+            precision: a.precision,
         })
     }
 }

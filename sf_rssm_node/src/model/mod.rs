@@ -4,6 +4,7 @@ pub mod dists;
 pub mod fused;
 pub mod nets;
 pub mod plain;
+pub mod precision;
 pub mod returns;
 pub mod rssm;
 pub mod world_model;

@@ -3,6 +3,11 @@ use tch::Tensor;
 use tch::nn::{self, Module};
 
 use super::fused::norm_silu;
+use super::precision;
+
+/// Every convolution's stride and padding (k4): each halves or doubles the map.
+const CONV_STRIDE: i64 = 2;
+const CONV_PADDING: i64 = 1;
 
 /// DreamerV3's LayerNorm epsilon.
 pub const LN_EPS: f64 = 1e-3;
@@ -41,13 +46,13 @@ impl NormLinear {
 
     /// `LN(W x)` without the activation (the GRU gates).
     pub fn normed(&self, x: &Tensor) -> Tensor {
-        x.apply(&self.linear).apply(&self.norm)
+        precision::linear(x, &self.linear).apply(&self.norm)
     }
 }
 
 impl Module for NormLinear {
     fn forward(&self, x: &Tensor) -> Tensor {
-        norm_silu(&x.apply(&self.linear), &self.norm, LN_EPS)
+        norm_silu(&precision::linear(x, &self.linear), &self.norm, LN_EPS)
     }
 }
 
@@ -111,13 +116,13 @@ impl Mlp {
     pub fn forward_after_first_linear(&self, first: &Tensor) -> Tensor {
         let (head, rest) = self.blocks.split_first().expect("an MLP with a hidden layer");
         let x = norm_silu(first, &head.norm, LN_EPS);
-        rest.iter().fold(x, |h, b| h.apply(b)).apply(&self.out)
+        precision::linear(&rest.iter().fold(x, |h, b| h.apply(b)), &self.out)
     }
 }
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Tensor {
-        self.blocks.iter().fold(x.shallow_clone(), |h, b| h.apply(b)).apply(&self.out)
+        precision::linear(&self.blocks.iter().fold(x.shallow_clone(), |h, b| h.apply(b)), &self.out)
     }
 }
 
@@ -147,7 +152,8 @@ impl ConvEncoder {
         let mut channels = 3;
         for (i, mult) in [1, 2, 4, 8].into_iter().enumerate() {
             let out = depth * mult;
-            let config = nn::ConvConfig { stride: 2, padding: 1, bias: false, ..Default::default() };
+            let config =
+                nn::ConvConfig { stride: CONV_STRIDE, padding: CONV_PADDING, bias: false, ..Default::default() };
             let conv = nn::conv2d(&p / format!("conv{i}"), channels, out, 4, config);
             convs.push((conv, ChannelNorm(nn::layer_norm(&p / format!("norm{i}"), vec![out], ln_config()))));
             channels = out;
@@ -164,7 +170,10 @@ impl ConvEncoder {
     /// `images` `[n, h, w, 3]` uint8 -> `[n, output_size]`.
     pub fn encode(&self, images: &Tensor) -> Tensor {
         let x = images.to_kind(tch::Kind::Float).permute([0, 3, 1, 2]) / 255.0 - 0.5; // [n, 3, h, w]
-        let x = self.convs.iter().fold(x, |x, (conv, norm)| norm.norm_silu(&x.apply(conv)));
+        let x = self
+            .convs
+            .iter()
+            .fold(x, |x, (conv, norm)| norm.norm_silu(&precision::conv2d(&x, conv, CONV_STRIDE, CONV_PADDING)));
         x.flatten(1, -1)
     }
 }
@@ -187,7 +196,12 @@ impl ConvDecoder {
         let channels = [8 * depth, 4 * depth, 2 * depth, depth, 3];
         for i in 0..4 {
             let last = i == 3;
-            let config = nn::ConvTransposeConfig { stride: 2, padding: 1, bias: last, ..Default::default() };
+            let config = nn::ConvTransposeConfig {
+                stride: CONV_STRIDE,
+                padding: CONV_PADDING,
+                bias: last,
+                ..Default::default()
+            };
             let deconv = nn::conv_transpose2d(&p / format!("deconv{i}"), channels[i], channels[i + 1], 4, config);
             let norm = (!last)
                 .then(|| ChannelNorm(nn::layer_norm(&p / format!("norm{i}"), vec![channels[i + 1]], ln_config())));
@@ -205,10 +219,13 @@ impl ConvDecoder {
     /// the largest activation.
     pub fn decode_centered(&self, feat: &Tensor) -> Tensor {
         let n = feat.size()[0];
-        let x = feat.apply(&self.input).view([n, 8 * self.depth, self.side, self.side]);
-        let x = self.deconvs.iter().fold(x, |x, (deconv, norm)| match norm {
-            Some(norm) => norm.norm_silu(&x.apply(deconv)),
-            None => x.apply(deconv),
+        let x = precision::linear(feat, &self.input).view([n, 8 * self.depth, self.side, self.side]);
+        let x = self.deconvs.iter().fold(x, |x, (deconv, norm)| {
+            let y = precision::conv_transpose2d(&x, deconv, CONV_STRIDE, CONV_PADDING);
+            match norm {
+                Some(norm) => norm.norm_silu(&y),
+                None => y,
+            }
         });
         x.permute([0, 2, 3, 1])
     }

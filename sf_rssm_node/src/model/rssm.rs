@@ -17,6 +17,7 @@ use tch::{Kind, Tensor};
 
 use super::dists::{mode_onehot, straight_through_sample, unimix_logits};
 use super::nets::{Mlp, NormLinear};
+use super::precision;
 use crate::config::Transition;
 
 /// Sizes of one branch.
@@ -102,34 +103,37 @@ impl Branch {
 
     /// The next deterministic state from (h, z) and the action input `[b, action_inputs]`.
     pub fn advance(&self, state: &BranchState, action: &Tensor) -> Tensor {
-        let (z, a) = (state.z.apply(&self.stoch_input), action.apply(&self.action_input)); // [b, hidden] each
-        let gates = self.gates.normed(&Tensor::cat(&[&state.h, &z, &a], -1)); // [b, 3 deter]
-        let parts = gates.chunk(3, -1);
-        let reset = parts[0].sigmoid();
-        let cand = (reset * &parts[1]).tanh();
-        let update = (&parts[2] - 1.0).sigmoid();
-        let h = &state.h;
-        match self.transition {
-            Transition::Gru => &update * &cand + (update.ones_like() - &update) * h,
-            Transition::NoResidual => update * cand,
-            Transition::Residual => {
-                let next = h + update * cand;
-                let rms = next.square().mean_dim(-1, true, Kind::Float).sqrt();
-                next / rms.clamp_min(1.0)
+        // The cell's products are small per-step ones, faster in fp32 (precision.rs).
+        precision::fp32(|| {
+            let (z, a) = (state.z.apply(&self.stoch_input), action.apply(&self.action_input)); // [b, hidden] each
+            let gates = self.gates.normed(&Tensor::cat(&[&state.h, &z, &a], -1)); // [b, 3 deter]
+            let parts = gates.chunk(3, -1);
+            let reset = parts[0].sigmoid();
+            let cand = (reset * &parts[1]).tanh();
+            let update = (&parts[2] - 1.0).sigmoid();
+            let h = &state.h;
+            match self.transition {
+                Transition::Gru => &update * &cand + (update.ones_like() - &update) * h,
+                Transition::NoResidual => update * cand,
+                Transition::Residual => {
+                    let next = h + update * cand;
+                    let rms = next.square().mean_dim(-1, true, Kind::Float).sqrt();
+                    next / rms.clamp_min(1.0)
+                }
             }
-        }
+        })
     }
 
     /// Unimixed prior log-probabilities `[b, stoch, classes]`.
     pub fn prior_logits(&self, h: &Tensor) -> Tensor {
-        self.categorical(h.apply(&self.prior))
+        self.categorical(precision::fp32(|| h.apply(&self.prior)))
     }
 
     /// The observation's share of this branch's posterior, for embeddings `[..., embed]` of any number of steps.
     pub fn evidence(&self, embed: &Tensor) -> Evidence {
         let weight = self.posterior.first_weight();
         let deter = self.sizes.deter;
-        let embedded = embed.matmul(&weight.narrow(1, deter, self.sizes.embed).tr());
+        let embedded = precision::matmul(embed, &weight.narrow(1, deter, self.sizes.embed).tr());
         Evidence { recurrent_weight: weight.narrow(1, 0, deter), embedded }
     }
 
@@ -141,7 +145,7 @@ impl Branch {
     /// Unimixed posterior log-probabilities from h `[b, deter]` and the evidence of the same step `[b, ...]`.
     pub fn posterior_logits(&self, h: &Tensor, evidence: &Evidence) -> Tensor {
         let first = h.matmul(&evidence.recurrent_weight.tr()) + &evidence.embedded;
-        self.categorical(self.posterior.forward_after_first_linear(&first))
+        self.categorical(precision::fp32(|| self.posterior.forward_after_first_linear(&first)))
     }
 
     /// One tick on the rows of `ticking` from their held state and action input, z drawn from the posterior

@@ -16,6 +16,7 @@ use super::metrics::{self, MetricsLog};
 use crate::config::Config;
 use crate::data::dataset::Dataset;
 use crate::model::behavior::{Behavior, BehaviorState};
+use crate::model::precision::{self, Precision};
 use crate::model::returns::ReturnNorm;
 use crate::model::world_model::{Losses, SequenceBatch, WorldModel, fast_features};
 use crate::run::{self, Progress, RunDir};
@@ -81,6 +82,8 @@ pub struct TrainOptions {
     /// Keep reading new complete bag files from `bags` as collectors write them, training at the train ratio
     /// (see `train_while`).
     pub follow: bool,
+    /// What the update's batched products compute in (`model::precision`); `Auto` is decided for the device.
+    pub precision: Precision,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -355,6 +358,12 @@ pub fn train_while(options: &TrainOptions, stop: &AtomicBool, following: &Atomic
     training.finish()
 }
 
+/// `bf16 (auto)`: what the products compute in and whether the user chose it.
+fn describe_precision(asked: Precision, resolved: Precision) -> String {
+    let name = if resolved == Precision::Bf16 { "bf16" } else { "fp32" };
+    if asked == Precision::Auto { format!("{name} (auto)") } else { name.to_string() }
+}
+
 /// What the training loop does next, as `Training::next_move` decides from the data.
 enum Next {
     /// Updates on the data there.
@@ -373,6 +382,8 @@ struct Training<'a> {
     run: RunDir,
     config: Config,
     threads: Option<ThreadGovernor>,
+    /// `options.precision` decided for the device.
+    precision: Precision,
     dataset: Dataset,
     /// With `options.follow`: the bag files still to come.
     watch: Option<BagWatch>,
@@ -402,6 +413,7 @@ impl<'a> Training<'a> {
         let (config, start_step) = open_run(options, &run)?;
         let (dataset, watch) = open_replay(options, &config)?;
         let mut learner = Learner::new(&config, options.device);
+        let precision = options.precision.resolve(options.device);
         if options.resume {
             learner.resume(&run, start_step)?;
         }
@@ -410,12 +422,13 @@ impl<'a> Training<'a> {
         let total = updates_for(&config, options.train_ratio, dataset.len());
         let bar = progress_bar(options.quiet, total, start_step);
         eprintln!(
-            "[sf-rssm train] {} steps in {} episodes from {} bags; {} parameters; {}; {} -> {}",
+            "[sf-rssm train] {} steps in {} episodes from {} bags; {} parameters; {}; {} products; {} -> {}",
             dataset.len(),
             dataset.stats.episodes,
             dataset.stats.files,
             learner.vs.variables().values().map(|t| t.numel()).sum::<usize>(),
             crate::threads::describe(threads.as_ref()),
+            describe_precision(options.precision, precision),
             run.0.display(),
             if options.resume { format!("resuming at step {start_step}") } else { "new run".into() }
         );
@@ -425,6 +438,7 @@ impl<'a> Training<'a> {
             run,
             config,
             threads,
+            precision,
             dataset,
             watch,
             learner,
@@ -515,9 +529,8 @@ impl<'a> Training<'a> {
             let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
             (targets, Tensor::from_slice(&labelled).to_device(options.device))
         });
-        let update = self
-            .learner
-            .update(&tensors, cloning, self.dataset.len() as f64, self.step)
+        let (learner, env_steps, step) = (&mut self.learner, self.dataset.len() as f64, self.step);
+        let update = precision::with_precision(self.precision, || learner.update(&tensors, cloning, env_steps, step))
             .with_context(|| format!("the last checkpoint in {} is intact", self.run.0.display()))?;
         self.step += 1;
         self.window_steps += 1;
@@ -626,5 +639,29 @@ mod tests {
             assert_eq!(moved, step >= 3, "step {step}: the actor moved {moved}");
         }
         assert!(critic_trained, "the critic learned during the warm-up");
+    }
+
+    /// Issue 31's check of mixed precision: 100 updates of the debug model (world model and behaviour) on one batch,
+    /// from the same weights and draws, in fp32 and in bf16. bf16 really runs (the first losses differ by its
+    /// rounding), and both learn the batch to losses within 5% of each other (here 7323 -> 2208 and 2196).
+    #[test]
+    fn bf16_and_fp32_learn_the_same_batch_to_losses_within_five_percent() {
+        let _rng = crate::test_support::hold_rng();
+        let config = Config::resolve(&["debug".to_string()], &[]).expect("the debug preset");
+        tch::manual_seed(11);
+        let batch = crate::test_support::random_batch(2, 12);
+        let losses = |chosen: Precision| {
+            let mut learner = Learner::new(&config, Device::Cpu);
+            precision::with_precision(chosen, || {
+                (0..100).map(|step| learner.update(&batch, None, 100.0, step).expect("an update").loss).collect()
+            })
+        };
+        let (fp32, bf16): (Vec<f64>, Vec<f64>) = (losses(Precision::Fp32), losses(Precision::Bf16));
+        assert_ne!(fp32[0], bf16[0], "the bf16 products ran");
+        assert!((fp32[0] - bf16[0]).abs() < 0.01 * fp32[0], "first losses {} and {}", fp32[0], bf16[0]);
+        let tail = |l: &[f64]| l[90..].iter().sum::<f64>() / 10.0;
+        let (a, b) = (tail(&fp32), tail(&bf16));
+        assert!(a < 0.5 * fp32[0], "fp32 learns the batch: {} -> {a}", fp32[0]);
+        assert!((a - b).abs() < 0.05 * a, "the last 10 losses average {a} in fp32 and {b} in bf16");
     }
 }
