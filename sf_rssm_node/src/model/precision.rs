@@ -2,7 +2,7 @@
 //! the batched layers (encoder, decoder, heads, actor and critic) in bf16 where the machine multiplies bf16 fast;
 //! weights, optimiser state, every norm, activation, loss, KL, two-hot and return statistic in fp32. Each product
 //! casts its operands to bf16 and its result back to fp32, so nothing downstream of a layer sees bf16, and the
-//! gradient reaches the fp32 weights through the casts. The RSSM's per-step cell stays in fp32 ([`fp32`]): at a
+//! gradient reaches the fp32 weights through the casts. The RSSM's per-step cell stays in fp32 ([`fp32_scope`]): at a
 //! batch of 16 its small products lose more to the casts than bf16 gains (issue 31's probe: 58.6 ms fp32 against
 //! 65.5 ms bf16 for a 64-step GRU-like loop on a CPU with AMX).
 //!
@@ -13,8 +13,7 @@ use std::cell::Cell;
 use tch::{Device, Kind, Tensor, nn};
 
 /// `--precision`: what the trainer's products compute in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Precision {
     /// bf16 on CUDA and on CPUs with AMX-BF16 or AVX512-BF16 (oneDNN's native bf16 kernels), fp32 elsewhere, where
     /// bf16 products are emulated and slower.
@@ -52,23 +51,28 @@ thread_local! {
 /// Runs `f` with this thread's batched products in `precision` (resolved: `Auto` counts as fp32), restoring the
 /// previous choice after, also when `f` panics.
 pub fn with_precision<T>(precision: Precision, f: impl FnOnce() -> T) -> T {
-    scoped(precision == Precision::Bf16, f)
-}
-
-/// Runs `f` with every product in fp32: the RSSM cell's small per-step layers.
-pub fn fp32<T>(f: impl FnOnce() -> T) -> T {
-    scoped(false, f)
-}
-
-fn scoped<T>(mixed: bool, f: impl FnOnce() -> T) -> T {
-    struct Restore(bool);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            MIXED.with(|m| m.set(self.0));
-        }
-    }
-    let _restore = Restore(MIXED.with(|m| m.replace(mixed)));
+    let _scope = Scope::enter(precision == Precision::Bf16);
     f()
+}
+
+/// Every product in fp32 until the returned scope ends: the RSSM cell's small per-step layers.
+pub fn fp32_scope() -> Scope {
+    Scope::enter(false)
+}
+
+/// This thread's choice until it is dropped, then the one before.
+pub struct Scope(bool);
+
+impl Scope {
+    fn enter(mixed: bool) -> Scope {
+        Scope(MIXED.with(|m| m.replace(mixed)))
+    }
+}
+
+impl Drop for Scope {
+    fn drop(&mut self) {
+        MIXED.with(|m| m.set(self.0));
+    }
 }
 
 /// The operand for a product: `x` in bf16 where the thread computes mixed, else `x` itself.
@@ -121,7 +125,7 @@ mod tests {
     }
 
     /// The layers give libtorch's fp32 result in fp32, and in bf16 a result that differs from it by bf16's rounding
-    /// (so the product really ran in bf16), in fp32 kind, with the gradient reaching the fp32 weights; [`fp32`]
+    /// (so the product really ran in bf16), in fp32 kind, with the gradient reaching the fp32 weights; [`fp32_scope`]
     /// inside a mixed scope and the end of the scope both restore fp32.
     #[test]
     fn products_run_in_bf16_inside_the_scope_and_return_fp32() {
@@ -144,7 +148,10 @@ mod tests {
             assert_eq!((&b - a).abs().max().double_value(&[]), 0.0, "fp32 outside a scope is libtorch's layer");
         }
         let mixed = with_precision(Precision::Bf16, || {
-            assert_eq!(fp32(|| (linear(&x, &layer) - &exact[0]).abs().max().double_value(&[])), 0.0);
+            {
+                let _cell = fp32_scope();
+                assert_eq!((linear(&x, &layer) - &exact[0]).abs().max().double_value(&[]), 0.0);
+            }
             ours()
         });
         for (a, b) in exact.iter().zip(&mixed) {

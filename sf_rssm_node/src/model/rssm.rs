@@ -103,30 +103,29 @@ impl Branch {
 
     /// The next deterministic state from (h, z) and the action input `[b, action_inputs]`.
     pub fn advance(&self, state: &BranchState, action: &Tensor) -> Tensor {
-        // The cell's products are small per-step ones, faster in fp32 (precision.rs).
-        precision::fp32(|| {
-            let (z, a) = (state.z.apply(&self.stoch_input), action.apply(&self.action_input)); // [b, hidden] each
-            let gates = self.gates.normed(&Tensor::cat(&[&state.h, &z, &a], -1)); // [b, 3 deter]
-            let parts = gates.chunk(3, -1);
-            let reset = parts[0].sigmoid();
-            let cand = (reset * &parts[1]).tanh();
-            let update = (&parts[2] - 1.0).sigmoid();
-            let h = &state.h;
-            match self.transition {
-                Transition::Gru => &update * &cand + (update.ones_like() - &update) * h,
-                Transition::NoResidual => update * cand,
-                Transition::Residual => {
-                    let next = h + update * cand;
-                    let rms = next.square().mean_dim(-1, true, Kind::Float).sqrt();
-                    next / rms.clamp_min(1.0)
-                }
+        let _small_products_in_fp32 = precision::fp32_scope();
+        let (z, a) = (state.z.apply(&self.stoch_input), action.apply(&self.action_input)); // [b, hidden] each
+        let gates = self.gates.normed(&Tensor::cat(&[&state.h, &z, &a], -1)); // [b, 3 deter]
+        let parts = gates.chunk(3, -1);
+        let reset = parts[0].sigmoid();
+        let cand = (reset * &parts[1]).tanh();
+        let update = (&parts[2] - 1.0).sigmoid();
+        let h = &state.h;
+        match self.transition {
+            Transition::Gru => &update * &cand + (update.ones_like() - &update) * h,
+            Transition::NoResidual => update * cand,
+            Transition::Residual => {
+                let next = h + update * cand;
+                let rms = next.square().mean_dim(-1, true, Kind::Float).sqrt();
+                next / rms.clamp_min(1.0)
             }
-        })
+        }
     }
 
     /// Unimixed prior log-probabilities `[b, stoch, classes]`.
     pub fn prior_logits(&self, h: &Tensor) -> Tensor {
-        self.categorical(precision::fp32(|| h.apply(&self.prior)))
+        let _small_products_in_fp32 = precision::fp32_scope();
+        self.categorical(h.apply(&self.prior))
     }
 
     /// The observation's share of this branch's posterior, for embeddings `[..., embed]` of any number of steps.
@@ -144,8 +143,9 @@ impl Branch {
 
     /// Unimixed posterior log-probabilities from h `[b, deter]` and the evidence of the same step `[b, ...]`.
     pub fn posterior_logits(&self, h: &Tensor, evidence: &Evidence) -> Tensor {
+        let _small_products_in_fp32 = precision::fp32_scope();
         let first = h.matmul(&evidence.recurrent_weight.tr()) + &evidence.embedded;
-        self.categorical(precision::fp32(|| self.posterior.forward_after_first_linear(&first)))
+        self.categorical(self.posterior.forward_after_first_linear(&first))
     }
 
     /// One tick on the rows of `ticking` from their held state and action input, z drawn from the posterior
