@@ -174,8 +174,9 @@ pub struct TrainArgs {
     /// Bag files or folders.
     #[arg(long, required = true, num_args = 1..)]
     bags: Vec<PathBuf>,
-    /// Presets (debug, cpu, small, full, no_slow, no_residual, no_cross, no_curiosity, single_scale,
-    /// fast_fast, curiosity_l2, dynamics, wide_steer, camera, reward_only, cloning_only) or YAML files, applied in order over configs/model/defaults.yaml.
+    /// Presets (debug, cpu, small, full, no_slow, no_residual, no_cross, no_curiosity, single_scale, fast_fast,
+    /// curiosity_l2, dynamics, wide_steer, camera, reward_only, cloning_only) or YAML files, applied in order over
+    /// configs/model/defaults.yaml.
     #[arg(long, value_delimiter = ',')]
     configs: Vec<String>,
     /// Dotted overrides applied last, e.g. --set train.steps=2000 --set model.slow_k=8.
@@ -374,5 +375,16 @@ mod tests {
         assert!(parse_size("64").is_err() && parse_size("0x64").is_err() && parse_size("64x9999").is_err());
         assert_eq!(parse_seconds("0.5"), Ok(Duration::from_millis(500)));
         assert!(parse_seconds("0").is_err() && parse_seconds("nan").is_err() && parse_seconds("-1").is_err());
+    }
+
+    /// `train --help` lists the presets by hand; this keeps the list whole as presets are added.
+    #[test]
+    fn the_train_help_names_every_preset() {
+        let command = <TrainArgs as clap::Args>::augment_args(clap::Command::new("train"));
+        let configs = command.get_arguments().find(|a| a.get_id() == "configs").expect("a --configs argument");
+        let help = configs.get_help().expect("its help").to_string();
+        for (name, _) in crate::config::PRESETS.iter().filter(|(name, _)| *name != "defaults") {
+            assert!(help.contains(name), "--configs' help lacks the {name} preset: {help}");
+        }
     }
 }
