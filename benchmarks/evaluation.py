@@ -1,49 +1,166 @@
-"""The Table 1 analogue with `sf-rssm evaluate`, written to BENCHMARKS.md (`evaluation`): policies scored on
-scenarios x conditions with the CARLA-style return and the driving metrics, on held-out seeds.
+"""The Table 1 analogue with `sf-rssm evaluate`, written to BENCHMARKS.md: baselines and learned students scored on
+scenarios x camera conditions with the CARLA-style return and the driving metrics, on held-out seeds.
 
-    .venv/bin/python benchmarks/evaluation.py [--policies scripted,random] [--checkpoint RUN]
-        [--scenarios highway-fast-v0,roundabout-v0,sumo:highway-ramp] [--conditions default,hard_rain_noon]
-        [--episodes 10]
+    .venv/bin/python benchmarks/evaluation.py [--policies scripted,random]
+        [--students NAME=CAMPAIGN_{seed}[,NAME=...] --seeds 5] [--bridge-config configs/bridge/FILE.yaml]
+        [--scenarios highway-fast-v0,roundabout-v0,sumo:highway-ramp] [--conditions default,hard_rain_noon | all]
+        [--episodes 10] [--jobs 1] [--section evaluation] [--work runs/bench-evaluation]
+
+A student is one learned variant over several training seeds: `--students camera=runs/bench-driving/B/
+highway-fast-v0_camera_{seed}` scores each seed's campaign (its last round's model, greedy) in every cell, and its
+row pools the seeds, with a 95% bootstrap interval over seeds and then episodes (driving.py's). Every student and the
+baselines drive the same bridge seeds in a cell (from 2,000,000, below which campaigns collect), through the
+`--bridge-config` the students were trained with. Each (student, seed) and the baselines are one `sf-rssm evaluate`
+under --work, `--jobs` at a time on ROS domains of their own, so an interrupted benchmark resumes cell by cell.
+The `evaluation-camera` section writes `camera_condition_worst_over_default` (the first student's worst condition
+over its default, first scenario).
 """
 import argparse
+import concurrent.futures
 import json
+import queue
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
+from driving import summarise  # noqa: E402
 from report import write_section  # noqa: E402
+from sim_bridge.conditions import CONDITIONS  # noqa: E402
+from sim_bridge.launch import NODE_BIN, local_env  # noqa: E402
+
+EPISODE_STEPS = 150
+WORST_CONDITION_FIGURE = {"evaluation-camera": "camera_condition_worst_over_default"}
+
+
+def cell_file(scenario, condition, policy):
+    """The bridge summary `sf-rssm evaluate` writes for a cell (evaluation.rs: file_safe)."""
+    name = Path(scenario.removeprefix("sumo:")).name
+    safe = "".join(c if c.isascii() and (c.isalnum() or c in "-.") else "_" for c in name)
+    return Path("logs") / f"{safe}_{condition}_{policy}_bridge.json"
+
+
+def evaluate(out, driver_args, a, conditions, domain):
+    """One `sf-rssm evaluate` into `out`; returns {(scenario, condition, policy): episodes}."""
+    env = local_env(domain)
+    if a.jobs > 1:
+        env["OMP_NUM_THREADS"] = "1"
+    command = [str(a.node_bin), "evaluate", "--out", str(out), *driver_args, "--scenarios", ",".join(a.scenarios),
+               "--conditions", ",".join(conditions), "--episodes", str(a.episodes),
+               "--episode-steps", str(EPISODE_STEPS),
+               *(["--bridge-config", a.bridge_config] if a.bridge_config else [])]
+    proc = subprocess.run(command, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed:\n{proc.stderr[-3000:]}")
+    return {(s["scenario"], s["condition"], s["policy"]): json.loads((out / cell_file(
+        s["scenario"], s["condition"], s["policy"])).read_text())["episodes"]
+        for s in json.loads((out / "evaluation.json").read_text())}
+
+
+def plot(stats, scenarios, conditions, policies, png):
+    """One panel per scenario: a group of bars per condition, a bar per policy, with its interval."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(len(scenarios), 1, figsize=(11, 3.4 * len(scenarios)), squeeze=False)
+    width = 0.8 / len(policies)
+    for ax, scenario in zip(axes[:, 0], scenarios):
+        for i, policy in enumerate(policies):
+            cells = [stats[scenario, c, policy] for c in conditions]
+            means = [s["return"] for s in cells]
+            errors = [[m - s["ci"][0] for m, s in zip(means, cells)], [s["ci"][1] - m for m, s in zip(means, cells)]]
+            ax.bar([k + (i - (len(policies) - 1) / 2) * width for k in range(len(conditions))], means, width,
+                   yerr=errors, capsize=2, label=policy)
+        ax.set_xticks(range(len(conditions)), conditions, fontsize=8)
+        ax.set(ylabel="CARLA return", title=scenario)
+    axes[0, 0].legend(fontsize=8, ncol=len(policies))
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policies", default="scripted,random")
-    p.add_argument("--checkpoint", help="a training run to score as `learned` beside the baselines")
-    p.add_argument("--scenarios", default="highway-fast-v0,roundabout-v0,sumo:highway-ramp")
-    p.add_argument("--conditions", default="default,hard_rain_noon")
+    p.add_argument("--students", default="",
+                   help="NAME=CAMPAIGN_DIR with {seed} in it, comma-separated (the campaign's run/ is scored)")
+    p.add_argument("--seeds", type=int, default=5, help="training seeds per student: {seed} = 0 .. SEEDS-1")
+    p.add_argument("--scenarios", type=lambda v: v.split(","),
+                   default=["highway-fast-v0", "roundabout-v0", "sumo:highway-ramp"])
+    p.add_argument("--conditions", default="default,hard_rain_noon", help="comma-separated, or all (the six)")
     p.add_argument("--episodes", type=int, default=10)
-    args = p.parse_args()
-    out = Path(tempfile.mkdtemp(prefix="bench_evaluation_"))
-    command = [str(ROOT / "target" / "release" / "sf-rssm"), "evaluate", "--out", str(out), "--policies",
-               args.policies, "--scenarios", args.scenarios, "--conditions", args.conditions,
-               "--episodes", str(args.episodes)] + (["--checkpoint", args.checkpoint] if args.checkpoint else [])
-    subprocess.run(command, check=True)
-    scores = json.loads((out / "evaluation.json").read_text())
-    png = ROOT / "benchmarks" / "results" / "evaluation.png"
-    png.write_bytes((out / "evaluation.png").read_bytes())
+    p.add_argument("--bridge-config", help="bridge settings (a YAML file) for every cell")
+    p.add_argument("--jobs", type=int, default=1, help="evaluations at a time (each node on one thread then)")
+    p.add_argument("--section", default="evaluation")
+    p.add_argument("--node-bin", type=Path, default=NODE_BIN,
+                   help="the sf-rssm build to run (default: this checkout's)")
+    p.add_argument("--work", type=Path, default=ROOT / "runs" / "bench-evaluation")
+    a = p.parse_args()
+    conditions = list(CONDITIONS) if a.conditions == "all" else a.conditions.split(",")
+    students = dict(s.split("=", 1) for s in a.students.split(",") if s)
+    if any("{seed}" not in pattern for pattern in students.values()):
+        p.error("each --students NAME=DIR names its seeds' campaigns with {seed}")
+    work = a.work / a.section
+    # (row name, seed, evaluate arguments, out folder); the baselines drive once, as seed 0.
+    tasks = [("", 0, ["--policies", a.policies], work / "baselines")] if a.policies else []
+    for name, pattern in students.items():
+        for seed in range(a.seeds):
+            run = Path(pattern.format(seed=seed)) / "run"
+            tasks.append((name, seed, ["--checkpoint", str(run)], work / f"{name}_{seed}"))
+    domains = queue.Queue()
+    for d in range(a.jobs):
+        domains.put(180 + d)
+
+    def drive(task):
+        name, seed, driver_args, out = task
+        domain = domains.get()
+        try:
+            cells = evaluate(out, driver_args, a, conditions, domain)
+        finally:
+            domains.put(domain)
+        print(f"[evaluation] {out.name}: {len(cells)} cells", flush=True)
+        return {(s, c, name or policy): episodes for (s, c, policy), episodes in cells.items()}
+
+    # rows[(scenario, condition, policy)] = one episode list per seed
+    rows = {}
+    with concurrent.futures.ThreadPoolExecutor(a.jobs) as pool:
+        for cells in pool.map(drive, tasks):
+            for key, episodes in cells.items():
+                rows.setdefault(key, []).append(episodes)
+    policies = [*students, *(a.policies.split(",") if a.policies else [])]
+    table = ["| scenario | condition | policy | seeds x episodes | CARLA return [95% CI] | crash-free | speed m/s | "
+             "distance m | collisions/km | off road |", "|---|---|---|---|---|---|---|---|---|---|"]
+    stats = {}
+    for scenario in a.scenarios:
+        for condition in conditions:
+            for policy in policies:
+                s = stats[scenario, condition, policy] = summarise(rows[scenario, condition, policy])
+                table.append(
+                    f"| {scenario} | {condition} | {policy} | {len(rows[scenario, condition, policy])} x "
+                    f"{a.episodes} | {s['return']:.1f} [{s['ci'][0]:.1f}, {s['ci'][1]:.1f}] | "
+                    f"{100 * s['crash_free']:.0f}% | {s['speed']:.1f} | {s['distance']:.0f} | "
+                    f"{s['collisions_per_km']:.2f} | {s['offroad']} |")
+    png = ROOT / "benchmarks" / "results" / f"{a.section}.png"
+    plot(stats, a.scenarios, conditions, policies, png)
+    figures = {"evaluation_scores": str(len(stats))}
+    if students and a.section in WORST_CONDITION_FIGURE and len(conditions) > 1:
+        first = next(iter(students))
+        default = stats[a.scenarios[0], "default", first]["return"]
+        worst = min(stats[a.scenarios[0], c, first]["return"] for c in conditions if c != "default")
+        figures[WORST_CONDITION_FIGURE[a.section]] = f"{worst / default:.3f}"
+    steering = ("the baselines with each scenario's steering range (0.1 rad on the motorways, 0.6 elsewhere), "
+                "the students with their run's")
     body = "\n".join([
-        f"`sf-rssm evaluate`: {args.episodes} episodes of 150 ticks per policy and cell on the bridge seeds from "
-        "2,000,000 (held out: campaigns collect below them), every policy on the same seeds; the baselines with the "
-        "node's default steering range (0.1 rad). CARLA return: progress along the lane minus impulse and steering "
-        "costs, with a normal 95% interval of the mean. Bars: `benchmarks/results/evaluation.png`.",
-        "",
-        (out / "evaluation.md").read_text().rstrip(),
-    ])
-    write_section("evaluation", "python benchmarks/evaluation.py " + " ".join(sys.argv[1:]), body, {
-        "evaluation_scores": str(len(scores)),
-    })
+        f"`sf-rssm evaluate`: {a.episodes} episodes of {EPISODE_STEPS} ticks per policy, seed and cell on the bridge "
+        "seeds from 2,000,000 (held out: campaigns collect below them), every policy on the same seeds; "
+        f"{steering}; bridge settings {a.bridge_config or 'the defaults'}. "
+        + "".join(f"Student `{n}`: `{pat}`, seeds 0 to {a.seeds - 1}, each campaign's last model, greedy. "
+                  for n, pat in students.items())
+        + "CARLA return: progress along the lane minus impulse and steering costs; the interval is a 95% bootstrap "
+        f"over seeds, then episodes. Bars: `benchmarks/results/{png.name}`.", "", *table])
+    write_section(a.section, "python benchmarks/evaluation.py " + " ".join(sys.argv[1:]), body, figures)
 
 
 if __name__ == "__main__":

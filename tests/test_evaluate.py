@@ -50,6 +50,8 @@ def test_the_lane_keeper_and_random_are_scored_on_every_scenario_and_condition(t
     (["--policies", "scripted", "--scenarios", "sumo:"], "names no SUMO network"),
     (["--policies", "scripted", "--scenarios", "highway-fast-v0", "--checkpoint", "/nope"], "not a training run"),
     (["--policies", "scripted", "--scenarios", "highway-fast-v0", "--episodes", "0"], "--episodes must be at least 1"),
+    (["--policies", "scripted", "--scenarios", "highway-fast-v0", "--bridge-config", "/nope.yaml"],
+     "--bridge-config /nope.yaml: no such file"),
 ])
 def test_a_request_that_cannot_be_scored_fails_in_one_line_before_driving(tmp_path, args, message):
     proc = evaluate(tmp_path / "out", *args)
@@ -66,3 +68,21 @@ def test_baselines_steer_with_the_range_a_curved_scenario_needs(tmp_path):
     assert "steering within 0.6 rad" in proc.stderr, proc.stderr[-2000:]
     [score] = json.loads((tmp_path / "evaluation.json").read_text())
     assert score["max_steer"] == 0.6 and score["offroad"] == 0 and score["crash_free"] == 1.0, score
+
+
+def test_every_cell_drives_with_the_bridge_config_given_and_a_cell_of_another_config_is_driven_again(tmp_path):
+    """A camera student is scored through the camera it was trained with (configs/bridge/*.yaml); a score made
+    through another camera is not taken for it."""
+    camera = tmp_path / "far.yaml"
+    camera.write_text("birdseye: true\nbirdseye_forward_ppm: 1.0\nbirdseye_ego_row: 0.7\n")
+    args = ["--policies", "cruise", "--scenarios", "highway-fast-v0", "--episodes", "1", "--episode-steps", "10"]
+    proc = evaluate(tmp_path / "out", *args, "--bridge-config", str(camera), env=next_domain_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    config = json.loads((tmp_path / "out/logs/highway-fast-v0_default_cruise_bridge.json").read_text())["config"]
+    assert (config["birdseye"], config["birdseye_ego_row"], config["seed"]) == (True, 0.7, 2_000_000), config
+    [score] = json.loads((tmp_path / "out/evaluation.json").read_text())
+    assert score["bridge_config"] == str(camera)
+    again = evaluate(tmp_path / "out", *args, env=next_domain_env())
+    assert again.returncode == 0 and "scored before" not in again.stderr, again.stderr[-2000:]
+    config = json.loads((tmp_path / "out/logs/highway-fast-v0_default_cruise_bridge.json").read_text())["config"]
+    assert config["birdseye_ego_row"] != 0.7

@@ -46,6 +46,10 @@ pub struct EvaluateOptions {
     /// (`scenario_max_steer`).
     #[arg(long)]
     pub max_steer: Option<f64>,
+    /// A YAML file of bridge settings (configs/bridge/*.yaml) for every cell, e.g. the camera a learned run was
+    /// trained with; the scenario, condition, seed and episode flags override it.
+    #[arg(long)]
+    pub bridge_config: Option<PathBuf>,
     #[arg(long)]
     pub out: PathBuf,
     /// The simulator bridge to run (default: the venv's sim-bridge beside this build).
@@ -76,6 +80,9 @@ pub struct Score {
     /// A baseline's steering range [rad]; None for the learned policy (its run's own).
     #[serde(default)]
     pub max_steer: Option<f64>,
+    /// The bridge settings file every cell ran with, as given.
+    #[serde(default)]
+    pub bridge_config: Option<String>,
 }
 
 /// The `wide_steer` model preset's steering range [rad]: curves, roundabouts and junction turns take up to about
@@ -117,6 +124,7 @@ fn score(
     policy: &str,
     seed: u64,
     max_steer: Option<f64>,
+    bridge_config: Option<String>,
     summary: &serde_json::Value,
 ) -> Score {
     let episodes = summary["episodes"].as_array().cloned().unwrap_or_default();
@@ -146,6 +154,7 @@ fn score(
         goal_reached: count("goal_reached"),
         carla_returns: returns,
         max_steer,
+        bridge_config,
     }
 }
 
@@ -172,6 +181,11 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
     if !options.bridge.exists() {
         bail!("the bridge {} does not exist: run scripts/setup.sh, or pass --bridge", options.bridge.display());
     }
+    if let Some(file) = &options.bridge_config
+        && !file.is_file()
+    {
+        bail!("--bridge-config {}: no such file", file.display());
+    }
     let flags = options.scenarios.iter().map(|s| scenario_flags(s)).collect::<Result<Vec<_>>>()?;
     std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
     let json = options.out.join("evaluation.json");
@@ -179,7 +193,9 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
         Ok(text) => serde_json::from_str(&text).with_context(|| format!("reading {}", json.display()))?,
         Err(_) => Vec::new(),
     };
-    let launcher = Launcher::new(&options.bridge, Vec::new(), options.out.join("logs"), stop)?;
+    let bridge_config = options.bridge_config.as_ref().map(|file| file.display().to_string());
+    let every_bridge = bridge_config.iter().flat_map(|file| ["--config".to_string(), file.clone()]).collect();
+    let launcher = Launcher::new(&options.bridge, every_bridge, options.out.join("logs"), stop)?;
     let cells = options.scenarios.len() * options.conditions.len() * drivers.len();
     let mut scores = Vec::new();
     for (scenario, scenario_flags) in options.scenarios.iter().zip(&flags) {
@@ -187,8 +203,9 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
             for (policy, node_args, baseline) in &drivers {
                 let max_steer = baseline.then(|| options.max_steer.unwrap_or_else(|| scenario_max_steer(scenario)));
                 let done = before.iter().find(|s| {
-                    (&s.scenario, &s.condition, &s.policy, s.episodes, s.seed, s.max_steer)
-                        == (scenario, condition, policy, options.episodes as usize, options.seed, max_steer)
+                    (&s.scenario, &s.condition, &s.policy) == (scenario, condition, policy)
+                        && (s.episodes, s.seed, s.max_steer) == (options.episodes as usize, options.seed, max_steer)
+                        && s.bridge_config == bridge_config
                 });
                 if let Some(score) = done {
                     eprintln!(
@@ -220,7 +237,15 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
                 );
                 let name = format!("{}_{condition}_{policy}", file_safe(scenario));
                 let summary = launcher.drive(&name, &node_args, &bridge_args)?;
-                scores.push(score(scenario, condition, policy, options.seed, max_steer, &summary));
+                scores.push(score(
+                    scenario,
+                    condition,
+                    policy,
+                    options.seed,
+                    max_steer,
+                    bridge_config.clone(),
+                    &summary,
+                ));
                 std::fs::write(&json, serde_json::to_string_pretty(&scores)?)?;
             }
         }
@@ -366,7 +391,7 @@ mod tests {
             {"carla_return": 30.0, "distance_m": 1500.0, "mean_speed": 20.0, "crashed": false, "offroad": true,
              "goal_reached": false},
         ]});
-        let s = score("a", "default", "scripted", 7, None, &summary);
+        let s = score("a", "default", "scripted", 7, None, None, &summary);
         assert_eq!((s.episodes, s.offroad, s.goal_reached), (2, 1, 0));
         assert!((s.carla_return_mean - 20.0).abs() < 1e-9 && s.crash_free == 0.0, "one crash, one off the road");
         assert!((s.collisions_per_km - 0.5).abs() < 1e-9 && (s.distance_m - 1000.0).abs() < 1e-9);
@@ -379,8 +404,8 @@ mod tests {
     fn the_table_has_a_row_per_score() {
         let summary = serde_json::json!({"episodes": [{"carla_return": 5.0, "distance_m": 100.0, "mean_speed": 8.0}]});
         let table = format_table(&[
-            score("a", "default", "random", 0, None, &summary),
-            score("b", "fog", "zero", 0, None, &summary),
+            score("a", "default", "random", 0, None, None, &summary),
+            score("b", "fog", "zero", 0, None, None, &summary),
         ]);
         assert_eq!(table.lines().count(), 4);
         assert!(table.contains("| b | fog | zero | 1 | 5.0 [5.0, 5.0] | 100% | 8.0 | 100 |"), "{table}");

@@ -1,6 +1,11 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
+import yaml
+from sim_bridge.backends import make_backend
 from sim_bridge.conditions import CONDITIONS, Condition
+from sim_bridge.config import BridgeConfig
 
 WEATHERS = [c for c in CONDITIONS if c != "default"]
 SEEDS = range(10)
@@ -25,6 +30,27 @@ def birds_eye_frame(h=64, w=64):
 
 def mean_abs_diff(a, b):
     return np.abs(a.astype(np.int16) - b.astype(np.int16)).mean()
+
+
+@pytest.fixture(scope="module")
+def student_frame():
+    """A real highway-fast-v0 frame through the far heading-up camera the camera students learn from
+    (configs/bridge/birdseye-far.yaml), a few ticks in."""
+    config = yaml.safe_load((Path(__file__).parents[2] / "configs/bridge/birdseye-far.yaml").read_text())
+    backend = make_backend(BridgeConfig(**config, scenario="highway-fast-v0"))
+    backend.reset(2_000_000)
+    for _ in range(3):
+        backend.step(0.0, 0.0)
+    return backend.camera()
+
+
+@pytest.mark.parametrize("name", WEATHERS)
+def test_every_weather_changes_the_pixels_a_camera_student_sees(name, student_frame):
+    """The Table 1 analogue tests robustness only if each condition changes what the model reads: on this frame
+    the weathers move the pixels by 14 (wet_cloudy_noon) to 37 (wet_cloudy_sunset) grey levels on average."""
+    moved = [mean_abs_diff(Condition(name).apply(student_frame, seed=2_000_000, step=s), student_frame)
+             for s in range(0, 150, 30)]
+    assert min(moved) > 8, moved
 
 
 def test_default_is_an_identical_copy():
