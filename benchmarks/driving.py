@@ -20,7 +20,9 @@ scenario flags win), e.g. the heading-up camera of configs/bridge/birdseye.yaml.
 The camera students (`--variants camera,camera+single_scale --section driving-camera`) write the `camera_` figures;
 learning from reward alone (`--variants reward_only,reward_only+single_scale,reward_only+no_curiosity
 --prefill-policy random --section driving-reward`) the `reward_` figures and `curiosity_gain`; imagination beside
-cloning (`--variants camera,camera+cloning_only --section driving-imagination`) `imagination_gain`.
+cloning (`--variants camera,camera+cloning_only --section driving-imagination`) `imagination_gain`; the disagreement
+charged instead of paid (`--variants reward_only+pessimism,reward_only --prefill-policy random --section
+driving-pessimism`) `pessimism_gain`.
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
@@ -163,6 +165,8 @@ FIGURE_NAMES = {
     "driving-reward": dict(over={"cruise": "reward_return_over_cruise"}, crash_free="reward_crash_free",
                            ablations={"single_scale": "reward_sf_over_single", "no_curiosity": "curiosity_gain"}),
     "driving-imagination": dict(over={}, ablations={"cloning_only": "imagination_gain"}),
+    "driving-pessimism": dict(over={"cruise": "pessimism_return_over_cruise"}, crash_free="pessimism_crash_free",
+                              ablations={"reward_only": "pessimism_gain"}),
 }
 
 

@@ -25,6 +25,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("camera", include_str!("../../configs/model/camera.yaml")),
     ("reward_only", include_str!("../../configs/model/reward_only.yaml")),
     ("cloning_only", include_str!("../../configs/model/cloning_only.yaml")),
+    ("pessimism", include_str!("../../configs/model/pessimism.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -502,6 +503,8 @@ mod tests {
         assert_eq!(reward_only.train.ending_fraction, 0.25);
         let cloning = Config::resolve(&["cpu".into(), "camera".into(), "cloning_only".into()], &[]).unwrap();
         assert!(cloning.behavior.bc_weight > 0.0 && cloning.behavior.critic_warmup >= 1_000_000_000);
+        let pessimism = Config::resolve(&["cpu".into(), "reward_only".into(), "pessimism".into()], &[]).unwrap();
+        assert!(pessimism.curiosity.enabled && pessimism.curiosity.scale < 0.0, "the disagreement is charged");
     }
 
     #[test]
