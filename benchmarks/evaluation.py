@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from driving import summarise  # noqa: E402
 from report import write_section  # noqa: E402
 from sim_bridge.conditions import CONDITIONS  # noqa: E402
-from sim_bridge.launch import NODE_BIN, local_env  # noqa: E402
+from sim_bridge.launch import BRIDGE_BIN, NODE_BIN, local_env  # noqa: E402
 
 EPISODE_STEPS = 150
 WORST_CONDITION_FIGURE = {"evaluation-camera": "camera_condition_worst_over_default"}
@@ -46,7 +46,8 @@ def evaluate(out, driver_args, a, conditions, domain):
     env = local_env(domain)
     if a.jobs > 1:
         env["OMP_NUM_THREADS"] = "1"
-    command = [str(a.node_bin), "evaluate", "--out", str(out), *driver_args, "--scenarios", ",".join(a.scenarios),
+    command = [str(a.node_bin), "evaluate", "--out", str(out), "--bridge", str(BRIDGE_BIN), *driver_args,
+               "--scenarios", ",".join(a.scenarios),
                "--conditions", ",".join(conditions), "--episodes", str(a.episodes),
                "--episode-steps", str(EPISODE_STEPS),
                *(["--bridge-config", a.bridge_config] if a.bridge_config else [])]
