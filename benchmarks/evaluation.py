@@ -75,6 +75,7 @@ def plot(stats, scenarios, conditions, policies, png):
                    yerr=errors, capsize=2, label=policy)
         ax.set_xticks(range(len(conditions)), conditions, fontsize=8)
         ax.set(ylabel="CARLA return", title=scenario)
+        ax.set_ylim(top=ax.get_ylim()[1] * 1.2)  # room for the legend above the bars
     axes[0, 0].legend(fontsize=8, ncol=len(policies))
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
