@@ -193,39 +193,48 @@ def policies_of(variants):
     return [*variants, *BASELINES]
 
 
-def run_all(tasks, work, variants, a, done, done_file):
-    """Runs the (scenario, policy, seed) tasks, `a.jobs` at a time, each on a ROS domain of its own and, when
-    several run, with one libtorch thread each (two trainers of two threads on two cores collapse); every result
-    is saved the moment it is in, so an interrupted benchmark resumes."""
+def map_on_domains(fn, tasks, jobs, first_domain):
+    """`fn(task, env)` over the tasks, `jobs` at a time, each on a ROS domain of its own (from `first_domain`) and,
+    when several run, with one libtorch thread each (two trainers of two threads on two cores collapse); the
+    results in task order."""
     domains = queue.Queue()
-    for d in range(a.jobs):
-        domains.put(170 + d)
-    lock = threading.Lock()
+    for d in range(jobs):
+        domains.put(first_domain + d)
 
     def run(task):
-        scenario, name, seed = task
         domain = domains.get()
         try:
             env = local_env(domain)
-            if a.jobs > 1:
+            if jobs > 1:
                 env["OMP_NUM_THREADS"] = "1"
-            start = time.monotonic()
-            tag = f"{scenario.replace(':', '_')}_{name}_{seed}"
-            if name in variants:
-                episodes = campaign_episodes(work / tag, name, scenario, seed, a, env)
-            else:
-                episodes = baseline_episodes(work, name, scenario, seed, a, env)
+            return fn(task, env)
         finally:
             domains.put(domain)
+
+    with concurrent.futures.ThreadPoolExecutor(jobs) as pool:
+        return list(pool.map(run, tasks))
+
+
+def run_all(tasks, work, variants, a, done, done_file):
+    """Runs the (scenario, policy, seed) tasks, `a.jobs` at a time (`map_on_domains`); every result is saved the
+    moment it is in, so an interrupted benchmark resumes."""
+    lock = threading.Lock()
+
+    def run(task, env):
+        scenario, name, seed = task
+        start = time.monotonic()
+        tag = f"{scenario.replace(':', '_')}_{name}_{seed}"
+        if name in variants:
+            episodes = campaign_episodes(work / tag, name, scenario, seed, a, env)
+        else:
+            episodes = baseline_episodes(work, name, scenario, seed, a, env)
         with lock:
             done["episodes"][f"{scenario}/{name}/{seed}"] = episodes
             done["hours"][f"{scenario}/{name}/{seed}"] = (time.monotonic() - start) / 3600
             done_file.write_text(json.dumps(done, indent=1))
         print(scenario, name, seed, f"{statistics.fmean(e['carla_return'] for e in episodes):.1f}", flush=True)
 
-    with concurrent.futures.ThreadPoolExecutor(a.jobs) as pool:
-        for future in [pool.submit(run, t) for t in tasks]:
-            future.result()
+    map_on_domains(run, tasks, a.jobs, first_domain=170)
 
 
 def main():

@@ -16,19 +16,17 @@ The `evaluation-camera` section writes `camera_condition_worst_over_default` (th
 over its default, first scenario).
 """
 import argparse
-import concurrent.futures
 import json
-import queue
 import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from driving import summarise  # noqa: E402
+from driving import map_on_domains, summarise  # noqa: E402
 from report import write_section  # noqa: E402
 from sim_bridge.conditions import CONDITIONS  # noqa: E402
-from sim_bridge.launch import BRIDGE_BIN, NODE_BIN, local_env  # noqa: E402
+from sim_bridge.launch import BRIDGE_BIN, NODE_BIN  # noqa: E402
 
 EPISODE_STEPS = 150
 WORST_CONDITION_FIGURE = {"evaluation-camera": "camera_condition_worst_over_default"}
@@ -41,11 +39,8 @@ def cell_file(scenario, condition, policy):
     return Path("logs") / f"{safe}_{condition}_{policy}_bridge.json"
 
 
-def evaluate(out, driver_args, a, conditions, domain):
+def evaluate(out, driver_args, a, conditions, env):
     """One `sf-rssm evaluate` into `out`; returns {(scenario, condition, policy): episodes}."""
-    env = local_env(domain)
-    if a.jobs > 1:
-        env["OMP_NUM_THREADS"] = "1"
     command = [str(a.node_bin), "evaluate", "--out", str(out), "--bridge", str(BRIDGE_BIN), *driver_args,
                "--scenarios", ",".join(a.scenarios),
                "--conditions", ",".join(conditions), "--episodes", str(a.episodes),
@@ -105,32 +100,24 @@ def main():
     if any("{seed}" not in pattern for pattern in students.values()):
         p.error("each --students NAME=DIR names its seeds' campaigns with {seed}")
     work = a.work / a.section
-    # (row name, seed, evaluate arguments, out folder); the baselines drive once, as seed 0.
-    tasks = [("", 0, ["--policies", a.policies], work / "baselines")] if a.policies else []
+    # (row name, evaluate arguments, out folder); the baselines drive once.
+    tasks = [("", ["--policies", a.policies], work / "baselines")] if a.policies else []
     for name, pattern in students.items():
         for seed in range(a.seeds):
             run = Path(pattern.format(seed=seed)) / "run"
-            tasks.append((name, seed, ["--checkpoint", str(run)], work / f"{name}_{seed}"))
-    domains = queue.Queue()
-    for d in range(a.jobs):
-        domains.put(180 + d)
+            tasks.append((name, ["--checkpoint", str(run)], work / f"{name}_{seed}"))
 
-    def drive(task):
-        name, seed, driver_args, out = task
-        domain = domains.get()
-        try:
-            cells = evaluate(out, driver_args, a, conditions, domain)
-        finally:
-            domains.put(domain)
+    def drive(task, env):
+        name, driver_args, out = task
+        cells = evaluate(out, driver_args, a, conditions, env)
         print(f"[evaluation] {out.name}: {len(cells)} cells", flush=True)
         return {(s, c, name or policy): episodes for (s, c, policy), episodes in cells.items()}
 
     # rows[(scenario, condition, policy)] = one episode list per seed
     rows = {}
-    with concurrent.futures.ThreadPoolExecutor(a.jobs) as pool:
-        for cells in pool.map(drive, tasks):
-            for key, episodes in cells.items():
-                rows.setdefault(key, []).append(episodes)
+    for cells in map_on_domains(drive, tasks, a.jobs, first_domain=180):
+        for key, episodes in cells.items():
+            rows.setdefault(key, []).append(episodes)
     policies = [*students, *(a.policies.split(",") if a.policies else [])]
     table = ["| scenario | condition | policy | seeds x episodes | CARLA return [95% CI] | crash-free | speed m/s | "
              "distance m | collisions/km | off road |", "|---|---|---|---|---|---|---|---|---|---|"]
