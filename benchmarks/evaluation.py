@@ -32,13 +32,6 @@ EPISODE_STEPS = 150
 WORST_CONDITION_FIGURE = {"evaluation-camera": "camera_condition_worst_over_default"}
 
 
-def cell_file(scenario, condition, policy):
-    """The bridge summary `sf-rssm evaluate` writes for a cell (evaluation.rs: file_safe)."""
-    name = Path(scenario.removeprefix("sumo:")).name
-    safe = "".join(c if c.isascii() and (c.isalnum() or c in "-.") else "_" for c in name)
-    return Path("logs") / f"{safe}_{condition}_{policy}_bridge.json"
-
-
 def evaluate(out, driver_args, a, conditions, env):
     """One `sf-rssm evaluate` into `out`; returns {(scenario, condition, policy): episodes}."""
     command = [str(a.node_bin), "evaluate", "--out", str(out), "--bridge", str(BRIDGE_BIN), *driver_args,
@@ -49,9 +42,8 @@ def evaluate(out, driver_args, a, conditions, env):
     proc = subprocess.run(command, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed:\n{proc.stderr[-3000:]}")
-    return {(s["scenario"], s["condition"], s["policy"]): json.loads((out / cell_file(
-        s["scenario"], s["condition"], s["policy"])).read_text())["episodes"]
-        for s in json.loads((out / "evaluation.json").read_text())}
+    return {(s["scenario"], s["condition"], s["policy"]): json.loads((out / s["summary"]).read_text())["episodes"]
+            for s in json.loads((out / "evaluation.json").read_text())}
 
 
 def plot(stats, scenarios, conditions, policies, png):
@@ -134,11 +126,18 @@ def main():
     png = ROOT / "benchmarks" / "results" / f"{a.section}.png"
     plot(stats, a.scenarios, conditions, policies, png)
     figures = {"evaluation_scores": str(len(stats))}
-    if students and a.section in WORST_CONDITION_FIGURE and len(conditions) > 1:
-        first = next(iter(students))
-        default = stats[a.scenarios[0], "default", first]["return"]
-        worst = min(stats[a.scenarios[0], c, first]["return"] for c in conditions if c != "default")
-        figures[WORST_CONDITION_FIGURE[a.section]] = f"{worst / default:.3f}"
+    # Each student's worst condition over its default on the first scenario; the section's figure is the first's.
+    worst_over_default = {}
+    if "default" in conditions and len(conditions) > 1:
+        for name in students:
+            returns = {c: stats[a.scenarios[0], c, name]["return"] for c in conditions}
+            worst = min((c for c in conditions if c != "default"), key=returns.get)
+            worst_over_default[name] = (returns[worst] / returns["default"], worst)
+    if worst_over_default and a.section in WORST_CONDITION_FIGURE:
+        figures[WORST_CONDITION_FIGURE[a.section]] = f"{next(iter(worst_over_default.values()))[0]:.3f}"
+    ratios = ", ".join(f"`{n}` {ratio:.3f} ({c})" for n, (ratio, c) in worst_over_default.items())
+    worst_words = f"Worst condition over the default, per student (the figure is the first's): {ratios}. " \
+        if worst_over_default else ""
     steering = ("the baselines with each scenario's steering range (0.1 rad on the motorways, 0.6 elsewhere), "
                 "the students with their run's")
     body = "\n".join([
@@ -148,7 +147,7 @@ def main():
         + "".join(f"Student `{n}`: `{pat}`, seeds 0 to {a.seeds - 1}, each campaign's last model, greedy. "
                   for n, pat in students.items())
         + "CARLA return: progress along the lane minus impulse and steering costs; the interval is a 95% bootstrap "
-        f"over seeds, then episodes. Bars: `benchmarks/results/{png.name}`.", "", *table])
+        f"over seeds, then episodes. {worst_words}Bars: `benchmarks/results/{png.name}`.", "", *table])
     write_section(a.section, "python benchmarks/evaluation.py " + " ".join(sys.argv[1:]), body, figures)
 
 

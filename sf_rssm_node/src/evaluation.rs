@@ -83,6 +83,9 @@ pub struct Score {
     /// The bridge settings file every cell ran with, as given.
     #[serde(default)]
     pub bridge_config: Option<String>,
+    /// The cell's bridge summary (its episodes, one record each), relative to the evaluation's folder.
+    #[serde(default)]
+    pub summary: PathBuf,
 }
 
 /// The `wide_steer` model preset's steering range [rad]: curves, roundabouts and junction turns take up to about
@@ -155,6 +158,7 @@ fn score(
         carla_returns: returns,
         max_steer,
         bridge_config,
+        summary: PathBuf::new(), // named by `evaluate`, which knows where the cell's bridge wrote it
     }
 }
 
@@ -207,12 +211,16 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
                         && (s.episodes, s.seed, s.max_steer) == (options.episodes as usize, options.seed, max_steer)
                         && s.bridge_config == bridge_config
                 });
+                let name = format!("{}_{condition}_{policy}", file_safe(scenario));
+                let summary_file = launcher.summary_file(&name);
+                let summary_in_out = summary_file.strip_prefix(&options.out).unwrap_or(&summary_file).to_path_buf();
                 if let Some(score) = done {
                     eprintln!(
                         "[evaluate] {}/{cells}: {policy} on {scenario}, {condition}: scored before",
                         scores.len() + 1
                     );
-                    scores.push(score.clone());
+                    // Scores from before the field was recorded name their summary now.
+                    scores.push(Score { summary: summary_in_out, ..score.clone() });
                     continue;
                 }
                 let steering = max_steer.map(|rad| format!(", steering within {rad} rad")).unwrap_or_default();
@@ -235,17 +243,9 @@ pub fn evaluate(options: &EvaluateOptions, stop: &AtomicBool) -> Result<Vec<Scor
                     ]
                     .map(String::from),
                 );
-                let name = format!("{}_{condition}_{policy}", file_safe(scenario));
                 let summary = launcher.drive(&name, &node_args, &bridge_args)?;
-                scores.push(score(
-                    scenario,
-                    condition,
-                    policy,
-                    options.seed,
-                    max_steer,
-                    bridge_config.clone(),
-                    &summary,
-                ));
+                let cell = score(scenario, condition, policy, options.seed, max_steer, bridge_config.clone(), &summary);
+                scores.push(Score { summary: summary_in_out, ..cell });
                 std::fs::write(&json, serde_json::to_string_pretty(&scores)?)?;
             }
         }

@@ -48,9 +48,14 @@ impl<'a> Launcher<'a> {
         std::fs::File::create(self.logs.join(name)).with_context(|| format!("creating the log {name}"))
     }
 
+    /// Where the bridge of the phase `name` writes its summary.
+    pub fn summary_file(&self, name: &str) -> PathBuf {
+        self.logs.join(format!("{name}_bridge.json"))
+    }
+
     /// Runs the node with `node_args` against a lockstep bridge with `bridge_args`; returns the bridge summary.
     pub fn drive(&self, name: &str, node_args: &[String], bridge_args: &[String]) -> Result<serde_json::Value> {
-        let summary = self.logs.join(format!("{name}_bridge.json"));
+        let summary = self.summary_file(name);
         let node_log = self.log(&format!("{name}_node.log"))?;
         let mut node = Command::new(&self.exe)
             .arg("drive")
