@@ -22,7 +22,9 @@ learning from reward alone (`--variants reward_only,reward_only+single_scale,rew
 --prefill-policy random --section driving-reward`) the `reward_` figures and `curiosity_gain`; imagination beside
 cloning (`--variants camera,camera+cloning_only --section driving-imagination`) `imagination_gain`; the disagreement
 charged instead of paid (`--variants reward_only+pessimism,reward_only --prefill-policy random --section
-driving-pessimism`) `pessimism_gain`.
+driving-pessimism`) `pessimism_gain`; the camera students with each frame standardised (`--variants
+camera+per_frame,camera --bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-per-frame`)
+`per_frame_gain`.
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
@@ -167,6 +169,8 @@ FIGURE_NAMES = {
     "driving-imagination": dict(over={}, ablations={"cloning_only": "imagination_gain"}),
     "driving-pessimism": dict(over={"cruise": "pessimism_return_over_cruise"}, crash_free="pessimism_crash_free",
                               ablations={"reward_only": "pessimism_gain"}),
+    "driving-camera-per-frame": dict(over={"scripted": "per_frame_return_over_lane_keeper"},
+                                     crash_free="per_frame_crash_free", ablations={"camera": "per_frame_gain"}),
 }
 
 

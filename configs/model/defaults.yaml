@@ -39,6 +39,10 @@ model:
   # space), left the continue head nearly as blind to collisions (0.86 against 0.96 at held-out ones) and drove
   # worse (README "Behaviour and driving").
   measurement_scales: [10.0, 1.0, 0.05, 20.0, 5.0]
+  # Camera pixels as the encoder reads them and the decoder reconstructs them: centred (pixel / 255 - 0.5,
+  # DreamerV3's) or per_frame (each frame's channels standardised over its pixels: a light's colour and haze's
+  # contrast divide away).
+  image_norm: centred
 loss:
   # Weights inside each KL pair (DreamerV3 2023: dyn 0.5, rep 0.1; 2024 uses dyn 1.0).
   dyn: 0.5

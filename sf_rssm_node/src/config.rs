@@ -26,6 +26,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("reward_only", include_str!("../../configs/model/reward_only.yaml")),
     ("cloning_only", include_str!("../../configs/model/cloning_only.yaml")),
     ("pessimism", include_str!("../../configs/model/pessimism.yaml")),
+    ("per_frame", include_str!("../../configs/model/per_frame.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,6 +113,10 @@ pub struct ModelConfig {
     /// m/s), divided out before symlog. Runs saved before the setting read today's defaults.
     #[serde(default = "measurement_scales_before_the_setting")]
     pub measurement_scales: [f32; crate::model::world_model::MEASUREMENTS as usize],
+    /// How camera pixels are scaled before the encoder, and so what the decoder reconstructs. Runs saved before
+    /// the setting centred them.
+    #[serde(default)]
+    pub image_norm: ImageNorm,
 }
 
 fn privileged_by_default() -> bool {
@@ -120,6 +125,22 @@ fn privileged_by_default() -> bool {
 
 fn measurement_scales_before_the_setting() -> [f32; crate::model::world_model::MEASUREMENTS as usize] {
     [10.0, 1.0, 0.05, 20.0, 5.0]
+}
+
+/// The camera frame as the encoder reads it and the decoder reconstructs it (`nets::normalised_pixels`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageNorm {
+    /// `pixel / 255 - 0.5`, DreamerV3's.
+    #[default]
+    Centred,
+    /// Each frame's channels standardised over its own pixels, then scaled to a clear frame's spread: a light's
+    /// colour (sunset is a per-channel gain) and haze's loss of contrast divide away, so a model trained in
+    /// clear weather reads a weathered frame closer to what it learnt (on real far-camera frames, the mean
+    /// distance from clear in units of a frame's spread falls from 0.85 to 0.33 in mid_rain_sunset and from 1.11
+    /// to 0.29 in wet_cloudy_sunset). The latent no longer carries brightness; the reconstruction shows the
+    /// standardised frame.
+    PerFrame,
 }
 
 /// The measurements the actor reads beside the latent features (`WorldModel::actor_input`).

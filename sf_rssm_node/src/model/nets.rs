@@ -4,6 +4,7 @@ use tch::nn::{self, Module};
 
 use super::fused::norm_silu;
 use super::precision;
+use crate::config::ImageNorm;
 
 /// Every convolution's stride and padding (k4): each halves or doubles the map.
 const CONV_STRIDE: i64 = 2;
@@ -138,16 +139,57 @@ impl ChannelNorm {
     }
 }
 
+/// A clear far-camera frame's spread per channel in [0, 1] units (0.125, 0.108, 0.146 on highway-fast-v0): what
+/// `ImageNorm::PerFrame` scales each channel to, so the reconstruction loss keeps the size it has centred.
+const PER_FRAME_SPREAD: f64 = 0.125;
+/// Added to a channel's spread before dividing, in [0, 1] units (one grey level): a flat frame stays flat, and
+/// a sunset's blue channel (a clear spread of 0.146 at a gain of 0.47) keeps 94% of its spread.
+const PER_FRAME_SPREAD_FLOOR: f64 = 0.004;
+
+/// uint8 frames `[..., h, w, 3]` -> float, centred at zero: what the encoder reads and the decoder reconstructs.
+pub fn normalised_pixels(images: &Tensor, norm: ImageNorm) -> Tensor {
+    let x = images.to_kind(tch::Kind::Float) / 255.0;
+    match norm {
+        ImageNorm::Centred => x - 0.5,
+        ImageNorm::PerFrame => {
+            let pixels = [-3i64, -2].as_slice();
+            let mean = x.mean_dim(pixels, true, tch::Kind::Float);
+            let spread = x.std_dim(pixels, false, true) + PER_FRAME_SPREAD_FLOOR;
+            (x - mean) / spread * PER_FRAME_SPREAD
+        }
+    }
+}
+
+/// `normalised_pixels` of one `rgb8` frame `[h, w, 3]`, row-major, for the plain control path.
+pub fn normalised_rgb(rgb: &[u8], norm: ImageNorm) -> Vec<f32> {
+    let mut x: Vec<f32> = rgb.iter().map(|&v| f32::from(v) / 255.0).collect();
+    match norm {
+        ImageNorm::Centred => x.iter_mut().for_each(|v| *v -= 0.5),
+        ImageNorm::PerFrame => {
+            let pixels = (x.len() / 3) as f64;
+            for c in 0..3 {
+                let channel = || x.iter().skip(c).step_by(3).map(|&v| f64::from(v));
+                let mean = channel().sum::<f64>() / pixels;
+                let variance = channel().map(|v| (v - mean).powi(2)).sum::<f64>() / pixels;
+                let gain = PER_FRAME_SPREAD / (variance.sqrt() + PER_FRAME_SPREAD_FLOOR);
+                x.iter_mut().skip(c).step_by(3).for_each(|v| *v = ((f64::from(*v) - mean) * gain) as f32);
+            }
+        }
+    }
+    x
+}
+
 /// Four stride-2 k4 convolutions, channels depth x [1, 2, 4, 8], each with channel LayerNorm and SiLU:
-/// 64x64x3 -> 4x4x8depth, flattened. Input pixels are uint8; they are centred here (`/255 - 0.5`).
+/// 64x64x3 -> 4x4x8depth, flattened. Input pixels are uint8; they are normalised here (`normalised_pixels`).
 #[derive(Debug)]
 pub struct ConvEncoder {
     convs: Vec<(nn::Conv2D, ChannelNorm)>,
     pub output_size: i64,
+    pub norm: ImageNorm,
 }
 
 impl ConvEncoder {
-    pub fn new(p: nn::Path, depth: i64, image_size: i64) -> Self {
+    pub fn new(p: nn::Path, depth: i64, image_size: i64, norm: ImageNorm) -> Self {
         let mut convs = Vec::new();
         let mut channels = 3;
         for (i, mult) in [1, 2, 4, 8].into_iter().enumerate() {
@@ -159,7 +201,7 @@ impl ConvEncoder {
             channels = out;
         }
         let side = image_size / 16;
-        ConvEncoder { convs, output_size: channels * side * side }
+        ConvEncoder { convs, output_size: channels * side * side, norm }
     }
 
     /// Each layer's convolution weight `[out, in, 4, 4]` and its LayerNorm's weight and bias.
@@ -169,7 +211,7 @@ impl ConvEncoder {
 
     /// `images` `[n, h, w, 3]` uint8 -> `[n, output_size]`.
     pub fn encode(&self, images: &Tensor) -> Tensor {
-        let x = images.to_kind(tch::Kind::Float).permute([0, 3, 1, 2]) / 255.0 - 0.5; // [n, 3, h, w]
+        let x = normalised_pixels(images, self.norm).permute([0, 3, 1, 2]); // [n, 3, h, w]
         let x = self
             .convs
             .iter()
@@ -228,5 +270,48 @@ impl ConvDecoder {
             }
         });
         x.permute([0, 2, 3, 1])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use tch::{Device, Kind, Tensor};
+
+    use super::*;
+
+    /// A camera frame's mean pixel distance from another, in units of the clear frame's spread.
+    fn distance(a: &Tensor, b: &Tensor) -> f64 {
+        ((a - b).abs().mean(Kind::Float) / a.std(false)).double_value(&[])
+    }
+
+    #[test]
+    fn per_frame_normalisation_divides_away_a_lights_colour_and_a_loss_of_contrast() {
+        tch::manual_seed(5);
+        let frame = (Tensor::rand([64, 64, 3], (Kind::Float, Device::Cpu)) * 160.0 + 40.0).round();
+        // The sunset's per-channel gain of sim_bridge.conditions and a haze pulling every pixel halfway to grey.
+        let sunset = (&frame * Tensor::from_slice(&[0.81f32, 0.64, 0.47])).round();
+        let hazy = (&frame * 0.5 + 75.0).round();
+        let u8 = |t: &Tensor| t.to_kind(Kind::Uint8);
+        for weathered in [&sunset, &hazy] {
+            let centred = distance(
+                &normalised_pixels(&u8(&frame), ImageNorm::Centred),
+                &normalised_pixels(&u8(weathered), ImageNorm::Centred),
+            );
+            let per_frame = distance(
+                &normalised_pixels(&u8(&frame), ImageNorm::PerFrame),
+                &normalised_pixels(&u8(weathered), ImageNorm::PerFrame),
+            );
+            assert!(centred > 0.4, "the weather moves the centred frame: {centred}");
+            assert!(per_frame < 0.05, "the per-frame norm divides it away: {per_frame} (centred {centred})");
+        }
+    }
+
+    #[test]
+    fn per_frame_normalisation_keeps_a_flat_frame_finite_and_flat() {
+        let flat = Tensor::full([2, 8, 8, 3], 90, (Kind::Uint8, Device::Cpu));
+        let x = normalised_pixels(&flat, ImageNorm::PerFrame);
+        assert_eq!(x.abs().max().double_value(&[]), 0.0);
+        let rgb = normalised_rgb(&[90u8; 8 * 8 * 3], ImageNorm::PerFrame);
+        assert!(rgb.iter().all(|v| *v == 0.0));
     }
 }

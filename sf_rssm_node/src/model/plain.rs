@@ -11,8 +11,9 @@ use rand::Rng;
 use tch::Tensor;
 
 use super::behavior::Actor;
-use super::nets::{ConvEncoder, LN_EPS, Mlp};
+use super::nets::{ConvEncoder, LN_EPS, Mlp, normalised_rgb};
 use super::world_model::{MEASUREMENTS, WorldModel};
+use crate::config::ImageNorm;
 
 const KERNEL: usize = 4;
 
@@ -29,6 +30,7 @@ struct Layer {
 
 pub struct PlainEncoder {
     layers: Vec<Layer>,
+    norm: ImageNorm,
 }
 
 fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
@@ -67,13 +69,13 @@ impl PlainEncoder {
             });
             side_in /= 2;
         }
-        Ok(PlainEncoder { layers })
+        Ok(PlainEncoder { layers, norm: encoder.norm })
     }
 
     /// An `rgb8` frame (`[side, side, 3]`, the size the model was built for) -> the embedding, in the order
     /// `ConvEncoder::encode` flattens it (channel, row, column).
     pub fn encode(&self, rgb: &[u8]) -> Vec<f32> {
-        let mut x: Vec<f32> = rgb.iter().map(|&v| f32::from(v) / 255.0 - 0.5).collect();
+        let mut x = normalised_rgb(rgb, self.norm);
         for layer in &self.layers {
             x = layer.forward(&x);
         }
@@ -391,17 +393,21 @@ mod tests {
     #[test]
     fn the_plain_encoder_equals_the_torch_encoder() {
         let _rng = crate::test_support::hold_rng();
-        tch::manual_seed(3);
-        let vs = VarStore::new(Device::Cpu);
-        let encoder = ConvEncoder::new(vs.root() / "encoder", 8, 64);
-        perturb(&vs);
-        let plain = PlainEncoder::of(&encoder, 64).expect("four 4x4 layers");
-        let image = Tensor::randint(256, [1, 64, 64, 3], (Kind::Uint8, Device::Cpu));
-        let torch = tch::no_grad(|| encoder.encode(&image));
-        let rgb = Vec::<u8>::try_from(image.flatten(0, -1)).expect("bytes");
-        let err = max_difference(&plain.encode(&rgb), &torch);
-        assert!(err < 1e-4, "max difference {err}");
-        assert!(torch.abs().max().double_value(&[]) > 0.1, "a non-trivial embedding");
+        for norm in [ImageNorm::Centred, ImageNorm::PerFrame] {
+            tch::manual_seed(3);
+            let vs = VarStore::new(Device::Cpu);
+            let encoder = ConvEncoder::new(vs.root() / "encoder", 8, 64, norm);
+            perturb(&vs);
+            let plain = PlainEncoder::of(&encoder, 64).expect("four 4x4 layers");
+            // Channels of different spreads and means, so a per-frame norm that mixed them up would show.
+            let gains = Tensor::from_slice(&[1.0f32, 0.5, 0.2]);
+            let image = (Tensor::rand([1, 64, 64, 3], (Kind::Float, Device::Cpu)) * 255.0 * gains).to_kind(Kind::Uint8);
+            let torch = tch::no_grad(|| encoder.encode(&image));
+            let rgb = Vec::<u8>::try_from(image.flatten(0, -1)).expect("bytes");
+            let err = max_difference(&plain.encode(&rgb), &torch);
+            assert!(err < 1e-4, "{norm:?}: max difference {err}");
+            assert!(torch.abs().max().double_value(&[]) > 0.1, "{norm:?}: a non-trivial embedding");
+        }
     }
 
     #[test]

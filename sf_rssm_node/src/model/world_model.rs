@@ -15,7 +15,7 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use super::dists::{bins, categorical_kl, free_bits, symexp, symlog, twohot_mean, twohot_nll};
-use super::nets::{ConvDecoder, ConvEncoder, Mlp};
+use super::nets::{ConvDecoder, ConvEncoder, Mlp, normalised_pixels};
 use super::rssm::{Branch, BranchSizes, BranchState, SfRssm, State};
 use crate::config::{ActorMeasurements, LossConfig, ModelConfig};
 use crate::observation::{EgoOdometry, SimStatus};
@@ -145,7 +145,7 @@ pub struct Losses {
 
 impl WorldModel {
     pub fn new(p: &nn::Path, config: &ModelConfig) -> Self {
-        let encoder = ConvEncoder::new(p / "encoder", config.depth, config.image_size);
+        let encoder = ConvEncoder::new(p / "encoder", config.depth, config.image_size, config.image_norm);
         let sizes = |action_inputs| BranchSizes {
             deter: config.deter,
             hidden: config.hidden,
@@ -346,6 +346,12 @@ impl WorldModel {
         self.decoder.decode(features)
     }
 
+    /// What `decode` predicts of uint8 frames `[..., h, w, 3]`: the frames as the model normalises them, in the
+    /// same [0, 1] units.
+    pub fn decode_target(&self, images: &Tensor) -> Tensor {
+        normalised_pixels(images, self.config.image_norm) + 0.5
+    }
+
     pub fn reward_mean(&self, features: &Tensor) -> Tensor {
         twohot_mean(&features.apply(&self.reward), &self.bins)
     }
@@ -359,7 +365,7 @@ impl WorldModel {
     pub fn loss(&self, batch: &SequenceBatch, weights: &LossConfig) -> Losses {
         batch.assert_shapes();
         let obs = self.observe_batch(batch, true);
-        let target = batch.images.flatten(0, 1).to_kind(Kind::Float) / 255.0 - 0.5; // [b t, h, w, 3], centred
+        let target = normalised_pixels(&batch.images.flatten(0, 1), self.config.image_norm); // [b t, h, w, 3]
         let fast_features = Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1).flatten(0, 1); // [b t, feat]
         // Squared error summed over the pixels of the given rows.
         let image_error = |features: &Tensor, target: &Tensor| -> Tensor {
@@ -460,7 +466,7 @@ mod tests {
         };
         let losses = tch::no_grad(|| model.loss(&batch, &config.loss));
         let slow = losses.observed.slow.as_ref().unwrap();
-        let target = batch.images.to_kind(Kind::Float) / 255.0;
+        let target = model.decode_target(&batch.images);
         let features = Tensor::cat(&[&slow.h, &slow.z], -1).flatten(0, 1);
         let error = tch::no_grad(|| (model.decode(&features).view_as(&target) - &target).square()).sum_dim_intlist(
             [2, 3, 4].as_slice(),

@@ -219,7 +219,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             rewards.push(model.reward_mean(&features));
         }
         let predicted = Tensor::stack(&predicted_frames, 1); // [b, h, 64, 64, 3] in [0, 1]
-        let real = batch.images.narrow(1, c, h).to_kind(Kind::Float) / 255.0;
+        let real = model.decode_target(&batch.images.narrow(1, c, h));
         let mse = (&predicted - &real).square().mean_dim([0, 2, 3, 4].as_slice(), false, Kind::Float); // [h]
         let image_mse = HORIZONS
             .iter()
