@@ -25,7 +25,7 @@ def test_the_lane_keeper_and_random_are_scored_on_every_scenario_and_condition(t
     cells = {(s["scenario"], s["condition"], s["policy"]) for s in scores}
     assert cells == {(s, c, p) for s in SCENARIOS for c in CONDITIONS for p in ("scripted", "random")}
     assert all(s["episodes"] == 2 and len(s["carla_returns"]) == 2 for s in scores)
-    # Each score names its cell's bridge summary, which holds that cell's episodes (a user's SUMO file included).
+    # Each score names its cell's bridge summary, which holds that cell's episodes and condition.
     for s in scores:
         summary = json.loads((tmp_path / s["summary"]).read_text())
         assert [e["carla_return"] for e in summary["episodes"]] == pytest.approx(s["carla_returns"])

@@ -140,7 +140,8 @@ impl ChannelNorm {
 }
 
 /// A clear far-camera frame's spread per channel in [0, 1] units (0.125, 0.108, 0.146 on highway-fast-v0): what
-/// `ImageNorm::PerFrame` scales each channel to, so the reconstruction loss keeps the size it has centred.
+/// `ImageNorm::PerFrame` scales each channel to, so the reconstruction loss keeps about the size it has on centred
+/// pixels.
 const PER_FRAME_SPREAD: f64 = 0.125;
 /// Added to a channel's spread before dividing, in [0, 1] units (one grey level): a flat frame stays flat, and
 /// a sunset's blue channel (a clear spread of 0.146 at a gain of 0.47) keeps 94% of its spread.
