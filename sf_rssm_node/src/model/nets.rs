@@ -212,7 +212,12 @@ impl ConvEncoder {
 
     /// `images` `[n, h, w, 3]` uint8 -> `[n, output_size]`.
     pub fn encode(&self, images: &Tensor) -> Tensor {
-        let x = normalised_pixels(images, self.norm).permute([0, 3, 1, 2]); // [n, 3, h, w]
+        self.encode_pixels(&normalised_pixels(images, self.norm))
+    }
+
+    /// `pixels` `[n, h, w, 3]` as `normalised_pixels` made them with this encoder's norm -> `[n, output_size]`.
+    pub fn encode_pixels(&self, pixels: &Tensor) -> Tensor {
+        let x = pixels.permute([0, 3, 1, 2]); // [n, 3, h, w]
         let x = self
             .convs
             .iter()

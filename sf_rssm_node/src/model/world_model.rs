@@ -208,8 +208,19 @@ impl WorldModel {
 
     /// Runs the posterior over a batch's sequences from the initial state.
     pub fn observe_batch(&self, batch: &SequenceBatch, sample: bool) -> Observed {
+        self.observe_pixels(batch, &self.batch_pixels(batch), sample)
+    }
+
+    /// The batch's frames `[b t, h, w, 3]` as the encoder reads them and the decoder reconstructs them.
+    fn batch_pixels(&self, batch: &SequenceBatch) -> Tensor {
+        normalised_pixels(&batch.images.flatten(0, 1), self.config.image_norm)
+    }
+
+    /// [`Self::observe_batch`] of the batch's `batch_pixels`, made once where the loss also reconstructs them.
+    fn observe_pixels(&self, batch: &SequenceBatch, pixels: &Tensor, sample: bool) -> Observed {
         let (b, t) = (batch.images.size()[0], batch.images.size()[1]);
-        let embed = self.embed(&batch.images.flatten(0, 1), &batch.measurements.flatten(0, 1)).view([b, t, -1]);
+        let pixels = self.encoder.encode_pixels(pixels);
+        let embed = self.embed_encoded(pixels, &batch.measurements.flatten(0, 1)).view([b, t, -1]);
         self.observe_embedded(&embed, &batch.actions, &batch.is_first, None, sample)
     }
 
@@ -364,8 +375,8 @@ impl WorldModel {
     /// Eq. 14: image, reward and continue losses, plus L_fast + L_slow + L_cross in place of DreamerV3's KL.
     pub fn loss(&self, batch: &SequenceBatch, weights: &LossConfig) -> Losses {
         batch.assert_shapes();
-        let obs = self.observe_batch(batch, true);
-        let target = normalised_pixels(&batch.images.flatten(0, 1), self.config.image_norm); // [b t, h, w, 3]
+        let target = self.batch_pixels(batch); // [b t, h, w, 3]
+        let obs = self.observe_pixels(batch, &target, true);
         let fast_features = Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1).flatten(0, 1); // [b t, feat]
         // Squared error summed over the pixels of the given rows.
         let image_error = |features: &Tensor, target: &Tensor| -> Tensor {
