@@ -24,7 +24,10 @@ cloning (`--variants camera,camera+cloning_only --section driving-imagination`) 
 charged instead of paid (`--variants reward_only+pessimism,reward_only --prefill-policy random --section
 driving-pessimism`) `pessimism_gain`; the camera students with each frame standardised (`--variants
 camera+per_frame,camera --bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-per-frame`)
-`per_frame_gain`.
+`per_frame_gain`; the camera student on the racetrack (`--scenarios racetrack-v0 --variants camera --bridge-config
+configs/bridge/birdseye-far.yaml --section driving-camera-racetrack`) `camera_racetrack_over_expert`, and on SUMO
+(`--scenarios sumo:highway-ramp --variants camera,camera+single_scale --section driving-camera-sumo`, same camera)
+`camera_sumo_sf_over_single`.
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
@@ -156,14 +159,16 @@ def plot_curves(work, scenario, variants, seeds, png):
     plt.close(fig)
 
 
-# The figures each section reports, named as its issue asks: the first scenario's, and the racetrack's for camera.
+# The figures each section reports, named as its issue asks: the first scenario's, and the racetrack's for the camera
+# student there.
 # `over` names the first variant's return over a baseline's; `ablations` over the variant ending in that preset.
 FIGURE_NAMES = {
     "driving": dict(over={"scripted": "return_sf_over_lane_keeper", "expert": "return_sf_over_expert"},
                     ablations={"single_scale": "return_sf_over_single"}, crash_free="crash_free_sf"),
     "driving-camera": dict(over={"scripted": "camera_return_over_lane_keeper", "expert": "camera_return_over_expert"},
-                           ablations={"single_scale": "camera_sf_over_single"}, crash_free="camera_crash_free",
-                           racetrack="camera_racetrack_over_expert"),
+                           ablations={"single_scale": "camera_sf_over_single"}, crash_free="camera_crash_free"),
+    "driving-camera-racetrack": dict(over={}, ablations={}, racetrack="camera_racetrack_over_expert"),
+    "driving-camera-sumo": dict(over={}, ablations={"single_scale": "camera_sumo_sf_over_single"}),
     "driving-reward": dict(over={"cruise": "reward_return_over_cruise"}, crash_free="reward_crash_free",
                            ablations={"single_scale": "reward_sf_over_single", "no_curiosity": "curiosity_gain"}),
     "driving-imagination": dict(over={}, ablations={"cloning_only": "imagination_gain"}),
