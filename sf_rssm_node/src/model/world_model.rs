@@ -219,8 +219,8 @@ impl WorldModel {
     /// [`Self::observe_batch`] of the batch's `batch_pixels`, made once where the loss also reconstructs them.
     fn observe_pixels(&self, batch: &SequenceBatch, pixels: &Tensor, sample: bool) -> Observed {
         let (b, t) = (batch.images.size()[0], batch.images.size()[1]);
-        let pixels = self.encoder.encode_pixels(pixels);
-        let embed = self.embed_encoded(pixels, &batch.measurements.flatten(0, 1)).view([b, t, -1]);
+        let encoded = self.encoder.encode_pixels(pixels);
+        let embed = self.embed_encoded(encoded, &batch.measurements.flatten(0, 1)).view([b, t, -1]);
         self.observe_embedded(&embed, &batch.actions, &batch.is_first, None, sample)
     }
 
