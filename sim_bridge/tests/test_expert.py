@@ -193,6 +193,18 @@ def test_on_the_racetrack_the_expert_keeps_the_road_and_straight_wheels_leave_it
     assert all(end == "offroad" and steps < 60 for end, steps in straight_endings), straight_endings
 
 
+def test_on_the_racetrack_the_expert_never_gives_way_to_the_other_lane(racetrack, monkeypatch):
+    """All the racetrack's traffic goes its way: under a wobbly driver (the states DAgger labels), the cars in the
+    other lane, predicted straight on out of a curve, once made the expert stop for them in 1 to 3% of its labels."""
+    yields = []
+    must_yield = racetrack._must_yield
+    monkeypatch.setattr(racetrack, "_must_yield", lambda: yields.append(must_yield()) or yields[-1])
+    rng = np.random.default_rng(0)
+    for seed in SEEDS:
+        drive(racetrack, seed, lambda s: (s.expert_accel + rng.normal(0, 2.5), s.expert_steer + rng.normal(0, 0.3)))
+    assert len(yields) > 300 and not any(yields), f"gave way in {sum(yields)} of {len(yields)} ticks"
+
+
 def test_the_racetrack_preset_names_the_scenario():
     from sim_bridge.__main__ import config_from_args, parse_args
     root = Path(__file__).resolve().parents[2]

@@ -124,6 +124,37 @@ def road_lanes(road):
     return lanes
 
 
+def _segments_in_line(network, lane_index, reach_m=YIELD_RANGE_M):
+    """The road segments (start, end) that drive the way of a car on `lane_index`: its own, and those its road
+    leads into or came from within `reach_m` along the road graph. A car on any of their lanes is beside or in line
+    with it, not across its way; car following and lane changes keep clear of those. Tested for crossing, a car in
+    the racetrack's other lane, predicted straight on out of a curve, cut across the ego's lane and the expert stopped
+    for it. Merging and crossing traffic stays out: its road only meets the ego's at the node ahead."""
+    graph = network.graph
+    into = {}
+    for start, ends in graph.items():
+        for end, lanes in ends.items():
+            into.setdefault(end, []).append((start, lanes))
+    segments = {lane_index[:2]}
+    ahead = [(lane_index[1], 0.0)]
+    behind = [(lane_index[0], 0.0)]
+    while ahead:
+        node, distance = ahead.pop()
+        for end, lanes in graph.get(node, {}).items():
+            if (node, end) not in segments:
+                segments.add((node, end))
+                if distance + lanes[0].length < reach_m:
+                    ahead.append((end, distance + lanes[0].length))
+    while behind:
+        node, distance = behind.pop()
+        for start, lanes in into.get(node, []):
+            if (start, node) not in segments:
+                segments.add((start, node))
+                if distance + lanes[0].length < reach_m:
+                    behind.append((start, distance + lanes[0].length))
+    return segments
+
+
 def _conflict_possible(vehicle, way, other):
     """RegulatedRoad.is_conflict_possible, and the same test with `other` driving straight on at its velocity:
     highway-env predicts a car along its route only, which misses one that cuts into a roundabout from its entry
@@ -305,9 +336,10 @@ class HighwayBackend:
         speed, route = expert.speed, expert.route
         expert.speed, expert.route = max(expert.speed, YIELD_PROBE_SPEED), [ego.lane_index]
         way, standing_way = None, None
+        in_line = _segments_in_line(road.network, ego.lane_index)
         try:
             for other in road.vehicles:
-                if other is expert or other.lane_index == ego.lane_index or \
+                if other is expert or other.lane_index[:2] in in_line or \
                         np.linalg.norm(np.asarray(other.position) - ego.position) > YIELD_RANGE_M:
                     continue
                 behind = ego.front_distance_to(other) < 0 and abs(wrap_angle(other.heading - ego.heading)) < math.pi / 4
