@@ -130,29 +130,26 @@ def _segments_in_line(network, lane_index, reach_m=YIELD_RANGE_M):
     with it, not across its way; car following and lane changes keep clear of those. Tested for crossing, a car in
     the racetrack's other lane, predicted straight on out of a curve, cut across the ego's lane and the expert stopped
     for it. Merging and crossing traffic stays out: its road only meets the ego's at the node ahead."""
-    graph = network.graph
+    out_of = {start: [(end, lanes[0].length) for end, lanes in ends.items()] for start, ends in network.graph.items()}
     into = {}
-    for start, ends in graph.items():
-        for end, lanes in ends.items():
-            into.setdefault(end, []).append((start, lanes))
-    segments = {lane_index[:2]}
-    ahead = [(lane_index[1], 0.0)]
-    behind = [(lane_index[0], 0.0)]
-    while ahead:
-        node, distance = ahead.pop()
-        for end, lanes in graph.get(node, {}).items():
-            if (node, end) not in segments:
-                segments.add((node, end))
-                if distance + lanes[0].length < reach_m:
-                    ahead.append((end, distance + lanes[0].length))
-    while behind:
-        node, distance = behind.pop()
-        for start, lanes in into.get(node, []):
-            if (start, node) not in segments:
-                segments.add((start, node))
-                if distance + lanes[0].length < reach_m:
-                    behind.append((start, distance + lanes[0].length))
-    return segments
+    for start, ends in out_of.items():
+        for end, length in ends:
+            into.setdefault(end, []).append((start, length))
+
+    def links_reached(links, node):
+        """The (node, neighbour) links followed from `node` while less than reach_m of road lies behind them."""
+        reached, frontier = set(), [(node, 0.0)]
+        while frontier:
+            node, distance = frontier.pop()
+            for neighbour, length in links.get(node, ()):
+                if (node, neighbour) not in reached:
+                    reached.add((node, neighbour))
+                    if distance + length < reach_m:
+                        frontier.append((neighbour, distance + length))
+        return reached
+
+    start, end = lane_index[:2]
+    return {(start, end)} | links_reached(out_of, end) | {(a, b) for b, a in links_reached(into, start)}
 
 
 def _conflict_possible(vehicle, way, other):
