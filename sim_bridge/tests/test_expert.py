@@ -195,7 +195,8 @@ def test_on_the_racetrack_the_expert_keeps_the_road_and_straight_wheels_leave_it
 
 def test_on_the_racetrack_the_expert_never_gives_way_to_the_other_lane(racetrack, monkeypatch):
     """All the racetrack's traffic goes its way: under a wobbly driver (the states DAgger labels), the cars in the
-    other lane, predicted straight on out of a curve, made the expert stop for them in 36 of the 755 ticks this drive took."""
+    other lane, predicted straight on out of a curve, made the expert stop for them in 36 of the 755 ticks this
+    drive took."""
     yields = []
     must_yield = racetrack._must_yield
     monkeypatch.setattr(racetrack, "_must_yield", lambda: yields.append(must_yield()) or yields[-1])
