@@ -63,6 +63,11 @@ pub struct CampaignOptions {
     /// The largest per-episode action noise of round 0's collection (see drive --action-noise).
     #[arg(long, default_value_t = 0.0)]
     pub prefill_noise: f64,
+    /// From round 1 on, collect with the greedy actor plus this exploration noise (drive --action-noise: a level
+    /// per episode in [0, SIGMA]) instead of sampling the actor, so that DAgger labels the states of the driver
+    /// the rounds evaluate.
+    #[arg(long, value_name = "SIGMA")]
+    pub collect_noise: Option<f64>,
     /// Updates on the prefill before imagination starts (behavior.start_after): the world model learns its
     /// dynamics first, while cloning the labelled steps (which needs no dynamics) runs from the first update.
     #[arg(long, default_value_t = 0)]
@@ -206,6 +211,22 @@ fn prefill_collector(options: &CampaignOptions) -> String {
     }
 }
 
+/// How the later rounds collect, as the CSV names it.
+fn learned_collector(options: &CampaignOptions) -> String {
+    match options.collect_noise {
+        Some(noise) => format!("learned greedy+noise{noise}"),
+        None => "learned".into(),
+    }
+}
+
+/// The node flags of a learned collection beside its checkpoint: none samples the actor.
+fn learned_collection_flags(options: &CampaignOptions) -> Vec<String> {
+    match options.collect_noise {
+        Some(noise) => vec!["--greedy".into(), "--action-noise".into(), noise.to_string()],
+        None => vec![],
+    }
+}
+
 /// The options' own conflicts, before anything starts.
 fn check_options(options: &CampaignOptions) -> Result<()> {
     let sets_start = options.overrides.iter().any(|o| o.trim_start().starts_with("behavior.start_after="));
@@ -214,6 +235,9 @@ fn check_options(options: &CampaignOptions) -> Result<()> {
     }
     if options.train_ratio.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
         bail!("--train-ratio must be a positive number");
+    }
+    if options.collect_noise.is_some_and(|n| !(n.is_finite() && n >= 0.0)) {
+        bail!("--collect-noise must be a non-negative number");
     }
     if !(options.collector_file_s.is_finite() && options.collector_file_s > 0.0) {
         bail!("--collector-file-s must be a positive number of seconds");
@@ -243,8 +267,8 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         let collected = bags.join("done");
         let collector = match (round, options.collectors) {
             (0, _) => prefill_collector(options),
-            (_, Some(k)) => format!("learned x{k}"),
-            (_, None) => "learned".to_string(),
+            (_, Some(k)) => format!("{} x{k}", learned_collector(options)),
+            (_, None) => learned_collector(options),
         };
         if !collected.exists() {
             let _ = std::fs::remove_dir_all(&bags);
@@ -264,6 +288,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                     node_args.extend(["--action-noise".into(), options.prefill_noise.to_string()]);
                 } else {
                     node_args.extend(["--checkpoint".into(), run.0.display().to_string()]);
+                    node_args.extend(learned_collection_flags(options));
                 }
                 eprintln!("[campaign] round {round}: collecting {} steps ({collector})", options.collect_steps);
                 let bridge_args =
@@ -391,6 +416,19 @@ mod tests {
         assert!(err.contains("give one"), "{err}");
         check_options(&parsed(&["--pretrain-updates", "300"])).expect("one setting");
         check_options(&parsed(&["--set", "behavior.start_after=100"])).expect("one setting");
+    }
+
+    #[test]
+    fn collect_noise_makes_the_rounds_collect_greedily_with_noise_and_is_named() {
+        let sampled = parsed(&[]);
+        assert!(learned_collection_flags(&sampled).is_empty(), "the actor samples by default");
+        assert_eq!(learned_collector(&sampled), "learned");
+        let noisy = parsed(&["--collect-noise", "0.2"]);
+        assert_eq!(learned_collection_flags(&noisy), ["--greedy", "--action-noise", "0.2"]);
+        assert_eq!(learned_collector(&noisy), "learned greedy+noise0.2");
+        check_options(&noisy).expect("a noise level");
+        let err = check_options(&parsed(&["--collect-noise", "NaN"])).expect_err("not a level").to_string();
+        assert!(err.contains("--collect-noise"), "{err}");
     }
 
     /// Five campaign seeds of two rounds, ten episodes each: no traffic seed is collected or evaluated twice.

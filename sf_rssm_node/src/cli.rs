@@ -122,7 +122,8 @@ pub struct DriveArgs {
     #[arg(long, default_value_t = DEFAULT_MAX_STEER)]
     max_steer: f64,
     /// Record training data: each episode draws a noise level in [0, SIGMA] (and the lane keeper a target
-    /// speed), and every action gets Gaussian noise of that level (the executed action is recorded).
+    /// speed), and every action gets Gaussian noise of that level (the executed action is recorded); with
+    /// --checkpoint, the learned actor's.
     #[arg(long, value_name = "SIGMA", default_value_t = 0.0)]
     action_noise: f64,
     /// Run the control loop and DDS under SCHED_FIFO at this priority (1-99; needs root, CAP_SYS_NICE or

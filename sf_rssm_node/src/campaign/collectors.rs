@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Result, bail};
 
-use super::{CampaignOptions, finished_rounds};
+use super::{CampaignOptions, finished_rounds, learned_collection_flags};
 use crate::launch::Launcher;
 use crate::train::trainer::{TrainOptions, train_while};
 
@@ -51,7 +51,7 @@ pub(super) fn collect_while_learning(
                 let (name, collecting) = (format!("c{i}"), &collecting);
                 let namespace = format!("/{name}");
                 let seed = (first_seed + SEEDS_PER_COLLECTOR * i as u64).to_string();
-                let node_args = [
+                let mut node_args = vec![
                     "--record".to_string(),
                     bags.join(&name).display().to_string(),
                     "--split-minutes".into(),
@@ -63,6 +63,7 @@ pub(super) fn collect_while_learning(
                     "--namespace".into(),
                     namespace.clone(),
                 ];
+                node_args.extend(learned_collection_flags(options));
                 let bridge_args = [
                     "--seed".to_string(),
                     seed,

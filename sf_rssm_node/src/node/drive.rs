@@ -117,7 +117,8 @@ pub fn drive(mut options: DriveOptions, stop: &AtomicBool) -> Result<DriveSummar
     let topics = Topics::in_namespace(&options.namespace, &options.role);
     let policy: Box<dyn Policy> = match &options.checkpoint {
         Some(run) => {
-            let learned = LearnedPolicy::load(run, options.greedy)?;
+            let learned =
+                LearnedPolicy::load(run, options.greedy)?.with_action_noise(options.action_noise, options.seed);
             // The camera size and the steering range come from the model's config, never from a flag that
             // could disagree.
             (options.image_width, options.image_height) = (learned.image_size(), learned.image_size());

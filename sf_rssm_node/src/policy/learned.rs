@@ -18,7 +18,7 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use tch::{Device, Kind, Tensor};
 
-use super::{Insight, Policy};
+use super::{ActionNoise, Insight, Policy};
 use crate::config::CuriosityForm;
 use crate::model::dists::mode_onehot;
 use crate::model::plain::PlainFastPath;
@@ -45,6 +45,8 @@ pub struct LearnedPolicy {
     brain: LoadedModel,
     prepared: Prepared,
     greedy: bool,
+    /// Exploration noise for recording (`with_action_noise`).
+    noise: Option<ActionNoise>,
     /// The state after the last complete step, advanced with the action taken there.
     next: Option<Advanced>,
     /// The control path's samples (latents and actions).
@@ -96,6 +98,7 @@ impl LearnedPolicy {
             prepared: Prepared::of(&brain)?,
             brain,
             greedy,
+            noise: None,
             next: None,
             rng: StdRng::from_os_rng(),
             pending: None,
@@ -108,6 +111,15 @@ impl LearnedPolicy {
         };
         policy.warm_up();
         Ok(policy)
+    }
+
+    /// Records training data (`drive --checkpoint RUN --action-noise SIGMA`): the actor's action gets
+    /// [`ActionNoise`] (a level per episode in [0, SIGMA]), and the fast branch advances with the noisy action, the
+    /// one executed and recorded. With `--greedy`, DAgger's rounds visit the states of the driver that is evaluated,
+    /// explored around it by the noise instead of by the actor's own spread.
+    pub fn with_action_noise(mut self, max_level: f64, seed: u64) -> Self {
+        self.noise = (max_level > 0.0).then(|| ActionNoise::new(max_level, seed));
+        self
     }
 
     /// Runs one step on a blank frame and forgets it: libtorch's first calls allocate and pick kernels, a cost the
@@ -204,6 +216,9 @@ impl Policy for LearnedPolicy {
 
     fn reset(&mut self) {
         self.episode_start = true;
+        if let Some(noise) = &mut self.noise {
+            noise.reset();
+        }
     }
 
     fn model_id(&self) -> String {
@@ -229,14 +244,18 @@ impl Policy for LearnedPolicy {
         let h = Vec::<f32>::try_from(advanced.h().flatten(0, -1)).unwrap_or_default();
         let measurements = measurements_of(&step.odometry, &step.status);
         let fast = self.prepared.path.step(&step.camera.rgb, &measurements, &h, self.greedy, &mut self.rng);
+        let mut action = Action::new(fast.action[0], fast.action[1]);
+        if let Some(noise) = &mut self.noise {
+            action = noise.apply(action);
+        }
         self.pending = Some(Pending {
             mid: SfRssm::observed_fast(advanced, Tensor::from_slice(&fast.z).view([1, -1])),
             embed: Tensor::from_slice(&fast.embed).view([1, -1]),
-            action: Tensor::from_slice(&fast.action).view([1, 2]),
+            action: Tensor::from_slice(&action.axes()).view([1, 2]),
         });
         self.episode_start = false;
         self.steps += 1;
-        Action::new(fast.action[0], fast.action[1])
+        action
     }
 
     fn after_act(&mut self) -> Option<Insight> {
@@ -397,6 +416,36 @@ mod tests {
 
     fn max_difference(a: &Tensor, b: &Tensor) -> f64 {
         (a - b).abs().max().double_value(&[])
+    }
+
+    #[test]
+    fn recording_noise_moves_the_greedy_action_and_the_state_advances_with_the_noisy_one() {
+        let _rng = crate::test_support::hold_rng();
+        let dir = tempfile::tempdir().expect("a temp dir");
+        run_with(dir.path(), &[], None, 0);
+        let mut greedy = LearnedPolicy::load(dir.path(), true).expect("loads");
+        // Levels up to 50 push most actions to the range's ends, where an untrained actor's mean never is.
+        let mut noisy = LearnedPolicy::load(dir.path(), true).expect("loads").with_action_noise(50.0, 3);
+        let at_the_ends = |a: Action| a.axes().iter().filter(|x| x.abs() == 1.0).count();
+        let (mut clean_ends, mut noisy_ends) = (0, 0);
+        for episode in 0..4 {
+            greedy.reset();
+            noisy.reset();
+            for i in 0..5 {
+                clean_ends += at_the_ends(greedy.act(&step(i)));
+                let taken = noisy.act(&step(i));
+                noisy_ends += at_the_ends(taken);
+                let pending = &noisy.pending.as_ref().expect("the step is pending").action;
+                let advanced_with = Vec::<f32>::try_from(pending.flatten(0, -1)).expect("two axes");
+                assert_eq!(advanced_with, taken.axes(), "episode {episode} step {i}: the action taken");
+                greedy.after_act();
+                noisy.after_act();
+            }
+        }
+        assert_eq!(clean_ends, 0, "the greedy actor alone");
+        assert!(noisy_ends >= 20, "{noisy_ends} of 40 axes at an end");
+        let quiet = LearnedPolicy::load(dir.path(), true).expect("loads").with_action_noise(0.0, 3);
+        assert!(quiet.noise.is_none(), "no noise asked, none drawn");
     }
 
     #[test]

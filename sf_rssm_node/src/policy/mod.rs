@@ -79,21 +79,28 @@ pub fn make_policy(kind: PolicyKind, seed: u64, limits: VehicleLimits, action_no
     if recording { Box::new(Noisy::new(policy, action_noise, seed)) } else { policy }
 }
 
-/// A demonstrator with exploration noise, for recording training data (`drive --action-noise SIGMA`): each
-/// episode draws a noise level in [0, SIGMA], and every action gets Gaussian noise of that level on both axes.
-/// The node publishes and records the noisy action it executed, so the bags hold the mistakes and the
-/// corrections that follow them, not one action per situation. It keeps the inner policy's name, so the bags
-/// still say who demonstrated.
-pub struct Noisy {
-    inner: Box<dyn Policy>,
+/// Exploration noise for recording training data: each episode draws a level in [0, max_level], and every action
+/// gets Gaussian noise of that level on both axes.
+pub struct ActionNoise {
     max_level: f64,
     level: f32,
     rng: StdRng,
 }
 
-impl Noisy {
-    pub fn new(inner: Box<dyn Policy>, max_level: f64, seed: u64) -> Self {
-        Noisy { inner, max_level, level: 0.0, rng: StdRng::seed_from_u64(seed ^ 0x6e6f_6973) }
+impl ActionNoise {
+    pub fn new(max_level: f64, seed: u64) -> Self {
+        ActionNoise { max_level, level: 0.0, rng: StdRng::seed_from_u64(seed ^ 0x6e6f_6973) }
+    }
+
+    /// Draws the next episode's level.
+    pub fn reset(&mut self) {
+        self.level = self.rng.random_range(0.0..=self.max_level) as f32;
+    }
+
+    /// `clean` with this episode's noise, within the action's range.
+    pub fn apply(&mut self, clean: Action) -> Action {
+        let (steer, throttle) = (self.gaussian(), self.gaussian());
+        Action::new(clean.steer + self.level * steer, clean.throttle_brake + self.level * throttle)
     }
 
     fn gaussian(&mut self) -> f32 {
@@ -104,20 +111,34 @@ impl Noisy {
     }
 }
 
+/// A demonstrator with exploration noise, for recording training data (`drive --action-noise SIGMA`, see
+/// [`ActionNoise`]). The node publishes and records the noisy action it executed, so the bags hold the mistakes and
+/// the corrections that follow them, not one action per situation. It keeps the inner policy's name, so the bags
+/// still say who demonstrated.
+pub struct Noisy {
+    inner: Box<dyn Policy>,
+    noise: ActionNoise,
+}
+
+impl Noisy {
+    pub fn new(inner: Box<dyn Policy>, max_level: f64, seed: u64) -> Self {
+        Noisy { inner, noise: ActionNoise::new(max_level, seed) }
+    }
+}
+
 impl Policy for Noisy {
     fn name(&self) -> &str {
         self.inner.name()
     }
 
     fn reset(&mut self) {
-        self.level = self.rng.random_range(0.0..=self.max_level) as f32;
+        self.noise.reset();
         self.inner.reset();
     }
 
     fn act(&mut self, step: &Step) -> Action {
         let clean = self.inner.act(step);
-        let (steer, throttle) = (self.gaussian(), self.gaussian());
-        Action::new(clean.steer + self.level * steer, clean.throttle_brake + self.level * throttle)
+        self.noise.apply(clean)
     }
 }
 
