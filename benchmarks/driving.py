@@ -24,10 +24,10 @@ cloning (`--variants camera,camera+cloning_only --section driving-imagination`) 
 charged instead of paid (`--variants reward_only+pessimism,reward_only --prefill-policy random --section
 driving-pessimism`) `pessimism_gain`; the camera students with each frame standardised (`--variants
 camera+per_frame,camera --bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-per-frame`)
-`per_frame_gain`; the camera student on the racetrack (`--scenarios racetrack-v0 --variants camera --bridge-config
-configs/bridge/birdseye-far.yaml --section driving-camera-racetrack`) `camera_racetrack_over_expert`, and on SUMO
-(`--scenarios sumo:highway-ramp --variants camera,camera+single_scale --section driving-camera-sumo`, same camera)
-`camera_sumo_sf_over_single`.
+`per_frame_gain`; the camera student on the racetrack (`--scenarios racetrack-v0 --variants camera --rounds 6
+--bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-racetrack`) `camera_racetrack_over_expert`,
+and on SUMO (`--scenarios sumo:highway-ramp --variants camera,camera+single_scale --section driving-camera-sumo`,
+same camera) `camera_sumo_sf_over_single`.
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
