@@ -325,8 +325,9 @@ class HighwayBackend:
         vehicle will not stop for it, having the priority by highway-env's rule (the higher lane priority, else the
         one ahead) or never yielding at all (only a RegulatedRoad's ControlledVehicles yield, so the roundabout's
         drivers give way to nobody). IDMVehicle itself brakes only for a leader in its own lane, so the shadow cut
-        in front of the roundabout's traffic at every entry. Cars in the ego's lane are IDM's, and those behind it
-        on its way are theirs to keep clear of."""
+        in front of the roundabout's traffic at every entry. Cars on the ego's own road (its lane, and those beside
+        or in line with it: `_segments_in_line`) are car following's and MOBIL's, and those behind it on its way are
+        theirs to keep clear of."""
         ego, expert = self._vehicle, self._expert
         road = ego.road
         # Its way is predicted along the ego's lane (the shadow's route is the lane it was made on).
