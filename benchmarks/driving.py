@@ -25,7 +25,8 @@ charged instead of paid (`--variants reward_only+pessimism,reward_only --prefill
 driving-pessimism`) `pessimism_gain`; the camera students with each frame standardised (`--variants
 camera+per_frame,camera --bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-per-frame`)
 `per_frame_gain`; the camera student on the racetrack (`--scenarios racetrack-v0 --variants camera --rounds 6
---bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-racetrack`) `camera_racetrack_over_expert`,
+--bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-racetrack`) `camera_racetrack_over_expert`
+(`--variants camera+single_scale --section driving-camera-racetrack-single`: single-scale there, no figure),
 and on SUMO (`--scenarios sumo:highway-ramp --variants camera,camera+single_scale --section driving-camera-sumo`,
 same camera) `camera_sumo_sf_over_single`.
 
