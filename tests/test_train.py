@@ -262,6 +262,14 @@ def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_pa
     assert all(-1 <= rollout[k] <= 1 for k in ("recorded_throttle", "observed_throttle", "imagined_throttle"))
     assert rollout["imagined_speed"] is None and 0 <= rollout["imagined_continuation"] <= 1, rollout
     assert "The actor's rollout over 50 steps" in proc.stdout
+    # The imitation: every step of the 4 windows of 55 has a cloning target (the scripted demonstrator's bags), the
+    # actor's command set beside it per axis.
+    imitation = report["imitation"]
+    assert imitation["steps"] == 4 * 55, imitation
+    for key in ("target_correlation", "executed_correlation"):
+        assert len(imitation[key]) == 2 and all(-1 <= c <= 1 for c in imitation[key]), imitation
+    assert all(r2 <= 1 for r2 in imitation["target_r2"]) and all(-1 <= m <= 1 for m in imitation["actor_mean"])
+    assert "Imitation over 220 labelled steps" in proc.stdout
     png = (run / "eval" / "openloop.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     # 80-step episodes hold no window of 5 + 100 steps: a clear error, not a crash.
@@ -280,7 +288,8 @@ def test_a_world_model_only_run_resumes_with_behaviour_switched_on(fixture_run, 
     proc = subprocess.run([NODE_BIN, "eval-wm", "--checkpoint", run, "--bags", out / "bags", "--horizon", "5",
                            "--windows", "2", "--out", tmp_path / "eval"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert json.loads((tmp_path / "eval" / "eval.json").read_text())["actor_rollout"] is None, "no actor to roll out"
+    report = json.loads((tmp_path / "eval" / "eval.json").read_text())
+    assert report["actor_rollout"] is None and report["imitation"] is None, "no actor to roll out or score"
     proc = train("--bags", out / "bags", "--set", "behavior.enabled=true", "--set", "train.steps=20", "--resume", run)
     assert proc.returncode == 0, proc.stderr
     assert "no actor or critic yet: behaviour learning starts from scratch" in proc.stderr

@@ -20,6 +20,11 @@
 //! the same steps and what the actor commands on the recorded steps' posteriors. On bags the actor itself
 //! collected, the imagined road and the recorded one should agree: where imagination speeds on while the car on
 //! the road stops, the actor is trained on a road it never drives.
+//!
+//! The imitation (runs that learned behaviour, on bags with the expert's labels): the actor's greedy command at
+//! every window step's posterior beside the label cloning would fit there and the action the recorded car took,
+//! per axis. A student whose command does not follow the label on the states it drives (correlation near 0) has
+//! learnt the labels' mean, not the teacher.
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
@@ -73,6 +78,23 @@ pub struct EvalReport {
     pub ending_foresight: Vec<EndingForesight>,
     /// None for a run without an actor.
     pub actor_rollout: Option<ActorRollout>,
+    /// None for a run without an actor, or bags without a labelled step.
+    pub imitation: Option<Imitation>,
+}
+
+/// The greedy actor at the recorded posteriors against the cloning target and the executed action, over the
+/// windows' labelled steps; each pair is [steer, throttle_brake].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Imitation {
+    pub steps: usize,
+    /// Pearson correlation of the actor's command with the target (the expert's label; a demonstrator's action).
+    pub target_correlation: [f64; 2],
+    /// 1 - mean squared error / the target's variance: the share of the target the command explains.
+    pub target_r2: [f64; 2],
+    /// Correlation with the recorded action: 1 for the greedy actor that drove; a sampling one adds its noise.
+    pub executed_correlation: [f64; 2],
+    pub target_mean: [f64; 2],
+    pub actor_mean: [f64; 2],
 }
 
 /// The actor's imagined rollout over the horizon beside the recorded steps from the same starts, averaged over the
@@ -201,7 +223,9 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             options.horizon
         );
     }
-    let batch = dataset.windows(&starts, length).to_tensors(dataset.height, dataset.width, options.device);
+    let windows = dataset.windows(&starts, length);
+    let (targets, labelled) = windows.cloning_targets(config.action.max_steer, true);
+    let batch = windows.to_tensors(dataset.height, dataset.width, options.device);
     let (c, h) = (options.context as i64, options.horizon as i64);
     let report = tch::no_grad(|| -> Result<EvalReport> {
         // KL over the whole window with the posterior.
@@ -251,6 +275,12 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
         let actor_rollout = loaded.behavior.as_ref().map(|behavior| {
             actor_rollout(model, behavior, &batch, &full, &context.last, options.context, options.horizon)
         });
+        let imitation = loaded.behavior.as_ref().and_then(|behavior| {
+            let rows: Vec<i64> = (0..).zip(&labelled).filter(|(_, l)| **l).map(|(i, _)| i).collect();
+            let rows = Tensor::from_slice(&rows).to_device(options.device);
+            let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
+            imitation(model, behavior, &batch, &full, &targets.index_select(0, &rows), &rows)
+        });
         std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
         write_strip(&options.out.join("openloop.png"), &real.get(0), &predicted.get(0))?;
         Ok(EvalReport {
@@ -264,6 +294,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             steer_response,
             ending_foresight,
             actor_rollout,
+            imitation,
         })
     })?;
     std::fs::write(options.out.join("eval.json"), serde_json::to_string_pretty(&report)?)?;
@@ -416,6 +447,46 @@ fn actor_rollout(
     }
 }
 
+/// [`Imitation`] at the flattened window steps `rows` `[n]` of `batch`, whose cloning targets are `targets`
+/// `[n, 2]`; None when no step is labelled.
+fn imitation(
+    model: &WorldModel,
+    behavior: &Behavior,
+    batch: &SequenceBatch,
+    observed: &Observed,
+    targets: &Tensor,
+    rows: &Tensor,
+) -> Option<Imitation> {
+    let steps = rows.size()[0];
+    if steps == 0 {
+        return None;
+    }
+    let features = fast_features(observed).flatten(0, 1).index_select(0, rows);
+    let measurements = batch.measurements.flatten(0, 1).index_select(0, rows);
+    let command = behavior.actor.act(&model.actor_input(&features, Some(&measurements)), true);
+    let executed = batch.actions.flatten(0, 1).index_select(0, rows);
+    let per_axis = |f: &dyn Fn(usize) -> f64| [f(0), f(1)];
+    let axis = |x: &Tensor, i: usize| x.select(-1, i as i64);
+    Some(Imitation {
+        steps: steps as usize,
+        target_correlation: per_axis(&|i| correlation(&axis(&command, i), &axis(targets, i))),
+        target_r2: per_axis(&|i| {
+            let target = axis(targets, i);
+            1.0 - mean(&(axis(&command, i) - &target).square()) / mean(&(&target - mean(&target)).square()).max(1e-12)
+        }),
+        executed_correlation: per_axis(&|i| correlation(&axis(&command, i), &axis(&executed, i))),
+        target_mean: per_axis(&|i| mean(&axis(targets, i))),
+        actor_mean: per_axis(&|i| mean(&axis(&command, i))),
+    })
+}
+
+/// Pearson's correlation of two `[n]` tensors; 0 where either is constant.
+fn correlation(a: &Tensor, b: &Tensor) -> f64 {
+    let (a, b) = (a - mean(a), b - mean(b));
+    let scale = (mean(&a.square()) * mean(&b.square())).sqrt();
+    if scale > 1e-12 { mean(&(a * b)) / scale } else { 0.0 }
+}
+
 pub fn format_table(r: &EvalReport) -> String {
     let mut header = String::from("| model | windows | KL prior-posterior | reward abs error |");
     let mut rule = String::from("|---|---|---|---|");
@@ -481,6 +552,21 @@ pub fn format_table(r: &EvalReport) -> String {
             a.imagined_reward,
             a.imagined_continuation
         ));
+    }
+    if let Some(m) = &r.imitation {
+        table.push_str(&format!(
+            "\nImitation over {} labelled steps: the greedy actor at their posteriors against the cloning target \
+             and the recorded action:\n\n\
+             | axis | target mean | actor mean | correlation with the target | target R^2 | correlation with the \
+             recorded action |\n|---|---|---|---|---|---|\n",
+            m.steps
+        ));
+        for (i, name) in ["steer", "throttle_brake"].iter().enumerate() {
+            table.push_str(&format!(
+                "| {name} | {:+.3} | {:+.3} | {:.3} | {:.3} | {:.3} |\n",
+                m.target_mean[i], m.actor_mean[i], m.target_correlation[i], m.target_r2[i], m.executed_correlation[i]
+            ));
+        }
     }
     table
 }
