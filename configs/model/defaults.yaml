@@ -59,6 +59,9 @@ loss:
   slow_image: 1.0
   # Reconstruction of the measurements (symlog squared error), with model.measurements.
   measurements: 1.0
+  # Behaviour cloning's negative log-likelihood inside the world model's loss (the end_to_end preset); 0: the
+  # actor's losses never reach the world model, as in DreamerV3.
+  cloning: 0.0
 curiosity:
   # Eq. 15-16, used by behaviour learning: r_i = scale exp(-decay t) D (r_e_max / r_i_max), D the branches'
   # disagreement (enabled: false drops the reward; the node still publishes the novelty).

@@ -27,6 +27,8 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("cloning_only", include_str!("../../configs/model/cloning_only.yaml")),
     ("pessimism", include_str!("../../configs/model/pessimism.yaml")),
     ("per_frame", include_str!("../../configs/model/per_frame.yaml")),
+    ("end_to_end", include_str!("../../configs/model/end_to_end.yaml")),
+    ("privileged_targets", include_str!("../../configs/model/privileged_targets.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -105,6 +107,14 @@ pub struct ModelConfig {
     /// the camera and the speed alone (the `camera` preset). Runs saved before the setting read all five.
     #[serde(default = "privileged_by_default")]
     pub privileged: bool,
+    /// With `measurements`, the measurement decoder reconstructs all five, the privileged ones included, as
+    /// training targets (the bags record them), whatever the encoder reads: the features then have to hold the
+    /// lane geometry and the leader's gap and closing speed that the camera shows, which pixel reconstruction of a
+    /// few hundred updates leaves out (MILE's world model decodes a privileged bird's-eye segmentation the same
+    /// way). An actor that reads the reconstruction reads them as estimated from its camera and speed, never the
+    /// status fields. Runs saved before the setting reconstruct what they read.
+    #[serde(default)]
+    pub privileged_targets: bool,
     /// With `measurements`, what the actor reads beside the features. Runs saved before the setting read them
     /// observed.
     #[serde(default = "ActorMeasurements::observed")]
@@ -173,6 +183,23 @@ impl ModelConfig {
         }
     }
 
+    /// How many of them (the first) the measurement decoder reconstructs.
+    pub fn measurement_outputs(&self) -> i64 {
+        if self.measurements && self.privileged_targets {
+            crate::model::world_model::MEASUREMENTS
+        } else {
+            self.measurement_inputs()
+        }
+    }
+
+    /// How many measurements the actor reads beside the features (`WorldModel::actor_input`).
+    pub fn actor_measurement_inputs(&self) -> i64 {
+        match self.actor_measurements {
+            ActorMeasurements::Reconstructed => self.measurement_outputs(),
+            ActorMeasurements::Observed => self.measurement_inputs(),
+        }
+    }
+
     /// The parameter count of the world model, actor and critics from the sizes alone, within a fifth (the weight
     /// matrices; norms and biases left out), so an oversized config is refused before it allocates.
     pub fn approximate_parameters(&self) -> f64 {
@@ -219,6 +246,11 @@ pub struct LossConfig {
     /// Reconstruction of the measurements (with `model.measurements`).
     #[serde(default = "LossConfig::one")]
     pub measurements: f64,
+    /// Behaviour cloning's loss inside the world model's (with `behavior.bc_weight`): the labels shape the
+    /// representation too, end to end, as the camera students of privileged experts train (MILE, Roach's student).
+    /// 0: DreamerV3's world model, which the actor's losses never reach.
+    #[serde(default)]
+    pub cloning: f64,
 }
 
 impl LossConfig {

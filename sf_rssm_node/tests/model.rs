@@ -597,16 +597,18 @@ fn road_at(shift: f64) -> (EgoOdometry, SimStatus) {
     (odometry, status)
 }
 
-/// The debug-sized camera student, or (`privileged`) the same model reading all five measurements.
-fn student_config(privileged: bool) -> Config {
+/// The debug-sized camera student, or (`privileged`) the same model reading all five measurements; `targets`: its
+/// measurement decoder reconstructs all five (`model.privileged_targets`).
+fn student_config(privileged: bool, targets: bool) -> Config {
     let layers = ["debug".to_string(), "camera".to_string()];
-    Config::resolve(&layers, &[format!("model.privileged={privileged}")]).unwrap()
+    let overrides = [format!("model.privileged={privileged}"), format!("model.privileged_targets={targets}")];
+    Config::resolve(&layers, &overrides).unwrap()
 }
 
 /// The actions a model's control path takes over 8 steps of one camera and speed, the status's privileged fields
 /// set by `shift`; its latent draws come from one seed, so only the inputs can tell two runs apart.
-fn control_actions(privileged: bool, shift: f64) -> Vec<[f32; 2]> {
-    let config = student_config(privileged);
+fn control_actions(privileged: bool, targets: bool, shift: f64) -> Vec<[f32; 2]> {
+    let config = student_config(privileged, targets);
     let (vs, wm) = model(&config);
     let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
     let path = PlainFastPath::of(&wm, &behavior.actor).unwrap();
@@ -621,26 +623,57 @@ fn control_actions(privileged: bool, shift: f64) -> Vec<[f32; 2]> {
 #[test]
 fn the_camera_student_reads_no_privileged_field_of_the_status() {
     let _rng = hold_rng();
-    // The road path (plain Rust): the same actions whatever the lane, heading and radar fields say.
-    assert_eq!(control_actions(false, 0.0), control_actions(false, 1.0));
+    // The road path (plain Rust): the same actions whatever the lane, heading and radar fields say, also when the
+    // model learnt to reconstruct them (its actor reads those reconstructions, made from the camera and speed).
+    for targets in [false, true] {
+        assert_eq!(control_actions(false, targets, 0.0), control_actions(false, targets, 1.0), "targets {targets}");
+    }
     // The same change moves a model that reads them, so the comparison above can tell.
-    assert_ne!(control_actions(true, 0.0), control_actions(true, 1.0));
+    assert_ne!(control_actions(true, false, 0.0), control_actions(true, false, 1.0));
     // The training path (libtorch): the embedding and the actor's input the same too.
-    let config = student_config(false);
-    let (_vs, wm) = model(&config);
     let measured = |shift| {
         let (odometry, status) = road_at(shift);
         Tensor::from_slice(&measurements_of(&odometry, &status)).view([1, MEASUREMENTS])
     };
     let images = Tensor::randint(256, [1, 64, 64, 3], (Kind::Uint8, Device::Cpu));
-    let feature_size = config.model.deter + config.model.stoch * config.model.classes;
-    let features = Tensor::rand([1, feature_size], (Kind::Float, Device::Cpu));
-    tch::no_grad(|| {
-        assert_same(&wm.embed(&images, &measured(0.0)), &wm.embed(&images, &measured(1.0)), "embedding");
-        let (a, b) = (wm.actor_input(&features, Some(&measured(0.0))), wm.actor_input(&features, Some(&measured(1.0))));
-        assert_same(&a, &b, "actor input");
-        assert_eq!(a.size()[1], features.size()[1] + 1, "the actor reads the features and the speed");
-    });
+    for (targets, actor_reads) in [(false, 1), (true, MEASUREMENTS)] {
+        let config = student_config(false, targets);
+        let (_vs, wm) = model(&config);
+        let feature_size = config.model.deter + config.model.stoch * config.model.classes;
+        let features = Tensor::rand([1, feature_size], (Kind::Float, Device::Cpu));
+        tch::no_grad(|| {
+            assert_same(&wm.embed(&images, &measured(0.0)), &wm.embed(&images, &measured(1.0)), "embedding");
+            let (a, b) =
+                (wm.actor_input(&features, Some(&measured(0.0))), wm.actor_input(&features, Some(&measured(1.0))));
+            assert_same(&a, &b, "actor input");
+            assert_eq!(a.size()[1], feature_size + actor_reads, "the features and {actor_reads} measurement(s)");
+        });
+    }
+}
+
+/// `model.privileged_targets`: the privileged fields are training targets of the camera student, never inputs: its
+/// measurement loss sees them change, its embedding does not.
+#[test]
+fn the_camera_student_learns_to_reconstruct_the_privileged_fields_it_does_not_read() {
+    let _rng = hold_rng();
+    let b = batch();
+    let privileged = Tensor::ones([MEASUREMENTS], (Kind::Float, Device::Cpu)).index_fill(0, &Tensor::from(0i64), 0.0);
+    let moved = SequenceBatch { measurements: &b.measurements + privileged * 3.0, ..batch() };
+    for targets in [false, true] {
+        let config = student_config(false, targets);
+        let (_vs, wm) = model(&config);
+        let measurement_loss = |batch: &SequenceBatch| {
+            tch::manual_seed(1);
+            let losses = tch::no_grad(|| wm.loss(batch, &config.loss));
+            losses.terms.iter().find(|(n, _)| *n == "measurements").expect("a measurement loss").1.double_value(&[])
+        };
+        let (before, after) = (measurement_loss(&b), measurement_loss(&moved));
+        assert_eq!(before != after, targets, "targets {targets}: measurement loss {before} -> {after}");
+        let embed = |batch: &SequenceBatch| {
+            tch::no_grad(|| wm.embed(&batch.images.flatten(0, 1), &batch.measurements.flatten(0, 1)))
+        };
+        assert_same(&embed(&b), &embed(&moved), "the embedding reads the speed alone");
+    }
 }
 
 /// The actions the road path takes with the model greedy, and the actions imagination's actor input gives at the

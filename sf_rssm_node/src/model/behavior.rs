@@ -179,7 +179,7 @@ impl Behavior {
     pub fn new(p: &nn::Path, config: &ModelConfig, behavior: &BehaviorConfig) -> Self {
         let features = config.deter + config.stoch * config.classes;
         let head = HeadSizes { units: config.hidden, layers: config.head_layers };
-        let actor_inputs = features + config.measurement_inputs();
+        let actor_inputs = features + config.actor_measurement_inputs();
         Behavior {
             actor: Actor::new(p / "actor", actor_inputs, head, config.action_dim, behavior.init_std),
             critic: Critic::new(p / "critic", features, head, config.reward_bins),
@@ -305,8 +305,8 @@ impl Behavior {
 
     /// Behaviour cloning: the negative log-density of each target action under the actor at the posterior
     /// features (and observed `measurements`) of the step it belongs to (step t pairs o_t with a_t), averaged over
-    /// the steps that have a target (`is_demo` `[n]`; 0 when there are none). The features are detached: cloning
-    /// shapes the actor, never the world model.
+    /// the steps that have a target (`is_demo` `[n]`; 0 when there are none). The gradient reaches whatever made
+    /// `features`: the actor's step passes them detached, the world model's (`loss.cloning`) live.
     pub fn cloning_loss(
         &self,
         world: &WorldModel,
@@ -315,8 +315,7 @@ impl Behavior {
         actions: &Tensor,
         is_demo: &Tensor,
     ) -> Tensor {
-        let (log_prob, _) =
-            self.actor.log_prob_entropy(&world.actor_input(&features.detach(), Some(measurements)), actions);
+        let (log_prob, _) = self.actor.log_prob_entropy(&world.actor_input(features, Some(measurements)), actions);
         let demo = is_demo.to_kind(Kind::Float);
         -(log_prob * &demo).sum(Kind::Float) / demo.sum(Kind::Float).clamp_min(1.0)
     }

@@ -159,13 +159,13 @@ impl WorldModel {
             Branch::new(p / "slow", sizes(config.slow_k * config.action_dim), config.slow_transition, config.unimix)
         });
         let features = config.deter + config.stoch * config.classes;
-        let measured = config.measurement_inputs();
+        let (read, decoded) = (config.measurement_inputs(), config.measurement_outputs());
         let measurement_encoder = config
             .measurements
-            .then(|| Mlp::new(p / "measurement_encoder", measured, config.hidden, 1, config.hidden, 1.0));
+            .then(|| Mlp::new(p / "measurement_encoder", read, config.hidden, 1, config.hidden, 1.0));
         let measurement_decoder = config
             .measurements
-            .then(|| Mlp::new(p / "measurement_decoder", features, config.hidden, config.head_layers, measured, 1.0));
+            .then(|| Mlp::new(p / "measurement_decoder", features, config.hidden, config.head_layers, decoded, 1.0));
         WorldModel {
             config: config.clone(),
             measurement_encoder,
@@ -201,7 +201,10 @@ impl WorldModel {
     /// [`Self::embed`] of images already encoded (`[n, encoder.output_size]`, e.g. by the plain encoder).
     pub fn embed_encoded(&self, pixels: Tensor, measurements: &Tensor) -> Tensor {
         match &self.measurement_encoder {
-            Some(mlp) => Tensor::cat(&[pixels, self.scaled_measurements(measurements).apply(mlp)], -1),
+            Some(mlp) => Tensor::cat(
+                &[pixels, self.scaled_measurements(measurements, self.config.measurement_inputs()).apply(mlp)],
+                -1,
+            ),
             None => pixels,
         }
     }
@@ -320,34 +323,33 @@ impl WorldModel {
     pub fn actor_input(&self, features: &Tensor, observed: Option<&Tensor>) -> Tensor {
         let Some(head) = &self.measurement_decoder else { return features.shallow_clone() };
         let measurements = match (self.actor_reconstruction(), observed) {
-            (None, Some(m)) => self.scaled_measurements(m),
+            (None, Some(m)) => self.scaled_measurements(m, self.config.measurement_inputs()),
             _ => features.apply(head),
         };
         Tensor::cat(&[features.shallow_clone(), measurements.detach()], -1)
     }
 
-    /// `symlog(m / scale)` of the measurements `[..., MEASUREMENTS]` this model reads (the first
-    /// `measurement_inputs`: the speed alone, or all).
-    fn scaled_measurements(&self, measurements: &Tensor) -> Tensor {
-        let read = self.config.measurement_inputs();
-        symlog(&(measurements.narrow(-1, 0, read) / self.measurement_scales(measurements.device())))
+    /// `symlog(m / scale)` of the first `count` of the measurements `[..., MEASUREMENTS]`: those this model
+    /// reads (`measurement_inputs`: the speed alone, or all), or those it reconstructs (`measurement_outputs`).
+    fn scaled_measurements(&self, measurements: &Tensor, count: i64) -> Tensor {
+        symlog(&(measurements.narrow(-1, 0, count) / self.measurement_scales(count, measurements.device())))
     }
 
-    /// The scales of the measurements this model reads, `[measurement_inputs]` on `device`.
-    fn measurement_scales(&self, device: tch::Device) -> Tensor {
-        let read = self.config.measurement_inputs() as usize;
-        Tensor::from_slice(&self.config.measurement_scales[..read]).to_device(device)
+    /// The scales of the first `count` measurements, `[count]` on `device`.
+    fn measurement_scales(&self, count: i64, device: tch::Device) -> Tensor {
+        Tensor::from_slice(&self.config.measurement_scales[..count as usize]).to_device(device)
     }
 
     /// The measurements the model reconstructs at features `[..., feat]`, in their units (m/s, m, rad, ...):
-    /// `[..., measurement_inputs]`; None for a model without measurements.
+    /// `[..., measurement_outputs]`; None for a model without measurements.
     pub fn reconstructed_measurements(&self, features: &Tensor) -> Option<Tensor> {
         let head = self.measurement_decoder.as_ref()?;
-        Some(symexp(&features.apply(head)) * self.measurement_scales(features.device()))
+        let decoded = self.config.measurement_outputs();
+        Some(symexp(&features.apply(head)) * self.measurement_scales(decoded, features.device()))
     }
 
     /// Measurement `index` (e.g. `HEADING_ERROR`) as the model reconstructs it at features `[n, feat]`: `[n]`; None
-    /// for a model that does not read it (none, or only the speed).
+    /// for a model that does not reconstruct it (none, or only the speed).
     pub fn reconstructed_measurement(&self, features: &Tensor, index: i64) -> Option<Tensor> {
         self.reconstructed_measurements(features).filter(|m| m.size()[1] > index).map(|m| m.select(1, index))
     }
@@ -397,7 +399,7 @@ impl WorldModel {
         let mut terms =
             vec![("image", image), ("reward", reward), ("cont", cont), ("dyn_fast", dyn_fast), ("rep_fast", rep_fast)];
         if let Some(head) = &self.measurement_decoder {
-            let target = self.scaled_measurements(&batch.measurements.flatten(0, 1));
+            let target = self.scaled_measurements(&batch.measurements.flatten(0, 1), self.config.measurement_outputs());
             let error = (fast_features.apply(head) - target).square();
             let measurements = error.sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float);
             total += weights.measurements * &measurements;

@@ -153,11 +153,23 @@ impl Learner {
         let config = &self.config;
         let b = &config.behavior;
         let losses = self.model.loss(tensors, &config.loss);
-        let loss = losses.total.double_value(&[]);
+        // Cloning behind a live world model: the labels' gradient reaches the encoder and the RSSM (loss.cloning).
+        let end_to_end = match (&self.behavior, &cloning) {
+            (Some(behavior), Some((targets, labelled))) if config.loss.cloning > 0.0 && b.bc_weight > 0.0 => {
+                let (features, measurements) = cloning_inputs(&losses, tensors);
+                Some(behavior.cloning_loss(&self.model, &features, &measurements, targets, labelled))
+            }
+            _ => None,
+        };
+        let total = match &end_to_end {
+            Some(cloning) => &losses.total + cloning * config.loss.cloning,
+            None => losses.total.shallow_clone(),
+        };
+        let loss = total.double_value(&[]);
         if !loss.is_finite() {
             bail!("the loss became {loss} at step {step}");
         }
-        let grad_norm = self.adam.step(&losses.total);
+        let grad_norm = self.adam.step(&total);
         self.behavior_state.observe(&losses.observed);
         let mut behavior_terms = Vec::new();
         if let Some(behavior) = &self.behavior {
@@ -178,10 +190,10 @@ impl Learner {
                 behavior_terms = bl.terms;
             }
             if let (Some((targets, labelled)), true) = (cloning, b.bc_weight > 0.0) {
-                let features = fast_features(&losses.observed).flatten(0, 1);
-                let measurements = tensors.measurements.flatten(0, 1);
+                let (features, measurements) = cloning_inputs(&losses, tensors);
                 let cloning =
-                    behavior.cloning_loss(&self.model, &features, &measurements, &targets, &labelled) * b.bc_weight;
+                    behavior.cloning_loss(&self.model, &features.detach(), &measurements, &targets, &labelled)
+                        * b.bc_weight;
                 behavior_terms.push(("cloning_loss", cloning.double_value(&[]) / b.bc_weight));
                 actor_loss = Some(match actor_loss {
                     Some(imagined) => imagined + cloning,
@@ -204,6 +216,12 @@ impl Learner {
         }
         Ok(Update { loss, grad_norm, losses, behavior_terms })
     }
+}
+
+/// What cloning reads of an update: the posterior fast features of every replayed step `[n, feat]` (live: detach
+/// them to leave the world model alone) and its observed measurements `[n, MEASUREMENTS]`.
+fn cloning_inputs(losses: &Losses, tensors: &SequenceBatch) -> (Tensor, Tensor) {
+    (fast_features(&losses.observed).flatten(0, 1), tensors.measurements.flatten(0, 1))
 }
 
 /// How long a following learner waits when it is ahead of the data, and how often it saves while it trains (the
@@ -613,12 +631,39 @@ impl<'a> Training<'a> {
 mod tests {
     use super::*;
 
-    /// The actor's weights, flattened into one vector.
-    fn actor_weights(learner: &Learner) -> Tensor {
+    /// The weights whose names `select` accepts, flattened into one vector.
+    fn weights(learner: &Learner, select: impl Fn(&str) -> bool) -> Tensor {
         let vars = learner.vs.variables();
-        let mut names: Vec<_> = vars.keys().filter(|n| n.starts_with("actor.")).collect();
+        let mut names: Vec<_> = vars.keys().filter(|n| select(n)).collect();
         names.sort();
         Tensor::cat(&names.iter().map(|n| vars[*n].detach().flatten(0, -1)).collect::<Vec<_>>(), 0)
+    }
+
+    fn actor_weights(learner: &Learner) -> Tensor {
+        weights(learner, |n| n.starts_with("actor."))
+    }
+
+    /// `loss.cloning` decides whether the labels reach the world model: one update from the same weights and draws
+    /// with two different sets of labels leaves the world model identical at 0 (DreamerV3's detached actor), and
+    /// different at 1 (end to end).
+    #[test]
+    fn the_labels_shape_the_world_model_only_end_to_end() {
+        let _rng = crate::test_support::hold_rng();
+        let batch = crate::test_support::random_batch(2, 12);
+        let labelled = Tensor::ones([24], (tch::Kind::Bool, Device::Cpu));
+        let world_after = |cloning: f64, label: f64| {
+            let overrides = ["behavior.bc_weight=1".to_string(), format!("loss.cloning={cloning}")];
+            let config = Config::resolve(&["debug".to_string()], &overrides).expect("the debug preset");
+            let mut learner = Learner::new(&config, Device::Cpu);
+            tch::manual_seed(5);
+            let targets = Tensor::full([24, 2], label, (tch::Kind::Float, Device::Cpu));
+            learner.update(&batch, Some((targets, labelled.shallow_clone())), 100.0, 0).expect("an update");
+            weights(&learner, |n| !is_behavior(n))
+        };
+        let moved =
+            |cloning: f64| (world_after(cloning, -0.9) - world_after(cloning, 0.9)).abs().max().double_value(&[]);
+        assert_eq!(moved(0.0), 0.0, "detached, the labels leave the world model alone");
+        assert!(moved(1.0) > 0.0, "end to end, the labels move the world model");
     }
 
     #[test]
