@@ -270,8 +270,14 @@ def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_pa
         assert len(imitation[key]) == 2 and all(-1 <= c <= 1 for c in imitation[key]), imitation
     assert all(r2 <= 1 for r2 in imitation["target_r2"]) and all(-1 <= m <= 1 for m in imitation["actor_mean"])
     assert "Imitation over 220 labelled steps" in proc.stdout
+    assert 0 < report["reconstruction_mse"] < 1 and "reconstruction MSE" in proc.stdout
+    # The strip: 10 columns of frames, three rows (real, the posterior's reconstruction, the open-loop prediction),
+    # each frame framed by 2 white pixels.
     png = (run / "eval" / "openloop.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
+    side = (width - 2) // 10 - 2
+    assert width == 10 * (side + 2) + 2 and height == 3 * (side + 2) + 2, (width, height)
     # 80-step episodes hold no window of 5 + 100 steps: a clear error, not a crash.
     proc = subprocess.run([NODE_BIN, "eval-wm", "--checkpoint", run, "--bags", out / "bags", "--horizon", "100"],
                           capture_output=True, text=True, timeout=120)

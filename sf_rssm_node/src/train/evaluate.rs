@@ -70,6 +70,9 @@ pub struct EvalReport {
     pub horizon: usize,
     /// (horizon, mean squared error per pixel) for each reported horizon within `horizon`.
     pub image_mse: Vec<(usize, f64)>,
+    /// The same error of the posterior's reconstructions of those frames (it saw them): the floor the open loop
+    /// can reach, and whether the features hold what the frames show at all.
+    pub reconstruction_mse: f64,
     pub reward_abs_error: f64,
     pub kl_prior_posterior: f64,
     /// One row per probed steer, over `min(horizon, STEER_PROBE_STEPS)` steps.
@@ -244,6 +247,9 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
         }
         let predicted = Tensor::stack(&predicted_frames, 1); // [b, h, 64, 64, 3] in [0, 1]
         let real = model.decode_target(&batch.images.narrow(1, c, h));
+        let posterior = fast_features(&full).narrow(1, c, h);
+        let reconstructed = model.decode(&posterior.flatten(0, 1)).view_as(&real);
+        let reconstruction_mse = mean(&(&reconstructed - &real).square());
         let mse = (&predicted - &real).square().mean_dim([0, 2, 3, 4].as_slice(), false, Kind::Float); // [h]
         let image_mse = HORIZONS
             .iter()
@@ -282,13 +288,14 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             imitation(model, behavior, &batch, &full, &targets.index_select(0, &rows), &rows)
         });
         std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
-        write_strip(&options.out.join("openloop.png"), &real.get(0), &predicted.get(0))?;
+        write_strip(&options.out.join("openloop.png"), &[real.get(0), reconstructed.get(0), predicted.get(0)])?;
         Ok(EvalReport {
             model: loaded.id.clone(),
             windows: starts.len(),
             context: options.context,
             horizon: options.horizon,
             image_mse,
+            reconstruction_mse,
             reward_abs_error: reward_error,
             kl_prior_posterior: kl,
             steer_response,
@@ -488,9 +495,12 @@ fn correlation(a: &Tensor, b: &Tensor) -> f64 {
 }
 
 pub fn format_table(r: &EvalReport) -> String {
-    let mut header = String::from("| model | windows | KL prior-posterior | reward abs error |");
-    let mut rule = String::from("|---|---|---|---|");
-    let mut row = format!("| {} | {} | {:.3} | {:.4} |", r.model, r.windows, r.kl_prior_posterior, r.reward_abs_error);
+    let mut header = String::from("| model | windows | KL prior-posterior | reward abs error | reconstruction MSE |");
+    let mut rule = String::from("|---|---|---|---|---|");
+    let mut row = format!(
+        "| {} | {} | {:.3} | {:.4} | {:.5} |",
+        r.model, r.windows, r.kl_prior_posterior, r.reward_abs_error, r.reconstruction_mse
+    );
     for (k, v) in &r.image_mse {
         header.push_str(&format!(" image MSE h={k} |"));
         rule.push_str("---|");
@@ -571,16 +581,17 @@ pub fn format_table(r: &EvalReport) -> String {
     table
 }
 
-/// Two rows of frames, real above predicted, at up to 10 horizons spread over the rollout.
-fn write_strip(path: &Path, real: &Tensor, predicted: &Tensor) -> Result<()> {
-    let (h, side) = (real.size()[0], real.size()[1]);
+/// One row of frames per sequence (real, reconstructed, predicted), at up to 10 horizons spread over the rollout.
+fn write_strip(path: &Path, rows: &[Tensor]) -> Result<()> {
+    let (h, side) = (rows[0].size()[0], rows[0].size()[1]);
     let columns: Vec<i64> = if h <= 10 { (0..h).collect() } else { (0..10).map(|i| i * (h - 1) / 9).collect() };
     let gap = 2u32;
     let side_u = side as u32;
     let width = columns.len() as u32 * (side_u + gap) + gap;
-    let mut strip = image::RgbImage::from_pixel(width, 2 * side_u + 3 * gap, image::Rgb([255, 255, 255]));
+    let height = rows.len() as u32 * (side_u + gap) + gap;
+    let mut strip = image::RgbImage::from_pixel(width, height, image::Rgb([255, 255, 255]));
     for (col, &t) in columns.iter().enumerate() {
-        for (row, frames) in [real, predicted].iter().enumerate() {
+        for (row, frames) in rows.iter().enumerate() {
             let pixels = (frames.get(t).clamp(0.0, 1.0) * 255.0).to_kind(Kind::Uint8).contiguous();
             let bytes: Vec<u8> = Vec::<u8>::try_from(pixels.flatten(0, -1))?;
             let (x0, y0) = (gap + col as u32 * (side_u + gap), gap + row as u32 * (side_u + gap));
