@@ -206,15 +206,14 @@ def test_dataset_round_trip_gives_back_what_the_bridge_published(fixture_run, tm
     assert (~applied).sum() == 2, "only the two final ticks of an episode apply no control"
 
 
-def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
+def test_sigkill_then_recover_keeps_every_step_the_recorder_had_before_its_last_flush(tmp_path):
     env = next_domain_env()
     bags = tmp_path / "bags"
     node = start_node(env, tmp_path, "--policy", "scripted", "--record", bags, "--progress-every", "0.25")
     bridge = start_bridge(env, tmp_path, "--max-steps", "100000", "--command-timeout", "0.2", "--dump-steps",
                           tmp_path / "published.npz")
     try:
-        # Drive until the node has answered 80 steps, however slow the machine starts, then a second and a half
-        # more: the steps of the last second before the kill may be lost, the 50 before it must not.
+        # Drive until the node has answered 80 steps, however slow the machine starts, then a second and a half more.
         deadline = time.monotonic() + 120
         while steps_answered(node.output()) < 80:
             assert time.monotonic() < deadline, f"the node answered too few steps:\n{node.output()[-2000:]}"
@@ -222,13 +221,11 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
         time.sleep(1.5)
         # The file grows when the recorder hands a chunk to the OS, at least once a flush interval (1 s; it checks
         # at every write). Two flushes, no further apart than that plus its half-interval idle tick, and the kill
-        # just after the second: what the recorder had more than a second before the kill is then on disk whatever
-        # the load. At a random moment, up to a flush interval plus the way to the recorder (DDS, the hand-over
-        # after the command, the writer thread's turn) is lost, which a loaded machine stretches past the second.
+        # just after the second: whatever reached the writer before the first is then on disk.
         (recording,) = bags.glob("*.mcap")
-        flushes = [wait_for_growth(recording, node) for _ in range(2)]
-        assert flushes[1] - flushes[0] <= 1.5, f"the recorder flushed {flushes[1] - flushes[0]:.2f} s apart"
-        killed_at_ns = time.time_ns()
+        flushes_ns = [wait_for_growth(recording, node) for _ in range(2)]
+        apart = (flushes_ns[1] - flushes_ns[0]) / 1e9
+        assert apart <= 1.5, f"the recorder flushed {apart:.2f} s apart"
         node.popen.send_signal(signal.SIGKILL)
         node.popen.wait(timeout=10)
     finally:
@@ -252,12 +249,16 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
         for _, channel, _, ros_msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
             if channel.topic == "/ego/camera/image_raw":
                 stamps.append(ros_msg.header.stamp.sec * 10**9 + ros_msg.header.stamp.nanosec)
+    # Events, not the machine's speed, say which steps reached the writer: the node hands a step's messages over in
+    # the loop turn that sends its command, and reads the next step only in a later turn; so the bridge publishing
+    # step s + 2 (after the command for s + 1) means step s was queued, and queued before the first flush means it
+    # was written before the second.
     published = np.load(tmp_path / "published.npz")
-    before_last_second = published["stamp"][published["wall_ns"] < killed_at_ns - 1e9]
-    assert len(before_last_second) > 50, "seconds of lockstep driving before the kill"
+    queued_before_first_flush = published["stamp"][:-2][published["wall_ns"][2:] < flushes_ns[0]]
+    assert len(queued_before_first_flush) > 50, "seconds of lockstep driving before the kill"
     assert stamps == [round(i * 0.2e9) for i in range(len(stamps))], "no hole before the cut"
-    missing = sorted(set(before_last_second.tolist()) - set(stamps))
-    assert not missing, f"{len(missing)} steps published more than a second before the kill are lost"
+    missing = sorted(set(queued_before_first_flush.tolist()) - set(stamps))
+    assert not missing, f"{len(missing)} steps queued before the recorder's next-to-last flush are lost"
     check = subprocess.run([NODE_BIN, "bag", "check", recovered], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0, check.stderr
 
@@ -274,12 +275,12 @@ def test_sigkill_then_recover_keeps_all_but_the_last_second(tmp_path):
 
 
 def wait_for_growth(path, node, timeout=60):
-    """Waits for the file to grow; returns when it did (time.monotonic)."""
+    """Waits for the file to grow; returns when it did (time.time_ns, the bridge's clock for its publish times)."""
     size, deadline = path.stat().st_size, time.monotonic() + timeout
     while path.stat().st_size == size:
         assert time.monotonic() < deadline, f"the recorder never flushed:\n{node.output()[-2000:]}"
         time.sleep(0.002)
-    return time.monotonic()
+    return time.time_ns()
 
 
 def steps_answered(node_log):
