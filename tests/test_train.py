@@ -271,6 +271,8 @@ def test_eval_wm_reports_openloop_errors_and_draws_the_strip(fixture_run, tmp_pa
     assert all(r2 <= 1 for r2 in imitation["target_r2"]) and all(-1 <= m <= 1 for m in imitation["actor_mean"])
     assert "Imitation over 220 labelled steps" in proc.stdout
     assert 0 < report["reconstruction_mse"] < 1 and "reconstruction MSE" in proc.stdout
+    # The measurement probes need 4 episodes of 32 steps for their nested split: the fixture's 200 steps hold 3.
+    assert report["probes"] == [] and "Measurement probes" not in proc.stdout
     # The strip: 10 columns of frames, three rows (real, the posterior's reconstruction, the open-loop prediction),
     # each frame framed by 2 white pixels.
     png = (run / "eval" / "openloop.png").read_bytes()

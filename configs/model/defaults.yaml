@@ -62,6 +62,10 @@ loss:
   # Behaviour cloning's negative log-likelihood inside the world model's loss (the end_to_end preset); 0: the
   # actor's losses never reach the world model, as in DreamerV3.
   cloning: 0.0
+  # Focal reconstruction: each pixel's squared error weighted by its own error to this power (normalised to mean 1
+  # per frame), for the few pixels a car takes in a bird's-eye frame; 0: plain squared error. Off: at 1 and 2 the
+  # development world model reconstructed worse and still drew no car (README "What the camera student cannot see").
+  image_focus: 0.0
 curiosity:
   # Eq. 15-16, used by behaviour learning: r_i = scale exp(-decay t) D (r_e_max / r_i_max), D the branches'
   # disagreement (enabled: false drops the reward; the node still publishes the novelty).

@@ -251,6 +251,11 @@ pub struct LossConfig {
     /// 0: DreamerV3's world model, which the actor's losses never reach.
     #[serde(default)]
     pub cloning: f64,
+    /// Focal reconstruction: each pixel's squared error is weighted by its own (stop-gradient) error to this power,
+    /// the weights normalised to mean 1 per image, so the few pixels the model blurs away (a car in a bird's-eye
+    /// frame is 20 of 4096) pull as much as the road it already draws. 0: DreamerV3's plain squared error.
+    #[serde(default)]
+    pub image_focus: f64,
 }
 
 impl LossConfig {

@@ -382,7 +382,7 @@ impl WorldModel {
         let fast_features = Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1).flatten(0, 1); // [b t, feat]
         // Squared error summed over the pixels of the given rows.
         let image_error = |features: &Tensor, target: &Tensor| -> Tensor {
-            self.decoder.decode_centered(features).mse_loss(target, tch::Reduction::Sum)
+            focal_squared_error(&self.decoder.decode_centered(features), target, weights.image_focus)
         };
         let image = image_error(&fast_features, &target) / fast_features.size()[0] as f64;
         let reward =
@@ -430,6 +430,19 @@ impl WorldModel {
         terms.insert(0, ("loss", total.shallow_clone()));
         Losses { total, terms: terms.into_iter().map(|(n, v)| (n, v.detach())).collect(), observed: obs }
     }
+}
+
+/// Squared error of images `[n, h, w, c]` summed over everything, each pixel weighted by `sg(its error)^(focus / 2)`
+/// normalised to mean 1 over each image's pixels; `focus` 0 is the plain sum.
+pub fn focal_squared_error(predicted: &Tensor, target: &Tensor, focus: f64) -> Tensor {
+    let error = (predicted - target).square();
+    if focus == 0.0 {
+        return error.sum(Kind::Float);
+    }
+    let pixel = error.sum_dim_intlist(-1, true, Kind::Float).detach(); // [n, h, w, 1]
+    let weight = (pixel + 1e-8).pow_tensor_scalar(focus / 2.0);
+    let weight = &weight / weight.mean_dim([1i64, 2].as_slice(), true, Kind::Float);
+    (error * weight).sum(Kind::Float)
 }
 
 /// DreamerV3's KL pair per step `[b, t]`: dyn = max(free, KL[sg(post) || prior]), rep = max(free, KL[post || sg(prior)]).
@@ -490,6 +503,27 @@ mod tests {
         let expected = ((error * &ticks).sum(Kind::Float) / ticks.sum(Kind::Float)).double_value(&[]);
         let got = losses.terms.iter().find(|(n, _)| *n == "slow_image").unwrap().1.double_value(&[]);
         assert!((got - expected).abs() < 1e-4 * expected.abs(), "{got} vs {expected}");
+    }
+
+    #[test]
+    fn the_focal_reconstruction_pulls_hardest_on_the_pixels_the_model_misses_and_keeps_a_uniform_error_plain() {
+        let cpu = tch::Device::Cpu;
+        let target = Tensor::full([2, 4, 4, 3], 0.1, (Kind::Float, cpu));
+        let _ = target.get(0).get(1).get(2).fill_(1.0); // one missed pixel in image 0
+        let gradient_ratio = |focus: f64| {
+            let predicted = Tensor::zeros([2, 4, 4, 3], (Kind::Float, cpu)).set_requires_grad(true);
+            focal_squared_error(&predicted, &target, focus).backward();
+            let grad = predicted.grad().abs();
+            grad.get(0).get(1).get(2).get(0).double_value(&[]) / grad.get(0).get(0).get(0).get(0).double_value(&[])
+        };
+        // Plain squared error: the gradient follows the error (10x); focal: the error squared again (1000x).
+        assert!((gradient_ratio(0.0) - 10.0).abs() < 1e-4);
+        assert!((gradient_ratio(2.0) - 1000.0).abs() < 0.1, "{}", gradient_ratio(2.0));
+        // Image 1's error is the same everywhere: its weights are all 1.
+        let uniform = target.get(1).unsqueeze(0);
+        let zeros = uniform.zeros_like();
+        let plain = focal_squared_error(&zeros, &uniform, 0.0).double_value(&[]);
+        assert!((focal_squared_error(&zeros, &uniform, 2.0).double_value(&[]) - plain).abs() < 1e-6 * plain);
     }
 
     #[test]

@@ -25,6 +25,12 @@
 //! every window step's posterior beside the label cloning would fit there and the action the recorded car took,
 //! per axis. A student whose command does not follow the label on the states it drives (correlation near 0) has
 //! learnt the labels' mean, not the teacher.
+//!
+//! The measurement probes: how much of each privileged measurement (lane offset, heading error, the radar's gap
+//! and closing speed) a ridge regression on the posterior's features and the speed explains, fitted on the odd
+//! episodes and scored on the even ones and back, beside the same regression on the recorded speed alone (which
+//! every student reads). A camera model whose features add nothing to the speed on the gap has not seen the car
+//! ahead, whatever its reconstructions look like.
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
@@ -49,6 +55,17 @@ const FULL_BRAKE: f64 = -1.0;
 /// A radar gap under this reads as contact: 63 of 78 collisions in three reward-only collections read under 0.5 m,
 /// against 14 of 4318 steps inside an episode (README "The world model does not see collisions").
 const CONTACT_GAP_M: f64 = 1.0;
+/// The ridge penalties (per training step, on standardised inputs) the probes choose from.
+const PROBE_PENALTIES: [f64; 6] = [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0];
+/// Fewer episodes than this leave the probes' nested split without data.
+const PROBE_EPISODES: usize = 4;
+/// The probes read the posterior over windows of this many steps that do not overlap, skipping the first
+/// `PROBE_WARMUP` of each (the posterior starts from a blank state there).
+const PROBE_WINDOW: usize = 32;
+const PROBE_WARMUP: i64 = 8;
+/// The measurements the probes read: (index in the measurements, name).
+const PROBED: [(i64, &str); 4] =
+    [(1, "lane offset"), (HEADING_ERROR, "heading error"), (RADAR_GAP, "radar gap"), (4, "closing speed")];
 
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
@@ -83,6 +100,17 @@ pub struct EvalReport {
     pub actor_rollout: Option<ActorRollout>,
     /// None for a run without an actor, or bags without a labelled step.
     pub imitation: Option<Imitation>,
+    /// One row per probed measurement; empty where the bags hold fewer than two episodes of `PROBE_WINDOW` steps.
+    pub probes: Vec<MeasurementProbe>,
+}
+
+/// The held-out share of a measurement explained by a linear read of the features, and of the speed alone (None
+/// where the measurement does not vary over the windows).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MeasurementProbe {
+    pub measurement: String,
+    pub features_r2: Option<f64>,
+    pub speed_only_r2: Option<f64>,
 }
 
 /// The greedy actor at the recorded posteriors against the cloning target and the executed action, over the
@@ -287,6 +315,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             let targets = Tensor::from_slice(&targets).view([-1, 2]).to_device(options.device);
             imitation(model, behavior, &batch, &full, &targets.index_select(0, &rows), &rows)
         });
+        let probes = measurement_probes(model, &dataset, options.device);
         std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
         write_strip(&options.out.join("openloop.png"), &[real.get(0), reconstructed.get(0), predicted.get(0)])?;
         Ok(EvalReport {
@@ -302,6 +331,7 @@ pub fn evaluate(options: &EvalOptions) -> Result<EvalReport> {
             ending_foresight,
             actor_rollout,
             imitation,
+            probes,
         })
     })?;
     std::fs::write(options.out.join("eval.json"), serde_json::to_string_pretty(&report)?)?;
@@ -327,6 +357,108 @@ fn bicycle_heading_change(
     let total: f64 =
         starts.iter().map(|&start| (start + context - 1..start + context - 1 + steps).map(turn).sum::<f64>()).sum();
     total / starts.len() as f64
+}
+
+/// Starts of windows of `length` steps inside one episode that do not overlap, each with its episode's ordinal.
+fn probe_windows(dataset: &Dataset, length: usize) -> (Vec<usize>, Vec<i64>) {
+    let (mut starts, mut episodes, mut episode, mut s) = (Vec::new(), Vec::new(), 0i64, 0);
+    let first = &dataset.steps.is_first;
+    while s + length <= dataset.len() {
+        episode += i64::from(first[s]);
+        if first[s + 1..s + length].iter().any(|f| *f) {
+            s += 1;
+            continue;
+        }
+        starts.push(s);
+        episodes.push(episode);
+        // The next window's first step may start an episode: counted when it is looked at.
+        s += length;
+    }
+    (starts, episodes)
+}
+
+/// The measurement probes (module doc) over every `PROBE_WINDOW` of the bags; none where they hold fewer than
+/// `PROBE_EPISODES` episodes that long.
+fn measurement_probes(model: &WorldModel, dataset: &Dataset, device: Device) -> Vec<MeasurementProbe> {
+    let (starts, episodes) = probe_windows(dataset, PROBE_WINDOW);
+    if episodes.iter().collect::<std::collections::BTreeSet<_>>().len() < PROBE_EPISODES {
+        return Vec::new();
+    }
+    let batch = dataset.windows(&starts, PROBE_WINDOW).to_tensors(dataset.height, dataset.width, device);
+    let steps = PROBE_WINDOW as i64 - PROBE_WARMUP;
+    let rows = |x: &Tensor| x.narrow(1, PROBE_WARMUP, steps).flatten(0, 1).to_kind(Kind::Double);
+    let measurements = rows(&batch.measurements);
+    let speed = measurements.narrow(-1, SPEED, 1);
+    let features = Tensor::cat(&[rows(&fast_features(&model.observe_batch(&batch, false))), speed.shallow_clone()], -1);
+    let episode = Tensor::from_slice(&episodes).to_device(device).repeat_interleave_self_int(steps, 0, None);
+    PROBED
+        .iter()
+        .map(|&(index, name)| {
+            let target = measurements.select(-1, index);
+            MeasurementProbe {
+                measurement: name.to_string(),
+                features_r2: ridge_r2(&features, &target, &episode),
+                speed_only_r2: ridge_r2(&speed, &target, &episode),
+            }
+        })
+        .collect()
+}
+
+/// The held-out share of `target` `[n]` that a ridge regression on `inputs` `[n, f]` (the speed last) explains, by
+/// episode `[n]`:
+/// fitted on the odd episodes and scored on the even ones, then the other way round, each fit's penalty chosen
+/// the same way inside its own episodes; 1 - squared error / variance over every row. None where the target does
+/// not vary.
+fn ridge_r2(inputs: &Tensor, target: &Tensor, episode: &Tensor) -> Option<f64> {
+    let total = (target - target.mean(Kind::Double)).square().sum(Kind::Double).double_value(&[]);
+    if total < 1e-9 {
+        return None;
+    }
+    let mut squared_error = 0.0;
+    for outer in [0, 1] {
+        let test = episode.remainder(2).eq(outer);
+        let train = test.logical_not();
+        let inner = episode.divide_scalar_mode(2, "floor").remainder(2);
+        let inner_error = |penalty: f64| -> f64 {
+            [0, 1]
+                .iter()
+                .map(|&k| {
+                    let held_out = inner.eq(k).logical_and(&train);
+                    ridge_error(inputs, target, &train.logical_and(&held_out.logical_not()), &held_out, penalty)
+                })
+                .sum()
+        };
+        let penalty = PROBE_PENALTIES
+            .into_iter()
+            .map(|p| (inner_error(p), p))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map_or(PROBE_PENALTIES[0], |(_, p)| p);
+        squared_error += ridge_error(inputs, target, &train, &test, penalty);
+    }
+    Some(1.0 - squared_error / total)
+}
+
+/// The squared error summed over the `test` rows of a ridge regression fitted on the `train` rows (masks `[n]`),
+/// with `penalty` per training row on inputs standardised over them, but for the last input's.
+fn ridge_error(inputs: &Tensor, target: &Tensor, train: &Tensor, test: &Tensor, penalty: f64) -> f64 {
+    let (train, test) = (train.nonzero().squeeze_dim(-1), test.nonzero().squeeze_dim(-1));
+    let (x, y) = (inputs.index_select(0, &train), target.index_select(0, &train));
+    let (n, f) = (x.size()[0], x.size()[1]);
+    if n == 0 {
+        return f64::INFINITY;
+    }
+    let centre = x.mean_dim(0, true, Kind::Double);
+    let scale = x.std_dim(0, false, true).clamp_min(1e-6);
+    let standard = |x: &Tensor| (x - &centre) / &scale;
+    let x = standard(&x);
+    let y_centre = y.mean(Kind::Double);
+    // The last input (the speed) goes unpenalised: a large penalty leaves the speed's own fit, not zero.
+    let diagonal = Tensor::full([f], penalty * n as f64, (Kind::Double, x.device()));
+    let _ = diagonal.narrow(0, f - 1, 1).fill_(0.0);
+    let gram = x.tr().matmul(&x) + diagonal.diag_embed(0, -2, -1);
+    let weights = Tensor::linalg_solve(&gram, &x.tr().matmul(&(y - &y_centre).unsqueeze(-1)), true);
+    let predicted = standard(&inputs.index_select(0, &test)).matmul(&weights).squeeze_dim(-1) + y_centre;
+    (predicted - target.index_select(0, &test)).square().sum(Kind::Double).double_value(&[])
 }
 
 /// The mean of all of `x`'s values.
@@ -578,6 +710,16 @@ pub fn format_table(r: &EvalReport) -> String {
             ));
         }
     }
+    if !r.probes.is_empty() {
+        table.push_str(
+            "\nMeasurement probes: the held-out share (R^2) of each privileged measurement that a ridge regression \
+             explains:\n\n| measurement | from the features and the speed | from the speed alone |\n|---|---|---|\n",
+        );
+        let r2 = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"));
+        for p in &r.probes {
+            table.push_str(&format!("| {} | {} | {} |\n", p.measurement, r2(p.features_r2), r2(p.speed_only_r2)));
+        }
+    }
     table
 }
 
@@ -649,6 +791,29 @@ mod tests {
         assert_eq!(kinds(&dataset, 7), [Ending::Collision, Ending::Continues]);
         assert_eq!(kinds(&episodes(&[(8, None)]), 4), [Ending::Continues]);
         assert_eq!(ending_windows(&dataset, 4, 2).iter().map(|(_, s)| s.len()).max(), Some(2));
+    }
+
+    #[test]
+    fn the_probe_finds_a_measurement_the_inputs_hold_and_nothing_in_noise_beyond_the_speed() {
+        let _rng = crate::test_support::hold_rng();
+        tch::manual_seed(0);
+        let opts = (Kind::Double, Device::Cpu);
+        // 16 episodes of 50 steps and 100 inputs: each inner fit has twice as many rows as inputs, as eval-wm's do.
+        let (rows, width) = (16 * 50, 100);
+        let episode = Tensor::arange(16, (Kind::Int64, Device::Cpu)).repeat_interleave_self_int(50, 0, None);
+        let speed = Tensor::randn([rows, 1], opts);
+        let hidden = Tensor::randn([rows], opts);
+        let target = &hidden + speed.squeeze_dim(-1) * 0.5;
+        let noise = Tensor::randn([rows, width], opts);
+        let holding = Tensor::cat(&[&noise, &hidden.unsqueeze(-1), &speed], -1);
+        let blind = Tensor::cat(&[&noise, &speed], -1);
+        let speed_only = ridge_r2(&speed, &target, &episode).unwrap();
+        assert!((speed_only - 0.2).abs() < 0.1, "the speed explains a fifth: {speed_only}");
+        let held = ridge_r2(&holding, &target, &episode).unwrap();
+        assert!(held > 0.9, "{held}");
+        assert!(ridge_r2(&blind, &Tensor::ones([rows], opts), &episode).is_none(), "a constant has no share");
+        let blind = ridge_r2(&blind, &target, &episode).unwrap();
+        assert!(blind < speed_only + 0.05, "100 noise inputs add nothing: {blind} against {speed_only}");
     }
 
     #[test]
