@@ -100,7 +100,8 @@ pub struct EvalReport {
     pub actor_rollout: Option<ActorRollout>,
     /// None for a run without an actor, or bags without a labelled step.
     pub imitation: Option<Imitation>,
-    /// One row per probed measurement; empty where the bags hold fewer than two episodes of `PROBE_WINDOW` steps.
+    /// One row per probed measurement; empty where the bags hold fewer than `PROBE_EPISODES` episodes of
+    /// `PROBE_WINDOW` steps.
     pub probes: Vec<MeasurementProbe>,
 }
 
@@ -404,11 +405,10 @@ fn measurement_probes(model: &WorldModel, dataset: &Dataset, device: Device) -> 
         .collect()
 }
 
-/// The held-out share of `target` `[n]` that a ridge regression on `inputs` `[n, f]` (the speed last) explains, by
-/// episode `[n]`:
-/// fitted on the odd episodes and scored on the even ones, then the other way round, each fit's penalty chosen
-/// the same way inside its own episodes; 1 - squared error / variance over every row. None where the target does
-/// not vary.
+/// The held-out share of `target` `[n]` that a ridge regression on `inputs` `[n, f]` (the speed last) explains,
+/// by `episode` `[n]`: fitted on the odd episodes and scored on the even ones, then the other way round, each fit's
+/// penalty chosen the same way inside its own episodes; 1 - squared error / variance over every row. None where the
+/// target does not vary.
 fn ridge_r2(inputs: &Tensor, target: &Tensor, episode: &Tensor) -> Option<f64> {
     let total = (target - target.mean(Kind::Double)).square().sum(Kind::Double).double_value(&[]);
     if total < 1e-9 {
