@@ -380,7 +380,7 @@ impl WorldModel {
         let target = self.batch_pixels(batch); // [b t, h, w, 3]
         let obs = self.observe_pixels(batch, &target, true);
         let fast_features = Tensor::cat(&[&obs.fast_h, &obs.fast_z], -1).flatten(0, 1); // [b t, feat]
-        // Squared error summed over the pixels of the given rows.
+        // Squared error summed over the pixels of the given rows (focal with `loss.image_focus`).
         let image_error = |features: &Tensor, target: &Tensor| -> Tensor {
             focal_squared_error(&self.decoder.decode_centered(features), target, weights.image_focus)
         };

@@ -362,19 +362,22 @@ fn bicycle_heading_change(
 
 /// Starts of windows of `length` steps inside one episode that do not overlap, each with its episode's ordinal.
 fn probe_windows(dataset: &Dataset, length: usize) -> (Vec<usize>, Vec<i64>) {
-    let (mut starts, mut episodes, mut episode, mut s) = (Vec::new(), Vec::new(), 0i64, 0);
-    let first = &dataset.steps.is_first;
-    while s + length <= dataset.len() {
-        episode += i64::from(first[s]);
-        if first[s + 1..s + length].iter().any(|f| *f) {
-            s += 1;
-            continue;
+    let mut starts: Vec<usize> = Vec::new();
+    for s in inside_episodes(dataset, length) {
+        if starts.last().is_none_or(|&last| s >= last + length) {
+            starts.push(s);
         }
-        starts.push(s);
-        episodes.push(episode);
-        // The next window's first step may start an episode: counted when it is looked at.
-        s += length;
     }
+    let ordinal: Vec<i64> = dataset
+        .steps
+        .is_first
+        .iter()
+        .scan(0, |n, &first| {
+            *n += i64::from(first);
+            Some(*n)
+        })
+        .collect();
+    let episodes = starts.iter().map(|&s| ordinal[s]).collect();
     (starts, episodes)
 }
 
@@ -414,51 +417,71 @@ fn ridge_r2(inputs: &Tensor, target: &Tensor, episode: &Tensor) -> Option<f64> {
     if total < 1e-9 {
         return None;
     }
+    let inner = episode.divide_scalar_mode(2, "floor").remainder(2);
     let mut squared_error = 0.0;
     for outer in [0, 1] {
         let test = episode.remainder(2).eq(outer);
         let train = test.logical_not();
-        let inner = episode.divide_scalar_mode(2, "floor").remainder(2);
+        let inner_folds: Vec<(Ridge, Tensor)> = [0, 1]
+            .iter()
+            .map(|&k| {
+                let held_out = inner.eq(k).logical_and(&train);
+                (Ridge::fit(inputs, target, &train.logical_and(&held_out.logical_not())), held_out)
+            })
+            .collect();
         let inner_error = |penalty: f64| -> f64 {
-            [0, 1]
-                .iter()
-                .map(|&k| {
-                    let held_out = inner.eq(k).logical_and(&train);
-                    ridge_error(inputs, target, &train.logical_and(&held_out.logical_not()), &held_out, penalty)
-                })
-                .sum()
+            inner_folds.iter().map(|(fit, held_out)| fit.error(inputs, target, held_out, penalty)).sum()
         };
         let penalty = PROBE_PENALTIES
             .into_iter()
             .map(|p| (inner_error(p), p))
             .min_by(|a, b| a.0.total_cmp(&b.0))
             .map_or(PROBE_PENALTIES[0], |(_, p)| p);
-        squared_error += ridge_error(inputs, target, &train, &test, penalty);
+        squared_error += Ridge::fit(inputs, target, &train).error(inputs, target, &test, penalty);
     }
     Some(1.0 - squared_error / total)
 }
 
-/// The squared error summed over the `test` rows of a ridge regression fitted on the `train` rows (masks `[n]`),
-/// with `penalty` per training row on inputs standardised over them, but for the last input's.
-fn ridge_error(inputs: &Tensor, target: &Tensor, train: &Tensor, test: &Tensor, penalty: f64) -> f64 {
-    let (train, test) = (train.nonzero().squeeze_dim(-1), test.nonzero().squeeze_dim(-1));
-    let (x, y) = (inputs.index_select(0, &train), target.index_select(0, &train));
-    let (n, f) = (x.size()[0], x.size()[1]);
-    if n == 0 {
-        return f64::INFINITY;
+/// A ridge regression's statistics over its training rows, on inputs standardised over them: solved for any
+/// penalty without going over the rows again.
+struct Ridge {
+    rows: i64,
+    centre: Tensor,
+    scale: Tensor,
+    y_centre: Tensor,
+    gram: Tensor,
+    moment: Tensor,
+}
+
+impl Ridge {
+    /// The statistics over the `train` rows (a mask `[n]`).
+    fn fit(inputs: &Tensor, target: &Tensor, train: &Tensor) -> Ridge {
+        let train = train.nonzero().squeeze_dim(-1);
+        let (x, y) = (inputs.index_select(0, &train), target.index_select(0, &train));
+        let centre = x.mean_dim(0, true, Kind::Double);
+        let scale = x.std_dim(0, false, true).clamp_min(1e-6);
+        let x = (x - &centre) / &scale;
+        let y_centre = y.mean(Kind::Double);
+        let moment = x.tr().matmul(&(y - &y_centre).unsqueeze(-1));
+        Ridge { rows: x.size()[0], centre, scale, y_centre, gram: x.tr().matmul(&x), moment }
     }
-    let centre = x.mean_dim(0, true, Kind::Double);
-    let scale = x.std_dim(0, false, true).clamp_min(1e-6);
-    let standard = |x: &Tensor| (x - &centre) / &scale;
-    let x = standard(&x);
-    let y_centre = y.mean(Kind::Double);
-    // The last input (the speed) goes unpenalised: a large penalty leaves the speed's own fit, not zero.
-    let diagonal = Tensor::full([f], penalty * n as f64, (Kind::Double, x.device()));
-    let _ = diagonal.narrow(0, f - 1, 1).fill_(0.0);
-    let gram = x.tr().matmul(&x) + diagonal.diag_embed(0, -2, -1);
-    let weights = Tensor::linalg_solve(&gram, &x.tr().matmul(&(y - &y_centre).unsqueeze(-1)), true);
-    let predicted = standard(&inputs.index_select(0, &test)).matmul(&weights).squeeze_dim(-1) + y_centre;
-    (predicted - target.index_select(0, &test)).square().sum(Kind::Double).double_value(&[])
+
+    /// The squared error summed over the `test` rows (a mask `[n]`) with `penalty` per training row on every input
+    /// but the last; infinite without training rows.
+    fn error(&self, inputs: &Tensor, target: &Tensor, test: &Tensor, penalty: f64) -> f64 {
+        if self.rows == 0 {
+            return f64::INFINITY;
+        }
+        let f = self.gram.size()[0];
+        // The last input (the speed) goes unpenalised: a large penalty leaves the speed's own fit, not zero.
+        let diagonal = Tensor::full([f], penalty * self.rows as f64, (Kind::Double, self.gram.device()));
+        let _ = diagonal.narrow(0, f - 1, 1).fill_(0.0);
+        let weights = Tensor::linalg_solve(&(&self.gram + diagonal.diag_embed(0, -2, -1)), &self.moment, true);
+        let test = test.nonzero().squeeze_dim(-1);
+        let standard = (inputs.index_select(0, &test) - &self.centre) / &self.scale;
+        let predicted = standard.matmul(&weights).squeeze_dim(-1) + &self.y_centre;
+        (predicted - target.index_select(0, &test)).square().sum(Kind::Double).double_value(&[])
+    }
 }
 
 /// The mean of all of `x`'s values.
@@ -791,6 +814,13 @@ mod tests {
         assert_eq!(kinds(&dataset, 7), [Ending::Collision, Ending::Continues]);
         assert_eq!(kinds(&episodes(&[(8, None)]), 4), [Ending::Continues]);
         assert_eq!(ending_windows(&dataset, 4, 2).iter().map(|(_, s)| s.len()).max(), Some(2));
+    }
+
+    #[test]
+    fn probe_windows_tile_each_episode_without_overlap_and_number_the_episodes() {
+        // 70 steps hold two windows of 32, 40 one, 20 none, 35 one; episodes count from 1.
+        let dataset = episodes(&[(70, None), (40, Some(1.0)), (20, None), (35, None)]);
+        assert_eq!(probe_windows(&dataset, 32), (vec![0, 32, 70, 130], vec![1, 1, 2, 4]));
     }
 
     #[test]
