@@ -112,6 +112,9 @@ pub struct MeasurementProbe {
     pub measurement: String,
     pub features_r2: Option<f64>,
     pub speed_only_r2: Option<f64>,
+    /// The same share for the model's own measurement head at those features, fitted to nothing here (what a
+    /// `privileged_targets` actor reads); None where the model does not reconstruct the measurement.
+    pub reconstruction_r2: Option<f64>,
 }
 
 /// The greedy actor at the recorded posteriors against the cloning target and the executed action, over the
@@ -393,7 +396,9 @@ fn measurement_probes(model: &WorldModel, dataset: &Dataset, device: Device) -> 
     let rows = |x: &Tensor| x.narrow(1, PROBE_WARMUP, steps).flatten(0, 1).to_kind(Kind::Double);
     let measurements = rows(&batch.measurements);
     let speed = measurements.narrow(-1, SPEED, 1);
-    let features = Tensor::cat(&[rows(&fast_features(&model.observe_batch(&batch, false))), speed.shallow_clone()], -1);
+    let fast = rows(&fast_features(&model.observe_batch(&batch, false)));
+    let reconstructed = model.reconstructed_measurements(&fast.to_kind(Kind::Float)).map(|m| m.to_kind(Kind::Double));
+    let features = Tensor::cat(&[fast, speed.shallow_clone()], -1);
     let episode = Tensor::from_slice(&episodes).to_device(device).repeat_interleave_self_int(steps, 0, None);
     PROBED
         .iter()
@@ -403,9 +408,25 @@ fn measurement_probes(model: &WorldModel, dataset: &Dataset, device: Device) -> 
                 measurement: name.to_string(),
                 features_r2: ridge_r2(&features, &target, &episode),
                 speed_only_r2: ridge_r2(&speed, &target, &episode),
+                reconstruction_r2: reconstructed
+                    .as_ref()
+                    .filter(|m| m.size()[1] > index)
+                    .and_then(|m| share_explained(&m.select(1, index), &target)),
             }
         })
         .collect()
+}
+
+/// The summed squared deviation of `target` `[n]` from its mean; None where it does not vary.
+fn variation(target: &Tensor) -> Option<f64> {
+    let total = (target - target.mean(Kind::Double)).square().sum(Kind::Double).double_value(&[]);
+    (total >= 1e-9).then_some(total)
+}
+
+/// 1 - squared error / variance of `prediction` against `target` (both `[n]`); None where the target does not vary.
+fn share_explained(prediction: &Tensor, target: &Tensor) -> Option<f64> {
+    let total = variation(target)?;
+    Some(1.0 - (prediction - target).square().sum(Kind::Double).double_value(&[]) / total)
 }
 
 /// The held-out share of `target` `[n]` that a ridge regression on `inputs` `[n, f]` (the speed last) explains,
@@ -413,10 +434,7 @@ fn measurement_probes(model: &WorldModel, dataset: &Dataset, device: Device) -> 
 /// penalty chosen the same way inside its own episodes; 1 - squared error / variance over every row. None where the
 /// target does not vary.
 fn ridge_r2(inputs: &Tensor, target: &Tensor, episode: &Tensor) -> Option<f64> {
-    let total = (target - target.mean(Kind::Double)).square().sum(Kind::Double).double_value(&[]);
-    if total < 1e-9 {
-        return None;
-    }
+    let total = variation(target)?;
     let inner = episode.divide_scalar_mode(2, "floor").remainder(2);
     let mut squared_error = 0.0;
     for outer in [0, 1] {
@@ -736,11 +754,13 @@ pub fn format_table(r: &EvalReport) -> String {
     if !r.probes.is_empty() {
         table.push_str(
             "\nMeasurement probes: the held-out share (R^2) of each privileged measurement that a ridge regression \
-             explains:\n\n| measurement | from the features and the speed | from the speed alone |\n|---|---|---|\n",
+             explains, and the share the model's own measurement head explains:\n\n| measurement | from the features \
+             and the speed | from the speed alone | the model's reconstruction |\n|---|---|---|---|\n",
         );
         let r2 = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"));
         for p in &r.probes {
-            table.push_str(&format!("| {} | {} | {} |\n", p.measurement, r2(p.features_r2), r2(p.speed_only_r2)));
+            let (features, speed, head) = (r2(p.features_r2), r2(p.speed_only_r2), r2(p.reconstruction_r2));
+            table.push_str(&format!("| {} | {features} | {speed} | {head} |\n", p.measurement));
         }
     }
     table
@@ -844,6 +864,15 @@ mod tests {
         assert!(ridge_r2(&blind, &Tensor::ones([rows], opts), &episode).is_none(), "a constant has no share");
         let blind = ridge_r2(&blind, &target, &episode).unwrap();
         assert!(blind < speed_only + 0.05, "100 noise inputs add nothing: {blind} against {speed_only}");
+    }
+
+    #[test]
+    fn the_share_explained_is_one_for_the_target_zero_for_its_mean_and_none_for_a_constant() {
+        let target = Tensor::from_slice(&[1.0f64, 2.0, 4.0, 7.0]);
+        assert!((share_explained(&target, &target).unwrap() - 1.0).abs() < 1e-12);
+        assert!(share_explained(&target.mean(Kind::Double).expand([4], false), &target).unwrap().abs() < 1e-12);
+        assert!((share_explained(&(&target + 1.0), &target).unwrap() - (1.0 - 4.0 / 21.0)).abs() < 1e-12);
+        assert!(share_explained(&target, &Tensor::ones([4], (Kind::Double, Device::Cpu))).is_none());
     }
 
     #[test]
