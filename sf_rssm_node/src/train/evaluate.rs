@@ -29,8 +29,9 @@
 //! The measurement probes: how much of each privileged measurement (lane offset, heading error, the radar's gap
 //! and closing speed) a ridge regression on the posterior's features and the speed explains, fitted on the odd
 //! episodes and scored on the even ones and back, beside the same regression on the recorded speed alone (which
-//! every student reads). A camera model whose features add nothing to the speed on the gap has not seen the car
-//! ahead, whatever its reconstructions look like.
+//! every student reads), and the share the model's own measurement head explains where it reconstructs one. A
+//! camera model whose features add nothing to the speed on the gap has not seen the car ahead, whatever its
+//! reconstructions look like.
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context as _, Result, bail};
