@@ -394,12 +394,12 @@ fn measurement_probes(model: &WorldModel, dataset: &Dataset, device: Device) -> 
     }
     let batch = dataset.windows(&starts, PROBE_WINDOW).to_tensors(dataset.height, dataset.width, device);
     let steps = PROBE_WINDOW as i64 - PROBE_WARMUP;
-    let rows = |x: &Tensor| x.narrow(1, PROBE_WARMUP, steps).flatten(0, 1).to_kind(Kind::Double);
-    let measurements = rows(&batch.measurements);
+    let rows = |x: &Tensor| x.narrow(1, PROBE_WARMUP, steps).flatten(0, 1);
+    let measurements = rows(&batch.measurements).to_kind(Kind::Double);
     let speed = measurements.narrow(-1, SPEED, 1);
     let fast = rows(&fast_features(&model.observe_batch(&batch, false)));
-    let reconstructed = model.reconstructed_measurements(&fast.to_kind(Kind::Float)).map(|m| m.to_kind(Kind::Double));
-    let features = Tensor::cat(&[fast, speed.shallow_clone()], -1);
+    let reconstructed = model.reconstructed_measurements(&fast).map(|m| m.to_kind(Kind::Double));
+    let features = Tensor::cat(&[fast.to_kind(Kind::Double), speed.shallow_clone()], -1);
     let episode = Tensor::from_slice(&episodes).to_device(device).repeat_interleave_self_int(steps, 0, None);
     PROBED
         .iter()
