@@ -28,7 +28,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("pessimism", include_str!("../../configs/model/pessimism.yaml")),
     ("per_frame", include_str!("../../configs/model/per_frame.yaml")),
     ("end_to_end", include_str!("../../configs/model/end_to_end.yaml")),
-    ("privileged_targets", include_str!("../../configs/model/privileged_targets.yaml")),
+    ("no_privileged_targets", include_str!("../../configs/model/no_privileged_targets.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -559,6 +559,14 @@ mod tests {
         assert_eq!(reward_only.model.actor_measurements, ActorMeasurements::Reconstructed);
         assert_eq!((reward_only.model.measurement_scales[3], reward_only.loss.measurements), (2.0, 10.0));
         assert_eq!(reward_only.train.ending_fraction, 0.25);
+        let camera = Config::resolve(&["cpu".into(), "camera".into()], &[]).unwrap();
+        assert!(camera.model.measurements && !camera.model.privileged && camera.model.privileged_targets);
+        assert_eq!(
+            (camera.model.measurement_inputs(), camera.model.actor_measurement_inputs(), camera.loss.measurements),
+            (1, 5, 300.0)
+        );
+        let without = Config::resolve(&["cpu".into(), "camera".into(), "no_privileged_targets".into()], &[]).unwrap();
+        assert_eq!((without.model.actor_measurement_inputs(), without.loss.measurements), (1, 1.0), "the speed alone");
         let cloning = Config::resolve(&["cpu".into(), "camera".into(), "cloning_only".into()], &[]).unwrap();
         assert!(cloning.behavior.bc_weight > 0.0 && cloning.behavior.critic_warmup >= 1_000_000_000);
         let pessimism = Config::resolve(&["cpu".into(), "reward_only".into(), "pessimism".into()], &[]).unwrap();

@@ -114,7 +114,7 @@ pub struct MeasurementProbe {
     pub features_r2: Option<f64>,
     pub speed_only_r2: Option<f64>,
     /// The same share for the model's own measurement head at those features, fitted to nothing here (what a
-    /// `privileged_targets` actor reads); None where the model does not reconstruct the measurement.
+    /// camera student's actor reads); None where the model does not reconstruct the measurement.
     pub reconstruction_r2: Option<f64>,
 }
 
