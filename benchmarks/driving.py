@@ -28,7 +28,9 @@ camera+per_frame,camera --bridge-config configs/bridge/birdseye-far.yaml --secti
 --bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-racetrack`) `camera_racetrack_over_expert`
 (`--variants camera+single_scale --section driving-camera-racetrack-single`: single-scale there, no figure),
 and on SUMO (`--scenarios sumo:highway-ramp --variants camera,camera+single_scale --section driving-camera-sumo`,
-same camera) `camera_sumo_sf_over_single`.
+same camera) `camera_sumo_sf_over_single`. `--collect-condition randomized` has the campaigns collect under a new
+weather every episode, scored in the default one (`--variants camera --section driving-camera-randomized`, same
+camera; a --work folder of its own; evaluation.py scores it in the six weathers).
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
@@ -83,7 +85,8 @@ def campaign_episodes(out, variant, scenario, seed, a, env):
             "--configs", presets, "--seed", seed,
             "--prefill-policy", a.prefill_policy, "--prefill-noise", 0.2, "--pretrain-updates", a.pretrain_updates,
             "--reward", "carla", "--episode-steps", EPISODE_STEPS, *scenario_flags(scenario),
-            *(["--bridge-config", a.bridge_config] if a.bridge_config else [])]
+            *(["--bridge-config", a.bridge_config] if a.bridge_config else []),
+            *(["--collect-condition", a.collect_condition] if a.collect_condition else [])]
     proc = subprocess.run([str(x) for x in args], env=env, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"campaign {out} failed:\n{proc.stderr[-3000:]}")
@@ -264,6 +267,9 @@ def main():
     p.add_argument("--section", default="driving",
                    help="the BENCHMARKS.md section to write; the issue's figures come only with the default one")
     p.add_argument("--bridge-config", help="bridge settings (a YAML file) for every campaign and baseline")
+    p.add_argument("--collect-condition",
+                   help="the camera's weather while the campaigns collect (randomized: a new one each episode); "
+                        "they and the baselines are scored in the default weather")
     p.add_argument("--node-bin", type=Path, default=NODE_BIN,
                    help="the sf-rssm build to run (default: this checkout's), e.g. a copy kept apart while the tree "
                         "is rebuilt")
@@ -275,7 +281,8 @@ def main():
     seeds = dict(zip(scenarios, a.seeds * len(scenarios) if len(a.seeds) == 1 else a.seeds))
     budget = (f"r{a.rounds}_n{a.collect_steps}_p{a.pretrain_updates}_m{a.train_updates}_e{a.episodes}"
               f"_s{EVAL_SEED_BASE}_b{SEEDS_PER_CAMPAIGN}" + ("" if a.prefill_policy == "expert" else "_random")
-              + (f"_{Path(a.bridge_config).stem}" if a.bridge_config else ""))
+              + (f"_{Path(a.bridge_config).stem}" if a.bridge_config else "")
+              + (f"_collect-{a.collect_condition}" if a.collect_condition else ""))
     work = a.work / budget
     work.mkdir(parents=True, exist_ok=True)
     done_file = work / "results.json"

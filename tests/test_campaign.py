@@ -29,13 +29,13 @@ def campaign_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("campaign")
     env = next_domain_env()
     args = [NODE_BIN, "campaign", "--out", out, "--rounds", "2", "--collect-steps", "120", "--train-updates", "20",
-            "--eval-episodes", "2", "--episode-steps", "60", "--configs", "debug"]
+            "--eval-episodes", "2", "--episode-steps", "60", "--configs", "debug", "--collect-condition", "randomized"]
     proc = subprocess.run([str(a) for a in args], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, args, env, proc
 
 
-def test_a_debug_campaign_of_two_rounds_runs_through_and_resumes(campaign_dir):
+def test_a_debug_campaign_of_two_rounds_runs_through_collects_in_its_own_weather_and_resumes(campaign_dir):
     out, args, env, proc = campaign_dir
     rows, table = rounds_csv(out)
     assert len(table) == 2, rows
@@ -46,6 +46,9 @@ def test_a_debug_campaign_of_two_rounds_runs_through_and_resumes(campaign_dir):
     assert (out / "rounds.png").read_bytes()[:4] == b"\x89PNG"
     assert sorted(p.name for p in (out / "bags").iterdir()) == ["round_000", "round_001"]
     assert "| round | collector | env_steps |" in proc.stdout
+    weather = {p.name: json.loads(p.read_text())["config"]["condition"] for p in (out / "logs").glob("*_bridge.json")}
+    assert weather == {"round000_collect_bridge.json": "randomized", "round000_eval_bridge.json": "default",
+                       "round001_collect_bridge.json": "randomized", "round001_eval_bridge.json": "default"}
     again = subprocess.run([str(a) for a in args], env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and again.stderr.count("already evaluated, skipping") == 2, again.stderr
     assert (out / "rounds.csv").read_text().splitlines() == rows

@@ -91,6 +91,10 @@ pub struct CampaignOptions {
     /// The camera's weather (default: default; sim-bridge --help lists the six).
     #[arg(long)]
     pub condition: Option<String>,
+    /// The camera's weather while collecting, when it differs from the evaluation's --condition: `randomized`
+    /// draws a new weather every episode, so the camera student trains under many and is scored under one.
+    #[arg(long)]
+    pub collect_condition: Option<String>,
     /// Ticks per episode (the bridge's default: 150).
     #[arg(long)]
     pub episode_steps: Option<u32>,
@@ -128,8 +132,8 @@ pub struct CampaignOptions {
     pub collector_file_s: f64,
 }
 
-/// The flags every bridge of a campaign gets: its config file and the scenario settings given.
-fn bridge_flags(o: &CampaignOptions) -> Vec<String> {
+/// The flags every bridge of a campaign gets: its config file and the scenario settings given, under `condition`.
+fn bridge_flags(o: &CampaignOptions, condition: Option<&String>) -> Vec<String> {
     let mut flags = Vec::new();
     if let Some(file) = &o.bridge_config {
         flags.extend(["--config".to_string(), file.display().to_string()]);
@@ -137,7 +141,7 @@ fn bridge_flags(o: &CampaignOptions) -> Vec<String> {
     let settings = [
         ("--backend", o.backend.clone()),
         ("--scenario", o.scenario.clone()),
-        ("--condition", o.condition.clone()),
+        ("--condition", condition.cloned()),
         ("--episode-steps", o.episode_steps.map(|n| n.to_string())),
         ("--reward", o.reward.clone()),
     ];
@@ -251,7 +255,10 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
         bail!("the bridge {} does not exist: run scripts/setup.sh, or pass --bridge", options.bridge.display());
     }
     std::fs::create_dir_all(&options.out).with_context(|| format!("creating {}", options.out.display()))?;
-    let phase = Launcher::new(&options.bridge, bridge_flags(options), options.out.join("logs"), stop)?;
+    let evaluation_flags = bridge_flags(options, options.condition.as_ref());
+    let phase = Launcher::new(&options.bridge, evaluation_flags, options.out.join("logs"), stop)?;
+    let collect_condition = options.collect_condition.as_ref().or(options.condition.as_ref());
+    let collecting = Launcher { bridge_flags: bridge_flags(options, collect_condition), ..phase.clone() };
     let run = RunDir(options.out.join("run"));
     let max_steer = run_config(options, &run)?.action.max_steer.to_string();
     let csv = options.out.join("rounds.csv");
@@ -277,7 +284,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                 eprintln!("[campaign] round 0: prefill of {files} recorded bag files");
             } else if let (Some(collectors), true) = (options.collectors, round > 0) {
                 let train_options = train_options(options, &run, round);
-                collect_while_learning(options, &phase, &train_options, round, collectors, seeds.collect, &bags)?;
+                collect_while_learning(options, &collecting, &train_options, round, collectors, seeds.collect, &bags)?;
             } else {
                 let seed = seeds.collect;
                 let mut node_args =
@@ -293,7 +300,7 @@ pub fn campaign(options: &CampaignOptions, stop: &AtomicBool) -> Result<Vec<Roun
                 eprintln!("[campaign] round {round}: collecting {} steps ({collector})", options.collect_steps);
                 let bridge_args =
                     ["--seed".to_string(), seed.to_string(), "--max-steps".into(), options.collect_steps.to_string()];
-                phase.drive(&format!("round{round:03}_collect"), &node_args, &bridge_args)?;
+                collecting.drive(&format!("round{round:03}_collect"), &node_args, &bridge_args)?;
             }
             std::fs::write(&collected, "")?;
         }
@@ -429,6 +436,16 @@ mod tests {
         check_options(&noisy).expect("a noise level");
         let err = check_options(&parsed(&["--collect-noise", "NaN"])).expect_err("not a level").to_string();
         assert!(err.contains("--collect-noise"), "{err}");
+    }
+
+    #[test]
+    fn collection_can_have_a_weather_of_its_own_and_evaluation_keeps_the_campaigns() {
+        let weather = |flags: Vec<String>| flags.windows(2).find(|w| w[0] == "--condition").map(|w| w[1].clone());
+        let plain = parsed(&["--scenario", "highway-fast-v0"]);
+        assert_eq!(weather(bridge_flags(&plain, plain.condition.as_ref())), None, "the bridge's default weather");
+        let o = parsed(&["--condition", "hard_rain_noon", "--collect-condition", "randomized"]);
+        assert_eq!(weather(bridge_flags(&o, o.condition.as_ref())).as_deref(), Some("hard_rain_noon"));
+        assert_eq!(weather(bridge_flags(&o, o.collect_condition.as_ref())).as_deref(), Some("randomized"));
     }
 
     /// Five campaign seeds of two rounds, ten episodes each: no traffic seed is collected or evaluated twice.

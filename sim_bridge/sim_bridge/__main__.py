@@ -5,7 +5,7 @@ from pathlib import Path
 
 import yaml
 
-from .config import CONDITIONS, REWARDS, SCENARIOS, BridgeConfig, ConfigError
+from .config import BRIDGE_CONDITIONS, REWARDS, SCENARIOS, BridgeConfig, ConfigError
 
 
 def parse_args(argv):
@@ -20,7 +20,8 @@ def parse_args(argv):
     p.add_argument("--net", help="SUMO: your own network (FILE.net.xml), traffic from SUMO's randomTrips.py seeded "
                                  "per episode (implies --backend sumo)")
     p.add_argument("--sumocfg", help="SUMO: your own FILE.sumocfg with the routes it names (implies --backend sumo)")
-    p.add_argument("--condition", help=f"camera weather: {', '.join(CONDITIONS)} (default {d.condition})")
+    p.add_argument("--condition", help=f"camera weather: {', '.join(BRIDGE_CONDITIONS)} (default {d.condition}; "
+                                       "randomized: a new weather each episode, to train under)")
     p.add_argument("--reward", help=f"{' or '.join(REWARDS)} (default: highway on highway-env, carla on SUMO; "
                                     "the carla weights are settings of --config)")
     p.add_argument("--seed", type=int, help=f"seed of episode 0; episode i uses seed + i (default {d.seed})")

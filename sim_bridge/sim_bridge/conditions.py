@@ -9,6 +9,11 @@ from functools import lru_cache
 import numpy as np
 
 CONDITIONS = ("default", "hard_rain_noon", "mid_rain_sunset", "wet_cloudy_noon", "wet_cloudy_sunset", "variable")
+# Not one of Table 1's six but a condition to train under (domain randomisation): every episode draws its own fixed
+# weather, each effect's strength uniform in [0, 1], and a share of episodes stay clear so the default is seen too.
+RANDOMIZED = "randomized"
+BRIDGE_CONDITIONS = (*CONDITIONS, RANDOMIZED)
+RANDOMIZED_CLEAR_SHARE = 0.25
 
 
 def _rgb(r, g, b):
@@ -95,6 +100,17 @@ def _variable_weather(seed, step):
                    rain=float(rain))
 
 
+@lru_cache(maxsize=16)
+def _randomized_weather(seed):
+    """The randomized condition's weather of the episode `seed`, from a key of its own ([seed, 0, 2]), so that it
+    is independent of the puddles and of the per-frame rain."""
+    rng = np.random.default_rng([seed, 0, 2])
+    if rng.uniform() < RANDOMIZED_CLEAR_SHARE:
+        return Weather()
+    sun, cloud, wetness, rain = (float(x) for x in rng.uniform(0, 1, 4))
+    return Weather(sun=sun, cloud=cloud, wetness=wetness, rain=rain)
+
+
 def _luma(img):
     """(H, W) brightness of (3, H, W) planes."""
     return (img * LUMA).sum(axis=0)
@@ -172,8 +188,8 @@ class Condition:
     """One named driving condition; apply() gives the camera frame as seen in that weather."""
 
     def __init__(self, name: str):
-        if name not in CONDITIONS:
-            raise ValueError(f"unknown condition {name!r}; available: {', '.join(CONDITIONS)}")
+        if name not in BRIDGE_CONDITIONS:
+            raise ValueError(f"unknown condition {name!r}; available: {', '.join(BRIDGE_CONDITIONS)}")
         self.name = name
 
     def apply(self, frame: np.ndarray, seed: int, step: int) -> np.ndarray:
@@ -184,5 +200,12 @@ class Condition:
             raise ValueError(f"expected an (H, W, 3) uint8 frame, got {frame.dtype} {frame.shape}")
         if self.name == "default":
             return frame.copy()
-        weather = _variable_weather(seed, step) if self.name == "variable" else WEATHERS[self.name]
+        if self.name == "variable":
+            weather = _variable_weather(seed, step)
+        elif self.name == RANDOMIZED:
+            weather = _randomized_weather(seed)
+            if weather == Weather():
+                return frame.copy()
+        else:
+            weather = WEATHERS[self.name]
         return _render(frame, weather, seed, step)

@@ -3,7 +3,7 @@ import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from .conditions import CONDITIONS
+from .conditions import BRIDGE_CONDITIONS
 
 # The first of each backend is its default. highway-env's are the ones the tests drive; any other environment
 # highway-env registers is checked against its registry when chosen (backends.highway.scenario_problem).
@@ -120,8 +120,8 @@ class BridgeConfig:
             raise ConfigError(f"unknown scenario {self.scenario!r} for the {self.backend} backend; available: "
                               f"{', '.join(scenarios)}")
         self.scenario = self.scenario or scenarios[0]
-        if self.condition not in CONDITIONS:
-            raise ConfigError(f"unknown condition {self.condition!r}; available: {', '.join(CONDITIONS)}")
+        if self.condition not in BRIDGE_CONDITIONS:
+            raise ConfigError(f"unknown condition {self.condition!r}; available: {', '.join(BRIDGE_CONDITIONS)}")
         self.reward = self.reward or ("highway" if self.backend == "highway" else "carla")
         if self.reward not in REWARDS or (self.reward == "highway" and self.backend != "highway"):
             allowed = REWARDS if self.backend == "highway" else ("carla",)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import yaml
 from sim_bridge.backends import make_backend
-from sim_bridge.conditions import CONDITIONS, Condition
+from sim_bridge.conditions import BRIDGE_CONDITIONS, CONDITIONS, RANDOMIZED, Condition
 from sim_bridge.config import BridgeConfig
 
 WEATHERS = [c for c in CONDITIONS if c != "default"]
@@ -67,7 +67,7 @@ def test_every_weather_changes_the_frame_visibly(name, step):
     assert mean_abs_diff(Condition(name).apply(frame, seed=1, step=step), frame) > 2
 
 
-@pytest.mark.parametrize("name", CONDITIONS)
+@pytest.mark.parametrize("name", BRIDGE_CONDITIONS)
 @pytest.mark.parametrize("shape", [(64, 64), (48, 80), (16, 16), (200, 120)])
 def test_output_is_a_new_uint8_frame_of_the_same_shape_and_the_input_is_untouched(name, shape):
     frame = birds_eye_frame(*shape)
@@ -78,7 +78,7 @@ def test_output_is_a_new_uint8_frame_of_the_same_shape_and_the_input_is_untouche
     np.testing.assert_array_equal(frame, before)
 
 
-@pytest.mark.parametrize("name", CONDITIONS)
+@pytest.mark.parametrize("name", BRIDGE_CONDITIONS)
 def test_the_same_seed_and_step_give_bit_identical_frames(name):
     frame = birds_eye_frame(48, 80)
     a = Condition(name).apply(frame, seed=11, step=42)
@@ -132,15 +132,12 @@ def test_wet_road_darkens_the_asphalt_but_keeps_the_verge():
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_variable_weather_changes_over_the_episode_more_than_streak_noise(seed):
-    """Median colours of the road and of the verge follow the weather but hardly the sparse streaks, so the change
-    from tick 0 to 1 (new streaks, the same weather) measures the noise."""
+    """The change from tick 0 to 1 (new streaks, the same weather) measures the noise."""
     frame = birds_eye_frame()
-    road, verge = (frame == 90).all(axis=2), (frame == (96, 112, 88)).all(axis=2)
     variable = Condition("variable")
 
     def median_colours(step):
-        out = variable.apply(frame, seed, step)
-        return np.concatenate([np.median(out[road], axis=0), np.median(out[verge], axis=0)])
+        return road_and_verge_medians(variable.apply(frame, seed, step), frame)
 
     streak_noise = np.abs(median_colours(1) - median_colours(0)).max()
     weather_change = np.abs(median_colours(120) - median_colours(0)).max()
@@ -148,9 +145,31 @@ def test_variable_weather_changes_over_the_episode_more_than_streak_noise(seed):
     assert weather_change > 5 * streak_noise
 
 
+def road_and_verge_medians(out, frame):
+    """Median colours of the road and of the verge: they follow the weather but hardly the sparse rain streaks."""
+    road, verge = (frame == 90).all(axis=2), (frame == (96, 112, 88)).all(axis=2)
+    return np.concatenate([np.median(out[road], axis=0), np.median(out[verge], axis=0)])
+
+
+def test_randomized_keeps_one_weather_per_episode_draws_another_each_episode_and_leaves_some_clear():
+    frame = birds_eye_frame()
+    randomized = Condition(RANDOMIZED)
+    episodes = range(200)
+    first = [road_and_verge_medians(randomized.apply(frame, seed, 0), frame) for seed in episodes]
+    clear = [seed for seed in episodes if np.array_equal(randomized.apply(frame, seed, 0), frame)]
+    assert 0.15 < len(clear) / len(episodes) < 0.35
+    for seed in range(10):
+        later = road_and_verge_medians(randomized.apply(frame, seed, 120), frame)
+        assert np.abs(later - first[seed]).max() <= 3, seed
+    # The weathers spread: the road's median brightness ranges over tens of grey levels between episodes.
+    road_grey = [m[:3].mean() for m in first]
+    assert max(road_grey) - min(road_grey) > 40
+    assert len({round(g) for g in road_grey}) > 20  # a continuum, not a few fixed weathers
+
+
 def test_unknown_condition_names_the_available_ones():
     with pytest.raises(ValueError) as err:
         Condition("foggy_night")
     message = str(err.value)
     assert "foggy_night" in message
-    assert all(name in message for name in CONDITIONS)
+    assert all(name in message for name in BRIDGE_CONDITIONS)
