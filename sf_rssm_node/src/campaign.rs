@@ -88,7 +88,7 @@ pub struct CampaignOptions {
     /// The bridge's scenario (default: the backend's first, highway-fast-v0 or highway-ramp).
     #[arg(long)]
     pub scenario: Option<String>,
-    /// The camera's weather (default: default; sim-bridge --help lists the six).
+    /// The camera's weather (default: default; sim-bridge --help lists them).
     #[arg(long)]
     pub condition: Option<String>,
     /// The camera's weather while collecting, when it differs from the evaluation's --condition: `randomized`
