@@ -45,7 +45,10 @@ class Weather:
     rain: float = 0.0
 
 
+# No effect at all: the frame passes through as a copy (the default, and a share of the randomized episodes).
+CLEAR = Weather()
 WEATHERS = {
+    "default": CLEAR,
     "hard_rain_noon": Weather(sun=0.0, cloud=0.8, wetness=1.0, rain=1.0),
     "mid_rain_sunset": Weather(sun=1.0, cloud=0.5, wetness=0.6, rain=0.45),
     "wet_cloudy_noon": Weather(sun=0.0, cloud=0.7, wetness=0.8),
@@ -106,7 +109,7 @@ def _randomized_weather(seed):
     is independent of the puddles and of the per-frame rain."""
     rng = np.random.default_rng([seed, 0, 2])
     if rng.uniform() < RANDOMIZED_CLEAR_SHARE:
-        return Weather()
+        return CLEAR
     sun, cloud, wetness, rain = (float(x) for x in rng.uniform(0, 1, 4))
     return Weather(sun=sun, cloud=cloud, wetness=wetness, rain=rain)
 
@@ -198,14 +201,10 @@ class Condition:
         frame = np.asarray(frame)
         if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3:
             raise ValueError(f"expected an (H, W, 3) uint8 frame, got {frame.dtype} {frame.shape}")
-        if self.name == "default":
-            return frame.copy()
         if self.name == "variable":
             weather = _variable_weather(seed, step)
         elif self.name == RANDOMIZED:
             weather = _randomized_weather(seed)
-            if weather == Weather():
-                return frame.copy()
         else:
             weather = WEATHERS[self.name]
-        return _render(frame, weather, seed, step)
+        return frame.copy() if weather == CLEAR else _render(frame, weather, seed, step)

@@ -155,8 +155,9 @@ def test_randomized_keeps_one_weather_per_episode_draws_another_each_episode_and
     frame = birds_eye_frame()
     randomized = Condition(RANDOMIZED)
     episodes = range(200)
-    first = [road_and_verge_medians(randomized.apply(frame, seed, 0), frame) for seed in episodes]
-    clear = [seed for seed in episodes if np.array_equal(randomized.apply(frame, seed, 0), frame)]
+    frames = [randomized.apply(frame, seed, 0) for seed in episodes]
+    first = [road_and_verge_medians(out, frame) for out in frames]
+    clear = [out for out in frames if np.array_equal(out, frame)]
     assert 0.15 < len(clear) / len(episodes) < 0.35
     for seed in range(10):
         later = road_and_verge_medians(randomized.apply(frame, seed, 120), frame)
