@@ -4,12 +4,13 @@ scenarios x camera conditions with the CARLA-style return and the driving metric
     .venv/bin/python benchmarks/evaluation.py [--policies scripted,random]
         [--students NAME=CAMPAIGN_{seed}[,NAME=...] --seeds 5] [--bridge-config configs/bridge/FILE.yaml]
         [--scenarios highway-fast-v0,roundabout-v0,sumo:highway-ramp] [--conditions default,hard_rain_noon | all]
-        [--episodes 10] [--jobs 1] [--section evaluation] [--work runs/bench-evaluation]
+        [--episodes 10] [--seed 2000000] [--jobs 1] [--section evaluation] [--work runs/bench-evaluation]
 
 A student is one learned variant over several training seeds: `--students camera=runs/bench-driving/B/
 highway-fast-v0_camera_{seed}` scores each seed's campaign (its last round's model, greedy) in every cell, and its
 row pools the seeds, with a 95% bootstrap interval over seeds and then episodes (driving.py's). Every student and the
-baselines drive the same bridge seeds in a cell (from 2,000,000, below which campaigns collect), through the
+baselines drive the same bridge seeds in a cell (from 2,000,000, below which campaigns collect, or from `--seed`:
+1,000,000 on are the development seeds that choices between students are made on), through the
 `--bridge-config` the students were trained with. Each (student, seed) and the baselines are one `sf-rssm evaluate`
 under --work, `--jobs` at a time on ROS domains of their own, so an interrupted benchmark resumes cell by cell.
 The `evaluation-camera` section writes `camera_condition_worst_over_default` (the first student's worst condition
@@ -29,6 +30,7 @@ from sim_bridge.conditions import CONDITIONS  # noqa: E402
 from sim_bridge.launch import BRIDGE_BIN, NODE_BIN  # noqa: E402
 
 EPISODE_STEPS = 150
+HELD_OUT_SEED = 2_000_000
 WORST_CONDITION_FIGURE = {"evaluation-camera": "camera_condition_worst_over_default"}
 
 
@@ -37,7 +39,7 @@ def evaluate(out, driver_args, a, conditions, env):
     command = [str(a.node_bin), "evaluate", "--out", str(out), "--bridge", str(BRIDGE_BIN), *driver_args,
                "--scenarios", ",".join(a.scenarios),
                "--conditions", ",".join(conditions), "--episodes", str(a.episodes),
-               "--episode-steps", str(EPISODE_STEPS),
+               "--episode-steps", str(EPISODE_STEPS), "--seed", str(a.seed),
                *(["--bridge-config", a.bridge_config] if a.bridge_config else [])]
     proc = subprocess.run(command, env=env, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -80,6 +82,8 @@ def main():
                    default=["highway-fast-v0", "roundabout-v0", "sumo:highway-ramp"])
     p.add_argument("--conditions", default="default,hard_rain_noon", help="comma-separated, or all (the six)")
     p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=HELD_OUT_SEED,
+                   help="the first bridge seed of every cell: held out from 2,000,000; development seeds below")
     p.add_argument("--bridge-config", help="bridge settings (a YAML file) for every cell")
     p.add_argument("--jobs", type=int, default=1, help="evaluations at a time (each node on one thread then)")
     p.add_argument("--section", default="evaluation")
@@ -138,11 +142,13 @@ def main():
     ratios = ", ".join(f"`{n}` {ratio:.3f} ({c})" for n, (ratio, c) in worst_over_default.items())
     worst_words = f"Worst condition over the default, per student (the figure is the first's): {ratios}. " \
         if worst_over_default else ""
+    seed_words = ("held out: campaigns collect below them" if a.seed >= HELD_OUT_SEED
+                  else "development seeds, for choices; the held-out ones start at 2,000,000")
     steering = ("the baselines with each scenario's steering range (0.1 rad on the motorways, 0.6 elsewhere), "
                 "the students with their run's")
     body = "\n".join([
         f"`sf-rssm evaluate`: {a.episodes} episodes of {EPISODE_STEPS} ticks per policy, seed and cell on the bridge "
-        "seeds from 2,000,000 (held out: campaigns collect below them), every policy on the same seeds; "
+        f"seeds from {a.seed:,} ({seed_words}), every policy on the same seeds; "
         f"{steering}; bridge settings {a.bridge_config or 'the defaults'}. "
         + "".join(f"Student `{n}`: `{pat}`, seeds 0 to {a.seeds - 1}, each campaign's last model, greedy. "
                   for n, pat in students.items())
