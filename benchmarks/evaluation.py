@@ -31,6 +31,7 @@ from sim_bridge.launch import BRIDGE_BIN, NODE_BIN  # noqa: E402
 
 EPISODE_STEPS = 150
 HELD_OUT_SEED = 2_000_000
+LEGEND_COLUMNS = 6
 WORST_CONDITION_FIGURE = {"evaluation-camera": "camera_condition_worst_over_default"}
 
 
@@ -55,17 +56,19 @@ def plot(stats, scenarios, conditions, policies, png):
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(len(scenarios), 1, figsize=(11, 3.4 * len(scenarios)), squeeze=False)
     width = 0.8 / len(policies)
+    colours = plt.get_cmap("tab10" if len(policies) <= 10 else "tab20")
+    legend_rows = -(-len(policies) // LEGEND_COLUMNS)
     for ax, scenario in zip(axes[:, 0], scenarios):
         for i, policy in enumerate(policies):
             cells = [stats[scenario, c, policy] for c in conditions]
             means = [s["return"] for s in cells]
             errors = [[m - s["ci"][0] for m, s in zip(means, cells)], [s["ci"][1] - m for m, s in zip(means, cells)]]
             ax.bar([k + (i - (len(policies) - 1) / 2) * width for k in range(len(conditions))], means, width,
-                   yerr=errors, capsize=2, label=policy)
+                   yerr=errors, capsize=2, label=policy, color=colours(i))
         ax.set_xticks(range(len(conditions)), conditions, fontsize=8)
         ax.set(ylabel="CARLA return", title=scenario)
-        ax.set_ylim(top=ax.get_ylim()[1] * 1.2)  # room for the legend above the bars
-    axes[0, 0].legend(fontsize=8, ncol=len(policies))
+        ax.set_ylim(top=ax.get_ylim()[1] * (1 + 0.2 * legend_rows))  # room for the legend above the bars
+    axes[0, 0].legend(fontsize=8, ncol=min(len(policies), LEGEND_COLUMNS))
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=90)
