@@ -14,7 +14,7 @@ baselines drive the same bridge seeds in a cell (from 2,000,000, below which cam
 `--bridge-config` the students were trained with. Each (student, seed) and the baselines are one `sf-rssm evaluate`
 under --work, `--jobs` at a time on ROS domains of their own, so an interrupted benchmark resumes cell by cell.
 The `evaluation-camera` section writes `camera_condition_worst_over_default` (the first student's worst condition
-over its default, first scenario).
+over its default, first scenario), on the held-out seeds only.
 """
 import argparse
 import json
@@ -140,7 +140,7 @@ def main():
             returns = {c: stats[a.scenarios[0], c, name]["return"] for c in conditions}
             worst = min((c for c in conditions if c != "default"), key=returns.get)
             worst_over_default[name] = (returns[worst] / returns["default"], worst)
-    if worst_over_default and a.section in WORST_CONDITION_FIGURE:
+    if worst_over_default and a.section in WORST_CONDITION_FIGURE and a.seed >= HELD_OUT_SEED:  # never a choice's
         figures[WORST_CONDITION_FIGURE[a.section]] = f"{next(iter(worst_over_default.values()))[0]:.3f}"
     ratios = ", ".join(f"`{n}` {ratio:.3f} ({c})" for n, (ratio, c) in worst_over_default.items())
     worst_words = f"Worst condition over the default, per student (the figure is the first's): {ratios}. " \
