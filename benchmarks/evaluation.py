@@ -140,11 +140,12 @@ def main():
             returns = {c: stats[a.scenarios[0], c, name]["return"] for c in conditions}
             worst = min((c for c in conditions if c != "default"), key=returns.get)
             worst_over_default[name] = (returns[worst] / returns["default"], worst)
-    if worst_over_default and a.section in WORST_CONDITION_FIGURE and a.seed >= HELD_OUT_SEED:  # never a choice's
-        figures[WORST_CONDITION_FIGURE[a.section]] = f"{next(iter(worst_over_default.values()))[0]:.3f}"
+    figure = WORST_CONDITION_FIGURE.get(a.section) if a.seed >= HELD_OUT_SEED else None  # never a choice's seeds
+    if worst_over_default and figure:
+        figures[figure] = f"{next(iter(worst_over_default.values()))[0]:.3f}"
     ratios = ", ".join(f"`{n}` {ratio:.3f} ({c})" for n, (ratio, c) in worst_over_default.items())
-    worst_words = f"Worst condition over the default, per student (the figure is the first's): {ratios}. " \
-        if worst_over_default else ""
+    whose = " (the figure is the first's)" if figure else ""
+    worst_words = f"Worst condition over the default, per student{whose}: {ratios}. " if worst_over_default else ""
     seed_words = ("held out: campaigns collect below them" if a.seed >= HELD_OUT_SEED
                   else "development seeds, for choices; the held-out ones start at 2,000,000")
     steering = ("the baselines with each scenario's steering range (0.1 rad on the motorways, 0.6 elsewhere), "
