@@ -24,13 +24,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from driving import map_on_domains, summarise  # noqa: E402
+from driving import EVAL_SEED_BASE, map_on_domains, summarise  # noqa: E402
 from report import write_section  # noqa: E402
 from sim_bridge.conditions import CONDITIONS  # noqa: E402
 from sim_bridge.launch import BRIDGE_BIN, NODE_BIN  # noqa: E402
 
 EPISODE_STEPS = 150
-HELD_OUT_SEED = 2_000_000
 LEGEND_COLUMNS = 6
 WORST_CONDITION_FIGURE = {"evaluation-camera": "camera_condition_worst_over_default"}
 
@@ -85,7 +84,7 @@ def main():
                    default=["highway-fast-v0", "roundabout-v0", "sumo:highway-ramp"])
     p.add_argument("--conditions", default="default,hard_rain_noon", help="comma-separated, or all (the six)")
     p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=HELD_OUT_SEED,
+    p.add_argument("--seed", type=int, default=EVAL_SEED_BASE,
                    help="the first bridge seed of every cell: held out from 2,000,000; development seeds below")
     p.add_argument("--bridge-config", help="bridge settings (a YAML file) for every cell")
     p.add_argument("--jobs", type=int, default=1, help="evaluations at a time (each node on one thread then)")
@@ -140,13 +139,14 @@ def main():
             returns = {c: stats[a.scenarios[0], c, name]["return"] for c in conditions}
             worst = min((c for c in conditions if c != "default"), key=returns.get)
             worst_over_default[name] = (returns[worst] / returns["default"], worst)
-    figure = WORST_CONDITION_FIGURE.get(a.section) if a.seed >= HELD_OUT_SEED else None  # never a choice's seeds
+    held_out = a.seed >= EVAL_SEED_BASE
+    figure = WORST_CONDITION_FIGURE.get(a.section) if held_out else None  # never from the seeds choices are made on
     if worst_over_default and figure:
         figures[figure] = f"{next(iter(worst_over_default.values()))[0]:.3f}"
     ratios = ", ".join(f"`{n}` {ratio:.3f} ({c})" for n, (ratio, c) in worst_over_default.items())
     whose = " (the figure is the first's)" if figure else ""
     worst_words = f"Worst condition over the default, per student{whose}: {ratios}. " if worst_over_default else ""
-    seed_words = ("held out: campaigns collect below them" if a.seed >= HELD_OUT_SEED
+    seed_words = ("held out: campaigns collect below them" if held_out
                   else "development seeds, for choices; the held-out ones start at 2,000,000")
     steering = ("the baselines with each scenario's steering range (0.1 rad on the motorways, 0.6 elsewhere), "
                 "the students with their run's")
