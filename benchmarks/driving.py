@@ -30,7 +30,9 @@ camera+per_frame,camera --bridge-config configs/bridge/birdseye-far.yaml --secti
 and on SUMO (`--scenarios sumo:highway-ramp --variants camera,camera+single_scale --section driving-camera-sumo`,
 same camera) `camera_sumo_sf_over_single`. `--collect-condition randomized` has the campaigns collect under a new
 weather every episode, scored in the default one (`--variants camera --section driving-camera-randomized`, same
-camera; a --work folder of its own; evaluation.py scores it in the six weathers).
+camera; a --work folder of its own; evaluation.py scores it in the six weathers); with `--train-updates 700` and
+`--variants camera,camera+single_scale --section driving-camera-randomized-2x-single` the weather student's
+single-scale twin, `camera_randomized_2x_sf_over_single`.
 
 Means come with a 95% bootstrap interval over seeds (seeds resampled, then each seed's episodes). Every campaign
 seed owns its own block of traffic seeds (campaign.rs: bridge_seeds), so no two seeds collect or are scored on the
@@ -173,6 +175,8 @@ FIGURE_NAMES = {
                            ablations={"single_scale": "camera_sf_over_single"}, crash_free="camera_crash_free"),
     "driving-camera-racetrack": dict(over={}, ablations={}, racetrack="camera_racetrack_over_expert"),
     "driving-camera-sumo": dict(over={}, ablations={"single_scale": "camera_sumo_sf_over_single"}),
+    "driving-camera-randomized-2x-single": dict(over={},
+                                                ablations={"single_scale": "camera_randomized_2x_sf_over_single"}),
     "driving-reward": dict(over={"cruise": "reward_return_over_cruise"}, crash_free="reward_crash_free",
                            ablations={"single_scale": "reward_sf_over_single", "no_curiosity": "curiosity_gain"}),
     "driving-imagination": dict(over={}, ablations={"cloning_only": "imagination_gain"}),
