@@ -85,7 +85,8 @@ def main():
     p.add_argument("--conditions", default="default,hard_rain_noon", help="comma-separated, or all (the six)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=EVAL_SEED_BASE,
-                   help="the first bridge seed of every cell: held out from 2,000,000; development seeds below")
+                   help=f"the first bridge seed of every cell: held out from {EVAL_SEED_BASE:,}; "
+                        "development seeds below")
     p.add_argument("--bridge-config", help="bridge settings (a YAML file) for every cell")
     p.add_argument("--jobs", type=int, default=1, help="evaluations at a time (each node on one thread then)")
     p.add_argument("--section", default="evaluation")
@@ -147,7 +148,7 @@ def main():
     whose = " (the figure is the first's)" if figure else ""
     worst_words = f"Worst condition over the default, per student{whose}: {ratios}. " if worst_over_default else ""
     seed_words = ("held out: campaigns collect below them" if held_out
-                  else "development seeds, for choices; the held-out ones start at 2,000,000")
+                  else f"development seeds, for choices; the held-out ones start at {EVAL_SEED_BASE:,}")
     steering = ("the baselines with each scenario's steering range (0.1 rad on the motorways, 0.6 elsewhere), "
                 "the students with their run's")
     body = "\n".join([
