@@ -22,7 +22,9 @@ learning from reward alone (`--variants reward_only,reward_only+single_scale,rew
 --prefill-policy random --section driving-reward`) the `reward_` figures and `curiosity_gain`; imagination beside
 cloning (`--variants camera,camera+cloning_only --section driving-imagination`) `imagination_gain`; the disagreement
 charged instead of paid (`--variants reward_only+pessimism,reward_only --prefill-policy random --section
-driving-pessimism`) `pessimism_gain`; the camera students with each frame standardised (`--variants
+driving-pessimism`) `pessimism_gain`; the critic learning the recorded returns too (`--variants
+reward_only+replay_value,reward_only+single_scale+replay_value,reward_only --prefill-policy random --section
+driving-reward-replay`) `replay_value_gain`; the camera students with each frame standardised (`--variants
 camera+per_frame,camera --bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-per-frame`)
 `per_frame_gain`; the camera student on the racetrack (`--scenarios racetrack-v0 --variants camera --rounds 6
 --bridge-config configs/bridge/birdseye-far.yaml --section driving-camera-racetrack`) `camera_racetrack_over_expert`
@@ -179,6 +181,8 @@ FIGURE_NAMES = {
                                                 ablations={"single_scale": "camera_randomized_2x_sf_over_single"}),
     "driving-reward": dict(over={"cruise": "reward_return_over_cruise"}, crash_free="reward_crash_free",
                            ablations={"single_scale": "reward_sf_over_single", "no_curiosity": "curiosity_gain"}),
+    "driving-reward-replay": dict(over={"cruise": "replay_value_return_over_cruise"},
+                                  ablations={"reward_only": "replay_value_gain"}),
     "driving-imagination": dict(over={}, ablations={"cloning_only": "imagination_gain"}),
     "driving-pessimism": dict(over={"cruise": "pessimism_return_over_cruise"}, crash_free="pessimism_crash_free",
                               ablations={"reward_only": "pessimism_gain"}),

@@ -118,3 +118,6 @@ behavior:
   slow_critic_rate: 0.02
   slow_critic_weight: 1.0
   return_decay: 0.99
+  # The critic also learns the recorded returns of the replayed sequences at this weight (DreamerV3 2024's repval,
+  # 0.3 there; the replay_value preset); 0: imagined returns alone.
+  replay_value: 0.0

@@ -177,7 +177,7 @@ pub struct TrainArgs {
     bags: Vec<PathBuf>,
     /// Presets (debug, cpu, small, full, no_slow, no_residual, no_cross, no_curiosity, single_scale, fast_fast,
     /// curiosity_l2, dynamics, wide_steer, camera, reward_only, cloning_only, pessimism, per_frame, end_to_end,
-    /// no_privileged_targets) or YAML files, applied in order over configs/model/defaults.yaml.
+    /// no_privileged_targets, replay_value) or YAML files, applied in order over configs/model/defaults.yaml.
     #[arg(long, value_delimiter = ',')]
     configs: Vec<String>,
     /// Dotted overrides applied last, e.g. --set train.steps=2000 --set model.slow_k=8.

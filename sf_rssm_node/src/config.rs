@@ -29,6 +29,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("per_frame", include_str!("../../configs/model/per_frame.yaml")),
     ("end_to_end", include_str!("../../configs/model/end_to_end.yaml")),
     ("no_privileged_targets", include_str!("../../configs/model/no_privileged_targets.yaml")),
+    ("replay_value", include_str!("../../configs/model/replay_value.yaml")),
 ];
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -328,6 +329,10 @@ pub struct BehaviorConfig {
     pub slow_critic_rate: f64,
     pub slow_critic_weight: f64,
     pub return_decay: f64,
+    /// Weight of the critic's loss on the replayed sequences' lambda-returns (recorded rewards and terminations,
+    /// bootstrapped with the imagined returns; DreamerV3 2024's `repval`, 0.3 there). 0: imagined returns only.
+    #[serde(default)]
+    pub replay_value: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -388,21 +388,16 @@ fn no_actor_or_critic_gradient_reaches_the_world_model() {
     let _rng = hold_rng();
     use sf_rssm_node::model::behavior::{Behavior, BehaviorState};
     use sf_rssm_node::model::returns::ReturnNorm;
-    let config = debug_config(&[]);
+    // The critic's loss on the recorded returns as well (`replay_value`): posterior features, detached too.
+    let config = debug_config(&[]).with_overrides(&["behavior.replay_value=0.3".into()]).unwrap();
     let (vs, wm) = model(&config);
     let behavior = Behavior::new(&vs.root(), &config.model, &config.behavior);
-    let losses = wm.loss(&batch(), &config.loss);
+    let batch = batch();
+    let losses = wm.loss(&batch, &config.loss);
     let mut state =
         BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default(), novelty: Default::default() };
-    let bl = behavior.losses(
-        &wm,
-        losses.observed.starts(),
-        &all_continue(),
-        &config.behavior,
-        &config.curiosity,
-        &mut state,
-        1000.0,
-    );
+    let bl =
+        behavior.losses(&wm, losses.observed.starts(), &batch, &config.behavior, &config.curiosity, &mut state, 1000.0);
     let world: Vec<Tensor> = vs
         .variables()
         .into_iter()
@@ -423,10 +418,6 @@ fn no_actor_or_critic_gradient_reaches_the_world_model() {
 }
 
 /// `1 - is_terminal` of every start of `batch()`: none is terminal.
-fn all_continue() -> Tensor {
-    Tensor::ones([B * T], (Kind::Float, Device::Cpu))
-}
-
 #[test]
 fn the_actor_starts_near_zero_with_the_configured_spread() {
     let _rng = hold_rng();
@@ -498,19 +489,13 @@ fn dynamics_backpropagation_reaches_the_actor_and_no_world_model_parameter() {
             }
         }
     });
-    let losses = wm.loss(&batch(), &config.loss);
+    let batch = batch();
+    let losses = wm.loss(&batch, &config.loss);
     let mut state =
         BehaviorState { returns: ReturnNorm::new(0.99), maxima: Default::default(), novelty: Default::default() };
     set_world_model_trainable(&vs, false);
-    let bl = behavior.losses(
-        &wm,
-        losses.observed.starts(),
-        &all_continue(),
-        &config.behavior,
-        &config.curiosity,
-        &mut state,
-        1000.0,
-    );
+    let bl =
+        behavior.losses(&wm, losses.observed.starts(), &batch, &config.behavior, &config.curiosity, &mut state, 1000.0);
     bl.actor.backward();
     set_world_model_trainable(&vs, true);
     let mut actor_grad = 0.0;

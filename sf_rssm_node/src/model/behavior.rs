@@ -5,14 +5,17 @@
 //! model is never updated here, so no actor or critic gradient can change it. The actor learns by REINFORCE on
 //! normalised advantages, or by backpropagating the normalised lambda-returns through the imagined dynamics
 //! (`behavior.actor_grad`), with an entropy bonus; the critic regresses the lambda-returns (two-hot) and is
-//! regularised toward its slow copy. Curiosity (Eq. 15-16) is added to the predicted reward inside the returns only.
+//! regularised toward its slow copy, and with `behavior.replay_value` also on the replayed sequence's recorded returns
+//! (DreamerV3 2024's `repval`). Curiosity (Eq. 15-16) is added to the predicted reward inside the returns only.
 use tch::nn;
 use tch::{Kind, Tensor};
 
 use super::dists::{bins, twohot_mean, twohot_nll};
 use super::nets::{HeadSizes, Mlp};
-use super::returns::{CuriosityMaxima, NoveltyNorm, ReturnNorm, curiosity, curiosity_reward, lambda_returns};
-use super::world_model::WorldModel;
+use super::returns::{
+    CuriosityMaxima, NoveltyNorm, ReturnNorm, curiosity, curiosity_reward, lambda_returns, replay_lambda_returns,
+};
+use super::world_model::{SequenceBatch, WorldModel};
 use crate::config::{ActorGradient, BehaviorConfig, CuriosityConfig, CuriosityForm, ModelConfig};
 
 /// The weight of each imagined step: the probability of still being in the episode, discounted.
@@ -187,8 +190,8 @@ impl Behavior {
         }
     }
 
-    /// Imagines from every posterior state and returns the actor and critic losses. `start_cont` `[n]` is
-    /// `1 - is_terminal` of each start: a terminal start has no future and carries no weight. The world model
+    /// Imagines from every posterior state of `batch` (`starts`, its `[b, t]` steps flattened) and returns the actor
+    /// and critic losses. A terminal start has no future and carries no weight. The world model
     /// is never updated here; with `reinforce` it runs under no-grad, with `dynamics` gradients pass through
     /// it to the actions only (the caller trains nothing else with them).
     #[allow(clippy::too_many_arguments)]
@@ -196,13 +199,14 @@ impl Behavior {
         &self,
         world: &WorldModel,
         starts: super::rssm::State,
-        start_cont: &Tensor,
+        batch: &SequenceBatch,
         config: &BehaviorConfig,
         curiosity_config: &CuriosityConfig,
         state: &mut BehaviorState,
         env_steps: f64,
     ) -> BehaviorLosses {
         let horizon = config.horizon;
+        let start_cont = batch.is_terminal.logical_not().flatten(0, 1);
         let dynamics = config.actor_grad == ActorGradient::Dynamics;
         // With REINFORCE the world model runs under no-grad; the actor's distributions keep their graph either
         // way, for the log-densities and the entropy, so the actor is not run again over the rollout.
@@ -265,7 +269,7 @@ impl Behavior {
             None => self.critic.value(&features),
         };
         let returns = lambda_returns(&total_reward, &conts, &values, config.gamma, config.lambda); // [n, H]
-        let weights = tch::no_grad(|| imagination_weights(start_cont, &conts, config.gamma));
+        let weights = tch::no_grad(|| imagination_weights(&start_cont, &conts, config.gamma));
         let scale = state.returns.update(&returns, &weights);
         let start_features = features.narrow(1, 0, horizon).detach();
         let baseline = values.narrow(1, 0, horizon).detach();
@@ -282,10 +286,31 @@ impl Behavior {
             Some(logits) => logits.narrow(1, 0, horizon),
             None => self.critic.logits(&start_features),
         };
-        let critic = ((self.critic.nll(&start_logits, &returns)
-            + self.critic.nll(&start_logits, &slow_values) * config.slow_critic_weight)
-            * &weights)
-            .mean(Kind::Float);
+        let critic_nll = |logits: &Tensor, targets: &Tensor, slow: &Tensor, weights: &Tensor| {
+            ((self.critic.nll(logits, targets) + self.critic.nll(logits, slow) * config.slow_critic_weight) * weights)
+                .mean(Kind::Float)
+        };
+        let mut critic = critic_nll(&start_logits, &returns, &slow_values, &weights);
+        let mut replay_terms = Vec::new();
+        if config.replay_value > 0.0 {
+            // Index 0 of every rollout is a replayed step's posterior state: the critic there also learns the
+            // recorded returns, which see the collisions that imagination may not.
+            let [b, t] = batch.rewards.size()[..] else { unreachable!("assert_shapes holds rewards [b, t]") };
+            let per_step = |x: &Tensor| x.select(1, 0).view([b, t, -1]).narrow(1, 0, t - 1).squeeze_dim(-1);
+            let boot = returns.select(1, 0).view([b, t]);
+            let (targets, replay_weights) = replay_lambda_returns(
+                &batch.rewards,
+                &batch.is_terminal,
+                &batch.is_first,
+                &boot,
+                config.gamma,
+                config.lambda,
+            );
+            let replay = critic_nll(&per_step(&start_logits), &targets, &per_step(&slow_values), &replay_weights);
+            replay_terms.push(("replay_critic_loss", replay.double_value(&[])));
+            replay_terms.push(("replay_return", targets.mean(Kind::Float).double_value(&[])));
+            critic += replay * config.replay_value;
+        }
         let mut terms = vec![
             ("actor_loss", actor.double_value(&[])),
             ("critic_loss", critic.double_value(&[])),
@@ -300,6 +325,7 @@ impl Behavior {
         if let Some(r_i) = &intrinsic {
             terms.push(("curiosity", r_i.mean(Kind::Float).double_value(&[])));
         }
+        terms.extend(replay_terms);
         BehaviorLosses { actor, critic, terms }
     }
 

@@ -39,6 +39,41 @@ pub fn lambda_returns(rewards: &Tensor, conts: &Tensor, values: &Tensor, gamma: 
     Tensor::stack(&out, 1)
 }
 
+/// DreamerV3 2024's lambda-returns over a replayed sequence (its `repval` loss), which train the critic on what
+/// really happened: recorded rewards and terminations, bootstrapped at each step with the return imagined from
+/// it (`boot`). `R_t = r_{t+1} + gamma (1 - term_{t+1}) ((1 - lambda_{t+1}) boot_{t+1} + lambda_{t+1} R_{t+1})`
+/// with `lambda_{t+1} = lambda (1 - last_{t+1})`, so no return runs from one episode into the next, and
+/// `R_{T-1} = boot_{T-1}`. A step is its episode's last when the next one is first (windows cross episodes).
+/// `rewards`, `is_terminal`, `is_first` and `boot` are `[b, T]`; returns the targets `[b, T - 1]` for t = 0..T-2
+/// and their weights: 0 on an episode's last step (terminal or truncated), which has no recorded future.
+pub fn replay_lambda_returns(
+    rewards: &Tensor,
+    is_terminal: &Tensor,
+    is_first: &Tensor,
+    boot: &Tensor,
+    gamma: f64,
+    lambda: f64,
+) -> (Tensor, Tensor) {
+    let length = boot.size()[1];
+    let complement = |x: &Tensor| -x.to_kind(Kind::Float) + 1.0;
+    let live = complement(is_terminal) * gamma;
+    // last_t = is_first_{t+1}; the window's final step has no known successor and its lambda is never used.
+    let last =
+        Tensor::cat(&[is_first.narrow(1, 1, length - 1).to_kind(Kind::Float), boot.narrow(1, 0, 1).zeros_like()], 1);
+    let cont = complement(&last) * lambda;
+    let mut next = boot.select(1, length - 1);
+    let mut out = Vec::with_capacity(length as usize - 1);
+    for t in (0..length - 1).rev() {
+        let c = cont.select(1, t + 1);
+        let bootstrap = boot.select(1, t + 1) * complement(&c) + &next * &c;
+        next = rewards.select(1, t + 1) + live.select(1, t + 1) * bootstrap;
+        out.push(next.shallow_clone());
+    }
+    out.reverse();
+    let weights = complement(&last.narrow(1, 0, length - 1)) * complement(&is_terminal.narrow(1, 0, length - 1));
+    (Tensor::stack(&out, 1), weights)
+}
+
 /// The scale of returns: EMAs (decay 0.99) of their 5th and 95th percentiles, started at zero as DreamerV3's
 /// are (so the scale grows from 1 over the first hundred updates instead of jumping to the first batch's
 /// spread, which an untrained critic makes arbitrary); advantages are divided by `max(1, hi - lo)`, so small
@@ -194,6 +229,27 @@ mod tests {
         assert_eq!(values(&lambda_returns(&r, &c, &v, 0.5, 0.0)), vec![1.0 + 0.5 * 4.0, 2.0]);
         let full = lambda_returns(&r, &Tensor::ones([1, 3], (Kind::Float, tch::Device::Cpu)), &v, 0.5, 1.0);
         assert_eq!(values(&full), vec![1.0 + 0.5 * (2.0 + 0.5 * 8.0), 2.0 + 0.5 * 8.0]);
+    }
+
+    #[test]
+    fn replay_returns_stop_at_a_termination_and_at_an_episode_boundary() {
+        let row = |v: &[f32]| Tensor::from_slice(v).view([1, -1]);
+        let flag = |v: &[bool]| Tensor::from_slice(v).view([1, -1]);
+        // Steps 0-2 are one episode ending in a crash at step 2; step 3 starts the next, step 4 continues it.
+        let rewards = row(&[0.0, 1.0, 2.0, 0.0, 4.0]);
+        let terminal = flag(&[false, false, true, false, false]);
+        let first = flag(&[true, false, false, true, false]);
+        let boot = row(&[10.0, 20.0, 30.0, 40.0, 50.0]);
+        let (returns, weights) = replay_lambda_returns(&rewards, &terminal, &first, &boot, 0.5, 0.5);
+        // R_1 = r_2 (the crash: nothing after it); R_0 = r_1 + 0.5 (0.5 boot_1 + 0.5 R_1) = 1 + 0.5 (10 + 1).
+        // R_3 = r_4 + 0.5 boot_4 (the window's end) = 29; R_2 belongs to the crash step, which weighs nothing.
+        let returns = values(&returns);
+        assert_eq!([returns[0], returns[1], returns[3]], [6.5, 2.0, 29.0]);
+        assert_eq!(values(&weights), vec![1.0, 1.0, 0.0, 1.0], "the crash step has no recorded future");
+        // A truncated episode (no termination) ending at step 2: R_1 = r_2 + gamma boot_2, nothing of step 3.
+        let (returns, weights) = replay_lambda_returns(&rewards, &terminal.zeros_like(), &first, &boot, 0.5, 0.5);
+        assert_eq!(values(&returns)[1], 2.0 + 0.5 * 30.0);
+        assert_eq!(values(&weights), vec![1.0, 1.0, 0.0, 1.0], "the truncated last step has no recorded future");
     }
 
     #[test]

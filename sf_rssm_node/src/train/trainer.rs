@@ -60,6 +60,7 @@ pub const PLOTTED: &[&str] = &[
     "return_scale",
     "actor_entropy",
     "cloning_loss",
+    "replay_critic_loss",
 ];
 
 #[derive(Debug, Clone)]
@@ -182,9 +183,8 @@ impl Learner {
             let mut critic_loss = None;
             if imagine {
                 let starts = losses.observed.starts();
-                let start_cont = tensors.is_terminal.logical_not().flatten(0, 1);
                 let state = &mut self.behavior_state;
-                let bl = behavior.losses(&self.model, starts, &start_cont, b, &config.curiosity, state, env_steps);
+                let bl = behavior.losses(&self.model, starts, tensors, b, &config.curiosity, state, env_steps);
                 critic_loss = Some(bl.critic);
                 actor_loss = (step >= b.start_after + b.critic_warmup).then_some(bl.actor);
                 behavior_terms = bl.terms;
@@ -664,6 +664,35 @@ mod tests {
             |cloning: f64| (world_after(cloning, -0.9) - world_after(cloning, 0.9)).abs().max().double_value(&[]);
         assert_eq!(moved(0.0), 0.0, "detached, the labels leave the world model alone");
         assert!(moved(1.0) > 0.0, "end to end, the labels move the world model");
+    }
+
+    /// `behavior.replay_value` has the critic learn the replayed sequences' recorded returns: with the world model
+    /// held still (lr 0, so imagination is the same), two batches that differ only in their recorded rewards leave
+    /// the critic identical at 0 and different at 0.3.
+    #[test]
+    fn the_critic_learns_the_recorded_returns_only_with_a_replay_value() {
+        let _rng = crate::test_support::hold_rng();
+        let batch = crate::test_support::random_batch(2, 12);
+        let critic_after = |replay_value: f64, reward_scale: f64| {
+            let overrides = ["train.lr=0".to_string(), format!("behavior.replay_value={replay_value}")];
+            let config = Config::resolve(&["debug".to_string()], &overrides).expect("the debug preset");
+            let mut learner = Learner::new(&config, Device::Cpu);
+            let scaled = SequenceBatch {
+                rewards: &batch.rewards * reward_scale,
+                images: batch.images.shallow_clone(),
+                actions: batch.actions.shallow_clone(),
+                is_first: batch.is_first.shallow_clone(),
+                is_terminal: batch.is_terminal.shallow_clone(),
+                measurements: batch.measurements.shallow_clone(),
+            };
+            learner.update(&scaled, None, 100.0, 0).expect("an update");
+            weights(&learner, |n| n.starts_with("critic."))
+        };
+        let moved = |replay_value: f64| {
+            (critic_after(replay_value, 1.0) - critic_after(replay_value, 50.0)).abs().max().double_value(&[])
+        };
+        assert_eq!(moved(0.0), 0.0, "imagined returns alone: the recorded rewards do not reach the critic");
+        assert!(moved(0.3) > 0.0, "with a replay value the recorded rewards train the critic");
     }
 
     #[test]
