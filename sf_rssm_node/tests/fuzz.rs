@@ -151,9 +151,11 @@ fn fuzz_checkpoint(name: &str, file: impl Fn(&RunDir) -> PathBuf, execs: u64) {
     });
 }
 
+/// A byte mutation of the saved YAML rarely stays a valid config that fits the weights (2-3 in 400), so this file
+/// gets more executions than the others for the "some mutations are accepted" check to hold.
 #[test]
 fn checkpoint_config() {
-    fuzz_checkpoint("checkpoint_config", RunDir::config, 400);
+    fuzz_checkpoint("checkpoint_config", RunDir::config, 1500);
 }
 
 #[test]
