@@ -417,7 +417,6 @@ fn no_actor_or_critic_gradient_reaches_the_world_model() {
     assert!(bl.terms.iter().any(|(n, v)| *n == "curiosity" && *v >= 0.0));
 }
 
-/// `1 - is_terminal` of every start of `batch()`: none is terminal.
 #[test]
 fn the_actor_starts_near_zero_with_the_configured_spread() {
     let _rng = hold_rng();

@@ -27,12 +27,26 @@ pub fn lambda_returns(rewards: &Tensor, conts: &Tensor, values: &Tensor, gamma: 
         v.len() == 2 && r == v && c == v && v[1] >= 2,
         "lambda_returns wants rewards, conts and values of one shape [n, H + 1], H >= 1; got {r:?}, {c:?}, {v:?}"
     );
-    let horizon = v[1] - 1;
-    let mut next = values.select(1, horizon);
-    let mut out = Vec::with_capacity(horizon as usize);
-    for t in (0..horizon).rev() {
-        let bootstrap = values.select(1, t + 1) * (1.0 - lambda) + &next * lambda;
-        next = rewards.select(1, t + 1) + conts.select(1, t + 1) * gamma * bootstrap;
+    recursion(rewards, &(conts * gamma), values, lambda, None)
+}
+
+/// The lambda-return recursion both forms share: `R_t = r_{t+1} + live_{t+1} ((1 - l_{t+1}) v_{t+1} + l_{t+1}
+/// R_{t+1})`, `R_{T-1} = v_{T-1}`, over `[b, T]` tensors (`live` the discounted continuation), with `l = lambda`,
+/// or `lambda x mask` per step where a mask is given; `[b, T - 1]`.
+fn recursion(rewards: &Tensor, live: &Tensor, values: &Tensor, lambda: f64, mask: Option<&Tensor>) -> Tensor {
+    let length = values.size()[1];
+    let mut next = values.select(1, length - 1);
+    let mut out = Vec::with_capacity(length as usize - 1);
+    for t in (0..length - 1).rev() {
+        let value = values.select(1, t + 1);
+        let bootstrap = match mask {
+            None => value * (1.0 - lambda) + &next * lambda,
+            Some(mask) => {
+                let l = mask.select(1, t + 1) * lambda;
+                value * (-&l + 1.0) + &next * &l
+            }
+        };
+        next = rewards.select(1, t + 1) + live.select(1, t + 1) * bootstrap;
         out.push(next.shallow_clone());
     }
     out.reverse();
@@ -56,22 +70,12 @@ pub fn replay_lambda_returns(
 ) -> (Tensor, Tensor) {
     let length = boot.size()[1];
     let complement = |x: &Tensor| -x.to_kind(Kind::Float) + 1.0;
-    let live = complement(is_terminal) * gamma;
     // last_t = is_first_{t+1}; the window's final step has no known successor and its lambda is never used.
     let last =
         Tensor::cat(&[is_first.narrow(1, 1, length - 1).to_kind(Kind::Float), boot.narrow(1, 0, 1).zeros_like()], 1);
-    let cont = complement(&last) * lambda;
-    let mut next = boot.select(1, length - 1);
-    let mut out = Vec::with_capacity(length as usize - 1);
-    for t in (0..length - 1).rev() {
-        let c = cont.select(1, t + 1);
-        let bootstrap = boot.select(1, t + 1) * complement(&c) + &next * &c;
-        next = rewards.select(1, t + 1) + live.select(1, t + 1) * bootstrap;
-        out.push(next.shallow_clone());
-    }
-    out.reverse();
+    let returns = recursion(rewards, &(complement(is_terminal) * gamma), boot, lambda, Some(&complement(&last)));
     let weights = complement(&last.narrow(1, 0, length - 1)) * complement(&is_terminal.narrow(1, 0, length - 1));
-    (Tensor::stack(&out, 1), weights)
+    (returns, weights)
 }
 
 /// The scale of returns: EMAs (decay 0.99) of their 5th and 95th percentiles, started at zero as DreamerV3's

@@ -677,14 +677,7 @@ mod tests {
             let overrides = ["train.lr=0".to_string(), format!("behavior.replay_value={replay_value}")];
             let config = Config::resolve(&["debug".to_string()], &overrides).expect("the debug preset");
             let mut learner = Learner::new(&config, Device::Cpu);
-            let scaled = SequenceBatch {
-                rewards: &batch.rewards * reward_scale,
-                images: batch.images.shallow_clone(),
-                actions: batch.actions.shallow_clone(),
-                is_first: batch.is_first.shallow_clone(),
-                is_terminal: batch.is_terminal.shallow_clone(),
-                measurements: batch.measurements.shallow_clone(),
-            };
+            let scaled = SequenceBatch { rewards: &batch.rewards * reward_scale, ..batch.narrow(0, 12) };
             learner.update(&scaled, None, 100.0, 0).expect("an update");
             weights(&learner, |n| n.starts_with("critic."))
         };
